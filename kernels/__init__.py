@@ -1,0 +1,1 @@
+"""Warp kernels of apricot: superquadric SDF, contact-state classification, reward."""

@@ -1,0 +1,311 @@
+"""The superquadric object: Barr's inside-outside function, surface sampling for the
+collision mesh, and (below) the signed distance used by the reward.
+
+Object frame: x = depth (thin), y = width (long), z = height (up); half-extents a.
+    F(x, y, z) = (|x/a1|^(2/e2) + |y/a2|^(2/e2))^(e2/e1) + |z/a3|^(2/e1),  surface F = 1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+
+def _signed_power(c: np.ndarray, e: float) -> np.ndarray:
+  return np.sign(c) * np.abs(c) ** e
+
+
+def surface_points(half_extents, eps1: float, eps2: float, n_eta: int = 12, n_omega: int = 24) -> np.ndarray:
+  """Points on the surface from Barr's parametrisation, as (n, 3) float64.
+
+  With small exponents the parametrisation crowds points onto edges and corners, which
+  is what a convex hull of a box-like shape needs; the poles are single points.
+  """
+  a1, a2, a3 = (float(v) for v in half_extents)
+  eta = np.linspace(-np.pi / 2, np.pi / 2, n_eta)[1:-1]
+  omega = np.linspace(-np.pi, np.pi, n_omega, endpoint=False)
+  ce, se = _signed_power(np.cos(eta), eps1), _signed_power(np.sin(eta), eps1)
+  co, so = _signed_power(np.cos(omega), eps2), _signed_power(np.sin(omega), eps2)
+  x = a1 * np.outer(ce, co)
+  y = a2 * np.outer(ce, so)
+  z = a3 * np.outer(se, np.ones_like(omega))
+  ring = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+  poles = np.array([[0.0, 0.0, a3], [0.0, 0.0, -a3]])
+  return np.concatenate([ring, poles])
+
+
+def inside_outside(points, half_extents, eps1: float, eps2: float) -> np.ndarray:
+  """Barr's F for (n, 3) points (float64); < 1 inside, 1 on the surface, > 1 outside."""
+  p = np.abs(np.asarray(points, dtype=np.float64)) / np.asarray(half_extents, dtype=np.float64)
+  g = p[:, 0] ** (2.0 / eps2) + p[:, 1] ** (2.0 / eps2)
+  return g ** (eps2 / eps1) + p[:, 2] ** (2.0 / eps1)
+
+
+# ----------------------------------------------------------------------------- signed distance
+#
+# Method. sd(p) = ±|q - s*| with q = |p| (the shape is symmetric in all three planes, so
+# the nearest point lies in q's octant) and s* the nearest surface point, found by a damped
+# Newton minimisation of |q - s(t, w)|^2 over Barr's angles in log-tan form,
+# eta = atan(e^t), omega = atan(e^w):
+#   ln(s_x/a1) = -e1/2 sp(2t) - e2/2 sp(2w),  ln(s_y/a2) = -e1/2 sp(2t) - e2/2 sp(-2w),
+#   ln(s_z/a3) = -e1/2 sp(-2t)                                    (sp = softplus)
+# Why this chart: with e = 0.1 the plain angles put almost the whole face inside 1e-3 rad
+# of the axis (|cos|^0.1), so Newton in them is hopeless on the faces; in (t, w) a face is
+# log-coordinates of the point (s_z ~ a3 e^(e1 t)) and an edge is an angle, so both position
+# and normal change at bounded rates and every quantity stays in log space (no powers of
+# 20, no overflow or underflow in float32). The radial estimate |p|(1 - F^(-e1/2)) is only
+# exact on the axes and far off near flat faces and edges, so it is not used.
+# Each Newton step uses the exact Hessian where it is positive definite (always near the
+# minimum for outside points, where the Hessian is J^T J + d * curvature) and Gauss-Newton
+# otherwise, is capped to one unit of log-position change (a trust region: the chart is
+# exponential), and is halved up to three times until |q - s| does not grow: every
+# iterate is a surface point, so |q - s| only decreases and is always an upper bound.
+# Starts: the projections of q onto the three faces of the bounding box (clamped to it).
+# Outside, the distance has a single critical point in the octant (the convex projection),
+# so any start converges; inside, each face start lands in the basin of that face's local
+# minimum, and the smallest of the three is the distance. Fixed counts: 3 starts x
+# _NEWTON_ITERS steps x at most _BACKTRACKS trial points, no data-dependent loop bounds.
+# The gradient is the outward unit normal at s* (closed form in t, w), unfolded by the
+# signs of p: exact wherever the distance is differentiable, unit and finite everywhere
+# (on the medial axis and at the centre it is the normal of one of the nearest points).
+
+wp.set_module_options({"enable_backward": False})
+
+_NEWTON_ITERS = wp.constant(14)
+_BACKTRACKS = wp.constant(4)
+_LOG_SPAN = wp.constant(40.0)
+"""|e t| and |e w| are clamped to this: a coordinate that small (a * e^-40) is the plane."""
+_TINY = wp.constant(1.0e-30)
+_H_FLOOR = wp.constant(1.0e-20)
+"""Absolute Levenberg floor [m^2] of the Gauss-Newton fallback, far below its entries."""
+
+
+@wp.func
+def _softplus(x: float) -> float:
+  return wp.max(x, 0.0) + wp.log(1.0 + wp.exp(-wp.abs(x)))
+
+
+@wp.func
+def _sigmoid(x: float) -> float:
+  if x >= 0.0:
+    return 1.0 / (1.0 + wp.exp(-x))
+  ex = wp.exp(x)
+  return ex / (1.0 + ex)
+
+
+@wp.func
+def _logaddexp(x: float, y: float) -> float:
+  return wp.max(x, y) + wp.log(1.0 + wp.exp(-wp.abs(x - y)))
+
+
+@wp.func
+def _sq_log_f(q: wp.vec3, a: wp.vec3, e1: float, e2: float) -> float:
+  """ln F(q) by log-sum-exp: < 0 inside, finite for any q (zero coordinates included)."""
+  lx = wp.log(wp.max(wp.abs(q[0]) / a[0], _TINY)) * (2.0 / e2)
+  ly = wp.log(wp.max(wp.abs(q[1]) / a[1], _TINY)) * (2.0 / e2)
+  lz = wp.log(wp.max(wp.abs(q[2]) / a[2], _TINY)) * (2.0 / e1)
+  return _logaddexp(_logaddexp(lx, ly) * (e2 / e1), lz)
+
+
+@wp.func
+def _sq_point(t: float, w: float, a: wp.vec3, e1: float, e2: float) -> wp.vec3:
+  """Surface point of the positive octant at eta = atan(e^t), omega = atan(e^w)."""
+  lxy = -0.5 * e1 * _softplus(2.0 * t)
+  return wp.vec3(
+    a[0] * wp.exp(lxy - 0.5 * e2 * _softplus(2.0 * w)),
+    a[1] * wp.exp(lxy - 0.5 * e2 * _softplus(-2.0 * w)),
+    a[2] * wp.exp(-0.5 * e1 * _softplus(-2.0 * t)),
+  )
+
+
+@wp.func
+def _sq_normal(t: float, w: float, a: wp.vec3, e1: float, e2: float) -> wp.vec3:
+  """Outward unit normal at (t, w): grad F ~ (cos^(2-e1) eta cos^(2-e2) omega / a1, ...),
+  built from logs shifted by their maximum so no component overflows."""
+  lxy = -0.5 * (2.0 - e1) * _softplus(2.0 * t)
+  lx = lxy - 0.5 * (2.0 - e2) * _softplus(2.0 * w) - wp.log(a[0])
+  ly = lxy - 0.5 * (2.0 - e2) * _softplus(-2.0 * w) - wp.log(a[1])
+  lz = -0.5 * (2.0 - e1) * _softplus(-2.0 * t) - wp.log(a[2])
+  m = wp.max(lx, wp.max(ly, lz))
+  return wp.normalize(wp.vec3(wp.exp(lx - m), wp.exp(ly - m), wp.exp(lz - m)))
+
+
+@wp.func
+def _sq_foot(q: wp.vec3, a: wp.vec3, e1: float, e2: float, c: wp.vec3, iters: int) -> wp.vec2:
+  """(t, w) of a local nearest surface point to q (octant), by damped Newton from the
+  surface point radially below c. The radial point's parameters are log ratios of c."""
+  lx = wp.log(wp.max(c[0] / a[0], _TINY))
+  ly = wp.log(wp.max(c[1] / a[1], _TINY))
+  lz = wp.log(wp.max(c[2] / a[2], _TINY))
+  t_max = _LOG_SPAN / e1
+  w_max = _LOG_SPAN / e2
+  w = wp.clamp((ly - lx) / e2, -w_max, w_max)
+  lr = 0.5 * e2 * _logaddexp(lx * (2.0 / e2), ly * (2.0 / e2))
+  t = wp.clamp((lz - lr) / e1, -t_max, t_max)
+  s = _sq_point(t, w, a, e1, e2)
+  r = q - s
+  f = wp.dot(r, r)
+  for _it in range(iters):
+    sa = _sigmoid(2.0 * t)
+    sb = _sigmoid(-2.0 * t)
+    sc = _sigmoid(2.0 * w)
+    sd = _sigmoid(-2.0 * w)
+    # d ln(s)/dt, d ln(s)/dw; the second derivatives are -2 e1 sa sb (all three) and
+    # -2 e2 sc sd (x, y only).
+    dt = wp.vec3(-e1 * sa, -e1 * sa, e1 * sb)
+    dw = wp.vec3(-e2 * sc, e2 * sd, 0.0)
+    jt = wp.cw_mul(s, dt)
+    jw = wp.cw_mul(s, dw)
+    gt = -wp.dot(r, jt)
+    gw = -wp.dot(r, jw)
+    m = wp.cw_mul(s, s - r)
+    rs = wp.cw_mul(r, s)
+    htt = wp.dot(m, wp.cw_mul(dt, dt)) + 2.0 * e1 * sa * sb * (rs[0] + rs[1] + rs[2])
+    hww = wp.dot(m, wp.cw_mul(dw, dw)) + 2.0 * e2 * sc * sd * (rs[0] + rs[1])
+    htw = wp.dot(m, wp.cw_mul(dt, dw))
+    if htt <= 0.0 or hww <= 0.0 or htt * hww - htw * htw <= 1.0e-6 * htt * hww:
+      # not convex here: Gauss-Newton (J^T J), Levenberg-damped
+      gtt = wp.dot(jt, jt)
+      gww = wp.dot(jw, jw)
+      lam = 1.0e-6 * (gtt + gww) + _H_FLOOR
+      htt = gtt + lam
+      hww = gww + lam
+      htw = wp.dot(jt, jw)
+    tr = htt + hww
+    htt = htt / tr
+    hww = hww / tr
+    htw = htw / tr
+    det = htt * hww - htw * htw
+    st = -(hww * gt - htw * gw) / (det * tr)
+    sw = -(htt * gw - htw * gt) / (det * tr)
+    size = e1 * wp.abs(st) + e2 * wp.abs(sw)
+    if size > 1.0:
+      st = st / size
+      sw = sw / size
+    for _k in range(_BACKTRACKS):
+      tc = wp.clamp(t + st, -t_max, t_max)
+      wc = wp.clamp(w + sw, -w_max, w_max)
+      s_c = _sq_point(tc, wc, a, e1, e2)
+      r_c = q - s_c
+      f_c = wp.dot(r_c, r_c)
+      if f_c <= f:
+        t = tc
+        w = wc
+        s = s_c
+        r = r_c
+        f = f_c
+        break
+      st = 0.5 * st
+      sw = 0.5 * sw
+  return wp.vec2(t, w)
+
+
+@wp.func
+def _sq_nearest(q: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec2:
+  """(t, w) of the nearest surface point to q >= 0: the best of the three face starts."""
+  c = wp.vec3(wp.min(q[0], a[0]), wp.min(q[1], a[1]), wp.min(q[2], a[2]))
+  best = wp.vec2(0.0, 0.0)
+  best_f = float(1.0e38)
+  for i in range(3):
+    ci = c
+    ci[i] = a[i]
+    tw = _sq_foot(q, a, e1, e2, ci, _NEWTON_ITERS)
+    r = q - _sq_point(tw[0], tw[1], a, e1, e2)
+    f = wp.dot(r, r)
+    if f < best_f:
+      best_f = f
+      best = tw
+  return best
+
+
+@wp.func
+def sq_signed_distance(p: wp.vec3, a: wp.vec3, e1: float, e2: float) -> float:
+  """Euclidean signed distance from p (object frame) to the superquadric (a, e1, e2):
+  negative inside. See the method note above."""
+  q = wp.vec3(wp.abs(p[0]), wp.abs(p[1]), wp.abs(p[2]))
+  tw = _sq_nearest(q, a, e1, e2)
+  d = wp.length(q - _sq_point(tw[0], tw[1], a, e1, e2))
+  if _sq_log_f(q, a, e1, e2) < 0.0:
+    d = -d
+  return d
+
+
+@wp.func
+def sq_signed_distance_grad(p: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec3:
+  """Gradient of sq_signed_distance: the outward unit normal at the nearest surface point."""
+  q = wp.vec3(wp.abs(p[0]), wp.abs(p[1]), wp.abs(p[2]))
+  tw = _sq_nearest(q, a, e1, e2)
+  n = _sq_normal(tw[0], tw[1], a, e1, e2)
+  return wp.vec3(wp.where(p[0] < 0.0, -n[0], n[0]), wp.where(p[1] < 0.0, -n[1], n[1]), wp.where(p[2] < 0.0, -n[2], n[2]))
+
+
+@wp.kernel
+def signed_distance_kernel(
+  points: wp.array(dtype=wp.vec3), a: wp.vec3, e1: float, e2: float, out: wp.array(dtype=float)
+):
+  tid = wp.tid()
+  out[tid] = sq_signed_distance(points[tid], a, e1, e2)
+
+
+@wp.kernel
+def signed_distance_grad_kernel(
+  points: wp.array(dtype=wp.vec3), a: wp.vec3, e1: float, e2: float, out: wp.array(dtype=wp.vec3)
+):
+  tid = wp.tid()
+  out[tid] = sq_signed_distance_grad(points[tid], a, e1, e2)
+
+
+def _checked_inputs(points, half_extents, eps1, eps2) -> tuple[np.ndarray, np.ndarray, float, float]:
+  """Validated float32 copies; ValueError naming the offending argument otherwise."""
+  try:
+    pts = np.asarray(points, dtype=np.float64)
+  except (TypeError, ValueError) as err:
+    raise ValueError(f"points must be an (N, 3) array of numbers: {err}") from None
+  if pts.ndim != 2 or pts.shape[1] != 3:
+    raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
+  pts32 = pts.astype(np.float32)
+  if not np.all(np.isfinite(pts32)):
+    bad = int(np.flatnonzero(~np.all(np.isfinite(pts32), axis=1))[0])
+    raise ValueError(f"points must be finite (float32), got {pts[bad].tolist()} at row {bad}")
+  try:
+    a = np.asarray(half_extents, dtype=np.float64)
+  except (TypeError, ValueError) as err:
+    raise ValueError(f"half_extents must be 3 positive numbers: {err}") from None
+  if a.shape != (3,):
+    raise ValueError(f"half_extents must be 3 values, got shape {a.shape}")
+  if not (np.all(np.isfinite(a)) and np.all(a > 0.0)):
+    raise ValueError(f"half_extents must be finite and positive, got {a.tolist()}")
+  eps = []
+  for name, value in (("eps1", eps1), ("eps2", eps2)):
+    try:
+      v = float(value)
+    except (TypeError, ValueError):
+      raise ValueError(f"{name} must be a number in (0, 2], got {value!r}") from None
+    if not (0.0 < v <= 2.0):  # also rejects nan
+      raise ValueError(f"{name} must be in (0, 2], got {value!r}")
+    eps.append(v)
+  return pts32, a.astype(np.float32), eps[0], eps[1]
+
+
+def _launch(kernel, dtype, points, half_extents, eps1, eps2, device) -> np.ndarray:
+  pts, a, e1, e2 = _checked_inputs(points, half_extents, eps1, eps2)
+  n = pts.shape[0]
+  if n == 0:
+    return np.zeros((0,) if dtype is float else (0, 3), dtype=np.float32)
+  with wp.ScopedDevice(device):
+    p_wp = wp.array(pts, dtype=wp.vec3)
+    out = wp.empty(n, dtype=dtype)
+    wp.launch(kernel, dim=n, inputs=[p_wp, wp.vec3(*a), e1, e2], outputs=[out])
+    return out.numpy()
+
+
+def signed_distance(points, half_extents, eps1, eps2, device="cpu") -> np.ndarray:
+  """(N,) float32 signed distances of object-frame points (N, 3), negative inside,
+  computed by signed_distance_kernel on `device`."""
+  return _launch(signed_distance_kernel, float, points, half_extents, eps1, eps2, device)
+
+
+def signed_distance_grad(points, half_extents, eps1, eps2, device="cpu") -> np.ndarray:
+  """(N, 3) float32 gradients (outward unit normals at the nearest points) of the signed
+  distance, computed by signed_distance_grad_kernel on `device`."""
+  return _launch(signed_distance_grad_kernel, wp.vec3, points, half_extents, eps1, eps2, device)

@@ -1,0 +1,140 @@
+"""The `apricot` command line. Bad input ends in one line on stderr and exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+  """Bad command-line input: printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+  def error(self, message):  # one line instead of usage + error
+    raise UsageError(message)
+
+
+def positive_int(text: str) -> int:
+  try:
+    value = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+  if value <= 0:
+    raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+  return value
+
+
+def non_negative_int(text: str) -> int:
+  try:
+    value = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+  if value < 0:
+    raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
+  return value
+
+
+def output_path(text: str) -> Path:
+  """A file path whose folder exists and is writable (checked before any work starts)."""
+  path = Path(text)
+  folder = path.parent if str(path.parent) else Path(".")
+  if not folder.is_dir():
+    raise argparse.ArgumentTypeError(f"output folder does not exist: {folder}")
+  if path.is_dir():
+    raise argparse.ArgumentTypeError(f"output path is a folder: {path}")
+  import os
+
+  if not os.access(folder, os.W_OK):
+    raise argparse.ArgumentTypeError(f"output folder is not writable: {folder}")
+  return path
+
+
+def _add_device(p: argparse.ArgumentParser) -> None:
+  p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when a GPU is present, else cpu)")
+
+
+def _cmd_states(args) -> None:
+  from apricot.bank import BankConfig, format_report, generate_bank, save_bank
+  from apricot.shapes import SHAPE_SETS
+
+  if args.shape_set not in SHAPE_SETS:
+    raise UsageError(f"unknown shape set {args.shape_set!r}; valid: {', '.join(SHAPE_SETS)}")
+  print(f"apricot states: settling {args.num_envs} noisy grasps ({args.shape_set} shapes), "
+        f"then {args.control_iters} control steps of holding ...", flush=True)
+  report = generate_bank(BankConfig(num_envs=args.num_envs, device=args.device, seed=args.seed,
+                                    shape_set=args.shape_set, control_iters=args.control_iters))
+  print(format_report(report))
+  if len(report.bank) == 0:
+    raise UsageError("no grasp held; nothing written")
+  save_bank(args.out, report.bank)
+  print(f"wrote {len(report.bank)} states to {args.out} in {report.seconds:.1f} s")
+
+
+def _cmd_scene(args) -> None:
+  from apricot.scene import write_scene_xml
+
+  write_scene_xml(args.out)
+  print(f"wrote {args.out}")
+
+
+def _cmd_grasp_search(args) -> None:
+  from apricot.bank import atomic_write
+  from apricot.grasp import load_grasp, search
+
+  init = load_grasp(args.init) if args.init else None
+  grasp = search(iterations=args.iterations, population=args.population, device=args.device,
+                 seed=args.seed, init=init, log=lambda s: print(s, flush=True))
+  atomic_write(args.out, lambda tmp: Path(tmp).write_text(json.dumps(grasp.to_json(), indent=1)))
+  print(f"wrote {args.out}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+  parser = _Parser(prog="apricot", description="APriCoT in-hand tool manipulation on MuJoCo-Warp.")
+  sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+  p = sub.add_parser("states", help="generate an initial-state bank (.npz) of held grasps")
+  p.add_argument("--num-envs", type=positive_int, default=1024, help="worlds simulated (default 1024)")
+  p.add_argument("--out", type=output_path, required=True, help="bank file to write (.npz)")
+  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--shape-set", default="train", help="train or grid (default train)")
+  p.add_argument("--control-iters", type=positive_int, default=50, help="hold duration in control steps")
+  _add_device(p)
+  p.set_defaults(run=_cmd_states)
+
+  p = sub.add_parser("scene", help="write the whole scene (hand + every object mesh) as one MJCF")
+  p.add_argument("--out", type=output_path, required=True)
+  p.set_defaults(run=_cmd_scene)
+
+  p = sub.add_parser("grasp-search", help="re-derive the initial grasp by a batched CEM search")
+  p.add_argument("--out", type=output_path, required=True, help="grasp file to write (.json)")
+  p.add_argument("--init", default=None, help="start the search from this grasp file")
+  p.add_argument("--iterations", type=positive_int, default=8)
+  p.add_argument("--population", type=positive_int, default=24)
+  p.add_argument("--seed", type=non_negative_int, default=0)
+  _add_device(p)
+  p.set_defaults(run=_cmd_grasp_search)
+  return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+  from apricot.errors import ApricotError
+
+  try:
+    args = build_parser().parse_args(argv)
+    args.run(args)
+  except (UsageError, ApricotError) as exc:
+    print(f"apricot: error: {exc}", file=sys.stderr)
+    return EXIT_USAGE
+  except KeyboardInterrupt:
+    print("apricot: interrupted", file=sys.stderr)
+    return 130
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

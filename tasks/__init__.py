@@ -1,0 +1,1 @@
+"""Task definitions of apricot, one file per task."""
