@@ -21,6 +21,7 @@ from apricot.scene import build_spec, cached_shape_fields
 from apricot.shapes import ALL_SHAPES, shape_ids
 
 NLINKS = len(FINGERS) * len(FINGER_LINKS)
+wp.config.quiet = True  # no per-module load lines; compile errors still surface
 
 
 class SimError(ApricotError):
