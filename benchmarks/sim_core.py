@@ -60,7 +60,7 @@ def main() -> None:
   # raw MuJoCo-Warp through its own benchmark tool, on the scene MJCF with a held grasp
   scene = args.out_dir / "scene.xml"
   write_scene_xml(scene, keyframe=(bank.qpos[0].astype(np.float64), bank.ctrl[0].astype(np.float64)))
-  cmd = ["mjwarp-testspeed", f"--mjcf={scene}", f"--nworld={args.num_envs}", f"--nstep={args.testspeed_steps}",
+  cmd = [sys.executable, "-m", "mujoco_warp.testspeed", str(scene), f"--nworld={args.num_envs}", f"--nstep={args.testspeed_steps}",
          "--nconmax=40", "--njmax=200", "--measure_alloc", "--memory", "--noise_std=0.0",
          "--overflow_behavior=continue"]
   proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -86,14 +86,13 @@ def main() -> None:
   sim.synchronize()
   ncon_world = torch.stack(nacon).float().cpu().numpy() / n
   nefc_all = torch.stack(nefc).float().cpu().numpy().ravel()
-  start, stop = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-  start.record()
+  sim.synchronize()
+  t0 = time.perf_counter()
   for _ in range(args.steps):
     sim.step()
-  stop.record()
-  torch.cuda.synchronize()
-  sec = start.elapsed_time(stop) / 1000
-  free, total = torch.cuda.mem_get_info()
+  sim.synchronize()
+  sec = time.perf_counter() - t0
+  free, total = torch.cuda.mem_get_info() if torch.cuda.is_available() else (0, 0)
   out["apricot_step"] = {
     "worlds": n, "control_steps_per_s": n * args.steps / sec, "physics_steps_per_s": n * args.steps * 6 / sec,
     "ms_per_control_step": 1000 * sec / args.steps, "ncon_per_world_mean": float(ncon_world.mean()),

@@ -21,7 +21,8 @@ from apricot.scene import build_spec, cached_shape_fields
 from apricot.shapes import ALL_SHAPES, shape_ids
 
 NLINKS = len(FINGERS) * len(FINGER_LINKS)
-wp.config.quiet = True  # no per-module load lines; compile errors still surface
+wp.config.quiet = True  # no start-up banner or per-module load lines; errors still surface
+wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
 
 
 class SimError(ApricotError):
