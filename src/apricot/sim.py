@@ -16,11 +16,14 @@ import torch
 import warp as wp
 
 from apricot.errors import ApricotError
+from apricot.kernels.contact_state import contact_flags_kernel
 from apricot.scene import FINGER_LINKS, FINGERS, OBJECT_BODY, OBJECT_GEOM, TIP_SITES, SceneConfig
 from apricot.scene import build_spec, cached_shape_fields
 from apricot.shapes import ALL_SHAPES, shape_ids
 
 NLINKS = len(FINGERS) * len(FINGER_LINKS)
+TOUCH_DIST = 0.002
+"""m: a finger link closer than this to the object counts as touching it."""
 wp.config.quiet = True  # no start-up banner or per-module load lines; errors still surface
 wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
 
@@ -62,13 +65,16 @@ def _reset_worlds(
   bank_qpos: wp.array2d(dtype=float),
   bank_qvel: wp.array2d(dtype=float),
   bank_ctrl: wp.array2d(dtype=float),
+  bank_contacts: wp.array2d(dtype=int),
   qpos: wp.array2d(dtype=float),
   qvel: wp.array2d(dtype=float),
   ctrl: wp.array2d(dtype=float),
   qacc_warmstart: wp.array2d(dtype=float),
   time: wp.array(dtype=float),
+  link_contact: wp.array2d(dtype=int),
 ):
-  """Copy bank state src[w] into world w where mask[w] != 0 (pure copies, no kinematics)."""
+  """Copy bank state src[w] into world w where mask[w] != 0 (pure copies, no kinematics;
+  the stored contact flags stand in until the next physics step recomputes them)."""
   w = wp.tid()
   if mask[w] == 0:
     return
@@ -80,37 +86,9 @@ def _reset_worlds(
     qacc_warmstart[w, i] = 0.0
   for i in range(ctrl.shape[1]):
     ctrl[w, i] = bank_ctrl[s, i]
+  for i in range(link_contact.shape[1]):
+    link_contact[w, i] = bank_contacts[s, i]
   time[w] = 0.0
-
-
-@wp.kernel
-def _link_contacts(
-  nacon: wp.array(dtype=int),
-  contact_geom: wp.array(dtype=wp.vec2i),
-  contact_worldid: wp.array(dtype=int),
-  contact_dist: wp.array(dtype=float),
-  geom_link: wp.array(dtype=int),
-  object_geom: int,
-  touch_dist: float,
-  link_contact: wp.array2d(dtype=int),
-):
-  """link_contact[w, l] = 1 where finger link l touches the object (one tid per contact)."""
-  c = wp.tid()
-  if c >= nacon[0]:
-    return
-  if contact_dist[c] > touch_dist:
-    return
-  g = contact_geom[c]
-  other = int(-1)
-  if g[0] == object_geom:
-    other = g[1]
-  elif g[1] == object_geom:
-    other = g[0]
-  if other < 0:
-    return
-  link = geom_link[other]
-  if link >= 0:
-    link_contact[contact_worldid[c], link] = 1
 
 
 class Sim:
@@ -202,26 +180,28 @@ class Sim:
 
   # -- stepping --------------------------------------------------------------------------
 
-  def _control_step(self) -> None:
+  def physics_step(self) -> None:
+    """Launch one control step (decimation physics steps, then the link contact flags)
+    without capturing it; callers that capture a larger step include this in their graph."""
     for _ in range(self.cfg.decimation):
       mjw.step(self.model, self.data)
     self.link_contact.zero_()
     d = self.data
-    wp.launch(_link_contacts, dim=d.naconmax,
-              inputs=[d.nacon, d.contact.geom, d.contact.worldid, d.contact.dist, self.geom_link,
-                      self.object_geom, 0.002],
+    wp.launch(contact_flags_kernel, dim=d.naconmax,
+              inputs=[self.geom_link, self.object_geom, TOUCH_DIST, d.nacon, d.contact.geom, d.contact.worldid,
+                      d.contact.dist],
               outputs=[self.link_contact])
 
   def step(self, graph: bool = True) -> None:
-    """One control step (decimation physics steps) with the targets in `self.ctrl`."""
+    """One control step with the targets in `self.ctrl`, replayed from a captured graph."""
     with wp.ScopedDevice(self.device):
       if not graph:
-        self._control_step()
+        self.physics_step()
         return
       if self._graph is None:
-        self._control_step()  # compile every kernel before capture
+        self.physics_step()  # compile every kernel before capture
         with wp.ScopedCapture() as capture:
-          self._control_step()
+          self.physics_step()
         self._graph = capture.graph
         return
       wp.capture_launch(self._graph)
@@ -231,15 +211,18 @@ class Sim:
     with wp.ScopedDevice(self.device):
       mjw.forward(self.model, self.data)
 
-  def reset(self, mask: torch.Tensor, src: torch.Tensor, bank: "DeviceBank") -> None:
-    """Worlds with mask != 0 take bank state src (indices into the bank); no host sync."""
+  def reset_wp(self, mask: wp.array, src: wp.array, bank: "DeviceBank") -> None:
+    """Worlds with mask != 0 take bank state src[w]; warp arrays in, capturable."""
     d = self.data
+    wp.launch(_reset_worlds, dim=self.cfg.num_envs,
+              inputs=[mask, src, bank.qpos, bank.qvel, bank.ctrl, bank.contacts],
+              outputs=[d.qpos, d.qvel, d.ctrl, d.qacc_warmstart, d.time, self.link_contact], device=self.device)
+
+  def reset(self, mask: torch.Tensor, src: torch.Tensor, bank: "DeviceBank") -> None:
+    """Worlds with mask != 0 take bank state src[w] (torch tensors on the sim device)."""
     with wp.ScopedDevice(self.device):
-      wp.launch(_reset_worlds, dim=self.cfg.num_envs,
-                inputs=[wp.from_torch(mask.to(torch.int32).contiguous()),
-                        wp.from_torch(src.to(torch.int32).contiguous()),
-                        bank.qpos, bank.qvel, bank.ctrl],
-                outputs=[d.qpos, d.qvel, d.ctrl, d.qacc_warmstart, d.time])
+      self.reset_wp(wp.from_torch(mask.to(torch.int32).contiguous()),
+                    wp.from_torch(src.to(torch.int32).contiguous()), bank)
 
   def synchronize(self) -> None:
     wp.synchronize_device(self.device)
@@ -252,9 +235,12 @@ class DeviceBank:
   qpos: wp.array
   qvel: wp.array
   ctrl: wp.array
+  contacts: wp.array
 
   @classmethod
-  def from_numpy(cls, qpos, qvel, ctrl, device: str) -> "DeviceBank":
+  def from_numpy(cls, qpos, qvel, ctrl, device: str, contacts=None) -> "DeviceBank":
+    if contacts is None:
+      contacts = np.zeros((len(qpos), NLINKS), dtype=np.int32)
     with wp.ScopedDevice(device):
-      return cls(*(wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=float) for a in (qpos, qvel, ctrl)))
-
+      arrays = [wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=float) for a in (qpos, qvel, ctrl)]
+      return cls(*arrays, wp.array(np.ascontiguousarray(contacts, dtype=np.int32), dtype=int))

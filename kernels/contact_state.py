@@ -1,0 +1,292 @@
+"""Contact-state of the hand on the object (SPEC §5): per-finger geometry, per-link
+contact flags, and the crossing finger's progress through detach → crossover → attach.
+
+Fingers are 0..3 = T, I, M, R; finger f owns links 3f + k (k = 0 proximal, 1 middle,
+2 distal), 12 links. All geometry is taken in the object frame: x = depth (thin axis),
+y = width (long axis), z = up, upper surface z = a3.
+
+Per finger f (arrays [world, 4]):
+  side   +1 if the tip's x >= 0, else -1. The mid-plane x = 0 itself counts as the +1
+         side (a measure-zero tie; side is never 0, so start sides are always ±1).
+  dz     a3 - tip z: positive while the tip is below the upper surface.
+  dx     sq_signed_distance(tip) - tip_radius[f]: the gap between the fingertip's end
+         sphere and the surface (negative when penetrating).
+  theta  angle [rad] between the finger's pointing direction (site z axis) and the
+         object's -z: 0 pointing straight down into the top, pi/2 horizontal.
+  touch  1 if any of the finger's 3 links is in contact with the object.
+Per world:
+  order_ok   seen from above (object +z), the tips (x, y) sit clockwise in the cyclic
+             order T, I, M, R. Test: the clockwise angular gaps T→I, I→M, M→R, R→T,
+             each in [0, 2π), sum to 2π·k where k is how many times the cycle winds;
+             the right order winds once (k = 1), any other order k >= 2, all four tips
+             on one ray k = 0. We accept π < sum < 3π, which is robust to rounding.
+  all_touch  all four fingers touch.
+  desired    the desired contact-state of the primitive (desired_contact_state):
+             all four touch, order_ok, and the crossing finger F's tip is on the side
+             opposite to its start side (side_F · start_side_F < 0).
+
+Crossing progress of F (stored in `stage`, values 0..2) and reported stage (`stage_out`):
+  over_top  = dz_F < 0 and the tip's (x, y) is inside the top outline,
+              |x/a1|^(2/e2) + |y/a2|^(2/e2) <= 1 (the boundary counts as inside).
+  far_side  = side_F · start_side_F < 0 and dz_F > 0.
+  Both use strict inequalities on dz, so a tip exactly level with the upper surface
+  (dz = 0) is neither over the top nor down the far side.
+  Each step: if stage == 0 and over_top: stage = 1; then if stage == 1 and far_side:
+  stage = 2. Progress only moves forward and in order: a finger that goes around the
+  end of the object (never above the top inside the outline) never reaches 2. The two
+  steps are tested in sequence, but over_top needs dz < 0 and far_side dz > 0, so one
+  call advances at most one stage: 0 → 2 in a single control step cannot happen.
+  stage_out = 3 if stage == 2 and desired holds now, else stage. Stage 3 is deliberately
+  not stored (not sticky): a sticky 3 would keep paying the attach bonus c_att after the
+  finger lets go, so losing contact drops the reported stage back to 2.
+
+record_start_kernel writes start_side, the initial object pose (for the reward's r_rot,
+r_pos and the drop test) and resets stage to 0, for the worlds whose reset_mask != 0.
+"""
+
+import warp as wp
+
+from apricot.kernels.superquadric import sq_signed_distance
+
+wp.set_module_options({"enable_backward": False})
+
+NUM_FINGERS = wp.constant(4)
+LINKS_PER_FINGER = wp.constant(3)
+NUM_LINKS = wp.constant(12)
+FINGER_NAMES = ("T", "I", "M", "R")
+
+STAGE_NOT_CROSSED = wp.constant(0)
+STAGE_OVER_TOP = wp.constant(1)
+STAGE_FAR_SIDE = wp.constant(2)
+STAGE_ATTACHED = wp.constant(3)
+
+_TWO_PI = wp.constant(6.283185307179586)
+_PI = wp.constant(3.141592653589793)
+
+
+@wp.func
+def to_object_frame(p: wp.vec3, obj_pos: wp.vec3, obj_mat: wp.mat33) -> wp.vec3:
+  """World point -> object frame (obj_mat maps object to world)."""
+  return wp.transpose(obj_mat) @ (p - obj_pos)
+
+
+@wp.func
+def side_of(x: float) -> float:
+  """Side of the depth mid-plane: +1 for x >= 0, -1 otherwise (never 0)."""
+  if x >= 0.0:
+    return 1.0
+  return -1.0
+
+
+@wp.func
+def in_top_outline(x: float, y: float, a1: float, a2: float, e2: float) -> bool:
+  """(x, y) inside or on the top outline |x/a1|^(2/e2) + |y/a2|^(2/e2) <= 1.
+
+  Normalised by the larger ratio r so the powers (up to 20 for e2 = 0.1) stay in [0, 1]:
+  the test becomes (2/e2) log r + log(s) <= 0 with s in [1, 2].
+  """
+  u = wp.abs(x) / a1
+  v = wp.abs(y) / a2
+  r = wp.max(u, v)
+  if r == 0.0:
+    return True
+  p = 2.0 / e2
+  s = wp.pow(u / r, p) + wp.pow(v / r, p)
+  return p * wp.log(r) + wp.log(s) <= 0.0
+
+
+@wp.func
+def pointing_angle(site_mat: wp.mat33, obj_mat: wp.mat33) -> float:
+  """Angle between the site's z axis and the object's -z; atan2 keeps it exact near 0."""
+  d = wp.vec3(site_mat[0, 2], site_mat[1, 2], site_mat[2, 2])
+  down = -wp.vec3(obj_mat[0, 2], obj_mat[1, 2], obj_mat[2, 2])
+  return wp.atan2(wp.length(wp.cross(d, down)), wp.dot(d, down))
+
+
+@wp.func
+def _cw_gap(from_angle: float, to_angle: float) -> float:
+  """Clockwise (seen from +z) angle from one polar angle to the next, in [0, 2π)."""
+  g = from_angle - to_angle
+  if g < 0.0:
+    g = g + _TWO_PI
+  return g
+
+
+@wp.func
+def clockwise_order_ok(p_t: wp.vec3, p_i: wp.vec3, p_m: wp.vec3, p_r: wp.vec3) -> int:
+  """1 if, seen from above, the object-frame tips sit clockwise in the order T, I, M, R."""
+  a_t = wp.atan2(p_t[1], p_t[0])
+  a_i = wp.atan2(p_i[1], p_i[0])
+  a_m = wp.atan2(p_m[1], p_m[0])
+  a_r = wp.atan2(p_r[1], p_r[0])
+  total = _cw_gap(a_t, a_i) + _cw_gap(a_i, a_m) + _cw_gap(a_m, a_r) + _cw_gap(a_r, a_t)
+  if total > _PI and total < 3.0 * _PI:
+    return 1
+  return 0
+
+
+@wp.func
+def desired_contact_state(all_touch: int, order_ok: int, side_f: float, start_side_f: float) -> int:
+  """The primitive's goal: all four fingers touch (F included), the fingers are in
+  clockwise order, and F's tip is on the side opposite to where it started."""
+  if all_touch != 0 and order_ok != 0 and side_f * start_side_f < 0.0:
+    return 1
+  return 0
+
+
+@wp.func
+def crossing_progress(stage: int, over_top: bool, far_side: bool) -> int:
+  """Advance the stored progress 0 -> 1 -> 2, one stage per condition, in order."""
+  s = stage
+  if s == 0 and over_top:
+    s = 1
+  if s == 1 and far_side:
+    s = 2
+  return s
+
+
+@wp.kernel
+def contact_flags_kernel(
+  # Model:
+  geom_link: wp.array(dtype=int),
+  object_geom: int,
+  touch_dist: float,
+  # Data in:
+  nacon: wp.array(dtype=int),
+  contact_geom: wp.array(dtype=wp.vec2i),
+  contact_worldid: wp.array(dtype=int),
+  contact_dist: wp.array(dtype=float),
+  # Out:
+  link_contact: wp.array2d(dtype=int),
+):
+  """One tid per contact slot (launch over naconmax). Marks link_contact[world, link] = 1
+  for object–finger-link contacts with dist <= touch_dist; the caller zeroes it first.
+  Slots >= nacon[0] are stale and ignored; a NaN dist never counts. Every live slot
+  counts whatever its contact type (a model with collision sensors would add SENSOR
+  contacts to the same buffer)."""
+  conid = wp.tid()
+  if conid >= nacon[0]:
+    return
+  if not (contact_dist[conid] <= touch_dist):
+    return
+  geom = contact_geom[conid]
+  other = int(-1)
+  if geom[0] == object_geom:
+    other = geom[1]
+  elif geom[1] == object_geom:
+    other = geom[0]
+  if other < 0:
+    return
+  link = geom_link[other]
+  if link < 0:
+    return
+  link_contact[contact_worldid[conid], link] = 1
+
+
+@wp.kernel
+def record_start_kernel(
+  # Model:
+  object_body: int,
+  tip_sites: wp.array(dtype=int),
+  # Data in:
+  xpos: wp.array2d(dtype=wp.vec3),
+  xmat: wp.array2d(dtype=wp.mat33),
+  site_xpos: wp.array2d(dtype=wp.vec3),
+  reset_mask: wp.array(dtype=int),
+  # Out:
+  start_side: wp.array2d(dtype=float),
+  init_pos: wp.array(dtype=wp.vec3),
+  init_xmat: wp.array(dtype=wp.mat33),
+  stage: wp.array(dtype=int),
+):
+  """One tid per world; where reset_mask != 0, records each finger's start side and the
+  object's initial pose, and resets the crossing progress to 0."""
+  worldid = wp.tid()
+  if reset_mask[worldid] == 0:
+    return
+  obj_pos = xpos[worldid, object_body]
+  obj_mat = xmat[worldid, object_body]
+  for f in range(NUM_FINGERS):
+    p = to_object_frame(site_xpos[worldid, tip_sites[f]], obj_pos, obj_mat)
+    start_side[worldid, f] = side_of(p[0])
+  init_pos[worldid] = obj_pos
+  init_xmat[worldid] = obj_mat
+  stage[worldid] = 0
+
+
+@wp.kernel
+def contact_state_kernel(
+  # Model:
+  object_body: int,
+  tip_sites: wp.array(dtype=int),
+  tip_radius: wp.array(dtype=float),
+  crossing_finger: int,
+  half_extents: wp.array(dtype=wp.vec3),
+  eps: wp.array(dtype=wp.vec2),
+  # Data in:
+  xpos: wp.array2d(dtype=wp.vec3),
+  xmat: wp.array2d(dtype=wp.mat33),
+  site_xpos: wp.array2d(dtype=wp.vec3),
+  site_xmat: wp.array2d(dtype=wp.mat33),
+  link_contact: wp.array2d(dtype=int),
+  start_side: wp.array2d(dtype=float),
+  # In/out:
+  stage: wp.array(dtype=int),
+  # Out:
+  side: wp.array2d(dtype=float),
+  dz: wp.array2d(dtype=float),
+  dx: wp.array2d(dtype=float),
+  theta: wp.array2d(dtype=float),
+  touch: wp.array2d(dtype=int),
+  order_ok: wp.array(dtype=int),
+  all_touch: wp.array(dtype=int),
+  desired: wp.array(dtype=int),
+  stage_out: wp.array(dtype=int),
+):
+  """One tid per world: per-finger side/dz/dx/theta/touch, the world's contact-state,
+  and the crossing finger's progress (see the module docstring for the stage rule)."""
+  worldid = wp.tid()
+  obj_pos = xpos[worldid, object_body]
+  obj_mat = xmat[worldid, object_body]
+  a = half_extents[worldid]
+  e = eps[worldid]
+
+  every = int(1)
+  for f in range(NUM_FINGERS):
+    site = tip_sites[f]
+    p = to_object_frame(site_xpos[worldid, site], obj_pos, obj_mat)
+    side[worldid, f] = side_of(p[0])
+    dz[worldid, f] = a[2] - p[2]
+    dx[worldid, f] = sq_signed_distance(p, a, e[0], e[1]) - tip_radius[f]
+    theta[worldid, f] = pointing_angle(site_xmat[worldid, site], obj_mat)
+    t = int(0)
+    for k in range(LINKS_PER_FINGER):
+      if link_contact[worldid, LINKS_PER_FINGER * f + k] != 0:
+        t = 1
+    touch[worldid, f] = t
+    if t == 0:
+      every = 0
+  all_touch[worldid] = every
+
+  p_t = to_object_frame(site_xpos[worldid, tip_sites[0]], obj_pos, obj_mat)
+  p_i = to_object_frame(site_xpos[worldid, tip_sites[1]], obj_pos, obj_mat)
+  p_m = to_object_frame(site_xpos[worldid, tip_sites[2]], obj_pos, obj_mat)
+  p_r = to_object_frame(site_xpos[worldid, tip_sites[3]], obj_pos, obj_mat)
+  ok = clockwise_order_ok(p_t, p_i, p_m, p_r)
+  order_ok[worldid] = ok
+
+  p_f = to_object_frame(site_xpos[worldid, tip_sites[crossing_finger]], obj_pos, obj_mat)
+  side_f = side_of(p_f[0])
+  start_f = start_side[worldid, crossing_finger]
+  dz_f = a[2] - p_f[2]
+  over_top = dz_f < 0.0 and in_top_outline(p_f[0], p_f[1], a[0], a[1], e[1])
+  far_side = side_f * start_f < 0.0 and dz_f > 0.0
+  progress = crossing_progress(stage[worldid], over_top, far_side)
+  stage[worldid] = progress
+
+  want = desired_contact_state(every, ok, side_f, start_f)
+  desired[worldid] = want
+  reported = progress
+  if progress == STAGE_FAR_SIDE and want != 0:
+    reported = STAGE_ATTACHED
+  stage_out[worldid] = reported

@@ -1,0 +1,128 @@
+"""Per-world episode bookkeeping of the environment step, as Warp kernels (one tid per world):
+actions to joint targets, episode counters and done flags, and which stored state a
+finished world restarts from. Random draws use warp's per-thread RNG keyed on a step
+counter held in an array, so the captured graph draws fresh numbers every replay.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.kernel
+def apply_actions_kernel(
+  # Model:
+  action_scale: float,
+  ctrl_lo: wp.array(dtype=float),
+  ctrl_hi: wp.array(dtype=float),
+  # Data in:
+  actions: wp.array2d(dtype=float),
+  # In/out:
+  ctrl: wp.array2d(dtype=float),
+  # Out:
+  last_action: wp.array2d(dtype=float),
+):
+  """Δq: targets += action_scale · clip(a, −1, 1), clipped to the actuator ranges.
+  A non-finite action component counts as 0, so a bad policy output cannot poison the state."""
+  w = wp.tid()
+  for i in range(ctrl.shape[1]):
+    a = actions[w, i]
+    if not wp.isfinite(a):
+      a = 0.0
+    a = wp.clamp(a, -1.0, 1.0)
+    last_action[w, i] = a
+    ctrl[w, i] = wp.clamp(ctrl[w, i] + action_scale * a, ctrl_lo[i], ctrl_hi[i])
+
+
+@wp.func
+def world_is_broken(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float), w: int,
+                    max_speed: float) -> bool:
+  """Non-finite state or a speed no real hand reaches: the solver blew up in this world."""
+  for i in range(qpos.shape[1]):
+    if not wp.isfinite(qpos[w, i]):
+      return True
+  for i in range(qvel.shape[1]):
+    v = qvel[w, i]
+    if not wp.isfinite(v) or wp.abs(v) > max_speed:
+      return True
+  return False
+
+
+@wp.kernel
+def episode_kernel(
+  # Model:
+  max_episode_length: int,
+  max_speed: float,
+  overflow_mask: int,
+  seed: int,
+  force_reset: int,
+  world_shape: wp.array(dtype=int),
+  bank_start: wp.array(dtype=int),
+  bank_count: wp.array(dtype=int),
+  bank_order: wp.array(dtype=int),
+  # Data in:
+  terminated: wp.array(dtype=int),
+  qpos: wp.array2d(dtype=float),
+  qvel: wp.array2d(dtype=float),
+  overflow: wp.array(dtype=int),
+  counter: wp.array(dtype=int),
+  # In/out:
+  episode_length: wp.array(dtype=int),
+  # Out:
+  time_out: wp.array(dtype=int),
+  done: wp.array(dtype=int),
+  broken: wp.array(dtype=int),
+  reset_src: wp.array(dtype=int),
+):
+  """Advance the episode clock; a world is done when terminated, timed out, broken (NaN or
+  blown-up state) or overflowing its contact/constraint buffers (or force_reset != 0, for
+  the first episode). Done worlds draw a stored state of their own shape to restart from."""
+  w = wp.tid()
+  length = episode_length[w] + 1
+  bad = int(0)
+  if world_is_broken(qpos, qvel, w, max_speed) or (overflow[w] & overflow_mask) != 0:
+    bad = 1
+  broken[w] = bad
+  out = int(0)
+  if length >= max_episode_length and terminated[w] == 0 and bad == 0:
+    out = 1
+  time_out[w] = out
+  d = int(0)
+  if terminated[w] != 0 or out != 0 or bad != 0 or force_reset != 0:
+    d = 1
+  done[w] = d
+  if d != 0:
+    length = 0
+    s = world_shape[w]
+    state = wp.rand_init(seed, counter[0] * episode_length.shape[0] + w)
+    k = int(wp.randf(state) * float(bank_count[s]))
+    k = wp.min(k, bank_count[s] - 1)
+    reset_src[w] = bank_order[bank_start[s] + k]
+  episode_length[w] = length
+
+
+@wp.kernel
+def randomize_friction_kernel(
+  # Model:
+  object_geom: int,
+  low: float,
+  high: float,
+  seed: int,
+  # Data in:
+  done: wp.array(dtype=int),
+  counter: wp.array(dtype=int),
+  # Out:
+  geom_friction: wp.array2d(dtype=wp.vec3),
+):
+  """A finished world restarts with a fresh object friction ~ U[low, high]."""
+  w = wp.tid()
+  if done[w] == 0:
+    return
+  state = wp.rand_init(seed + 7919, counter[0] * done.shape[0] + w)
+  f = geom_friction[w, object_geom]
+  geom_friction[w, object_geom] = wp.vec3(low + (high - low) * wp.randf(state), f[1], f[2])
+
+
+@wp.kernel
+def advance_counter_kernel(counter: wp.array(dtype=int)):
+  counter[0] = counter[0] + 1

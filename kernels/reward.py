@@ -1,0 +1,224 @@
+"""Step-wise reward, termination and success of one action primitive (SPEC §5, Table II).
+
+    r = w_det r_det + r_X + w_att r_att + w_dir r_dir + w_rot r_rot + w_pos r_pos + r_term
+
+with F the crossing finger and s its reported stage (contact_state_kernel's stage_out):
+  r_det  = -dz_F at s = 0, else 0                     (detach: lift towards the top)
+  r_X    = 0 (s = 0), c_X1 (s = 1), c_X1 + c_X2 (s >= 2)   (crossover)
+  r_att  = 0 (s < 2), -dx_F (s = 2), -dx_F + c_att (s = 3)  (attach)
+  r_dir  = -sum_{f != F} theta_f at s <= 1, -sum_f theta_f at s >= 2
+  r_rot  = -(|roll| + |pitch|)   relative to the initial orientation (roll_pitch)
+  r_pos  = -||p - p_init||
+  r_term = +c_term while alive, -c_term on the terminating step.
+
+Termination (cause bits): 1 object dropped, ||p - p_init|| > drop_distance;
+2 sum over all four fingers of theta_f > theta1; 4 |roll| > theta2 (pitch only costs
+reward, as in the paper). All comparisons are strict: a value exactly at its threshold
+is still alive. success = (s == 3) and not terminated.
+
+terms[w, :] holds the WEIGHTED contributions in TERM_NAMES order, so that
+reward[w] == sum(terms[w, :]) (the kernel adds them in that order).
+
+Roll/pitch convention (roll_pitch): u = R^T R_init[:, 2] is the initial up axis seen in
+the current object frame; roll = atan2(u_y, u_z) is the rotation about the object's
+depth axis x, pitch = atan2(-u_x, u_z) the rotation about its long axis y. For
+R = R_init Rx(phi), roll = phi and pitch = 0; for R = R_init Ry(psi), pitch = psi and
+roll = 0; yaw (about the object's z, or the world's vertical when it starts upright)
+changes neither.
+"""
+
+import math
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+TERM_NAMES = ("det", "X", "att", "dir", "rot", "pos", "term")
+NUM_TERMS = wp.constant(7)
+
+CAUSE_DROPPED = wp.constant(1)
+CAUSE_FINGER_ANGLE = wp.constant(2)
+CAUSE_ROLL = wp.constant(4)
+
+
+@wp.struct
+class RewardParams:
+  c_X1: float
+  c_X2: float
+  c_att: float
+  c_term: float
+  theta1: float
+  """rad: termination when the sum of the four pointing angles exceeds it."""
+  theta2: float
+  """rad: termination when |roll| exceeds it."""
+  w_det: float
+  w_att: float
+  w_dir: float
+  w_rot: float
+  w_pos: float
+  drop_distance: float
+  """m: "object dropped" when ||p - p_init|| exceeds it."""
+
+
+PARAM_NAMES = (
+  "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
+  "w_det", "w_att", "w_dir", "w_rot", "w_pos", "drop_distance",
+)
+
+DEFAULT_DROP_DISTANCE = 0.04
+"""m; the paper only says "the object falls from the hand": 4 cm from its start."""
+
+TABLE_II = {
+  "abc": dict(c_X1=0.1, c_X2=0.2, c_att=1.0, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
+              w_det=0.1, w_att=0.1, w_dir=0.1, w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
+  "d": dict(c_X1=0.2, c_X2=0.5, c_att=0.5, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
+            w_det=2.0, w_att=1.0, w_dir=0.1, w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
+}
+"""Table II of the paper (angles converted to radians), plus our drop_distance."""
+
+
+def make_params(**values: float) -> RewardParams:
+  """RewardParams from all of PARAM_NAMES as keywords (angles in radians)."""
+  unknown = sorted(set(values) - set(PARAM_NAMES))
+  missing = sorted(set(PARAM_NAMES) - set(values))
+  if unknown or missing:
+    raise TypeError(f"RewardParams: unknown {unknown}, missing {missing}; fields are {', '.join(PARAM_NAMES)}")
+  p = RewardParams()
+  for name in PARAM_NAMES:
+    setattr(p, name, float(values[name]))
+  return p
+
+
+def params_abc(**overrides: float) -> RewardParams:
+  """Table II, row A/B/C; keywords override single fields (angles in radians)."""
+  return _row("abc", overrides)
+
+
+def params_d(**overrides: float) -> RewardParams:
+  """Table II, row D; keywords override single fields (angles in radians)."""
+  return _row("d", overrides)
+
+
+def params_for(primitive: str, **overrides: float) -> RewardParams:
+  """The Table II row of a primitive 'a', 'b', 'c' or 'd' (case-insensitive)."""
+  key = primitive.lower().removeprefix("primitive_")
+  if key in ("a", "b", "c"):
+    return params_abc(**overrides)
+  if key == "d":
+    return params_d(**overrides)
+  raise ValueError(f"unknown primitive {primitive!r}; valid: a, b, c, d")
+
+
+def params_to_dict(p: RewardParams) -> dict[str, float]:
+  """Plain dict of a RewardParams (for configs and logs)."""
+  return {name: float(getattr(p, name)) for name in PARAM_NAMES}
+
+
+def _row(key: str, overrides: dict) -> RewardParams:
+  unknown = sorted(set(overrides) - set(PARAM_NAMES))
+  if unknown:
+    raise TypeError(f"RewardParams has no field(s) {unknown}; fields are {', '.join(PARAM_NAMES)}")
+  return make_params(**{**TABLE_II[key], **overrides})
+
+
+@wp.func
+def roll_pitch(obj_mat: wp.mat33, init_mat: wp.mat33) -> wp.vec2:
+  """(roll, pitch) of the object relative to its initial orientation (module docstring)."""
+  up0 = wp.vec3(init_mat[0, 2], init_mat[1, 2], init_mat[2, 2])
+  u = wp.transpose(obj_mat) @ up0
+  return wp.vec2(wp.atan2(u[1], u[2]), wp.atan2(-u[0], u[2]))
+
+
+@wp.kernel
+def reward_kernel(
+  # Model:
+  params: RewardParams,
+  crossing_finger: int,
+  object_body: int,
+  # Data in:
+  xpos: wp.array2d(dtype=wp.vec3),
+  xmat: wp.array2d(dtype=wp.mat33),
+  init_pos: wp.array(dtype=wp.vec3),
+  init_xmat: wp.array(dtype=wp.mat33),
+  stage_out: wp.array(dtype=int),
+  dz: wp.array2d(dtype=float),
+  dx: wp.array2d(dtype=float),
+  theta: wp.array2d(dtype=float),
+  # Out:
+  reward: wp.array(dtype=float),
+  terms: wp.array2d(dtype=float),
+  terminated: wp.array(dtype=int),
+  cause: wp.array(dtype=int),
+  success: wp.array(dtype=int),
+):
+  """One tid per world: the reward, its weighted terms, termination and success."""
+  worldid = wp.tid()
+  s = stage_out[worldid]
+  fing = crossing_finger
+
+  r_det = float(0.0)
+  if s == 0:
+    r_det = -dz[worldid, fing]
+
+  r_x = float(0.0)
+  if s == 1:
+    r_x = params.c_X1
+  elif s >= 2:
+    r_x = params.c_X1 + params.c_X2
+
+  r_att = float(0.0)
+  if s >= 2:
+    r_att = -dx[worldid, fing]
+  if s == 3:
+    r_att = r_att + params.c_att
+
+  theta_all = float(0.0)
+  theta_others = float(0.0)
+  for f in range(4):
+    theta_all = theta_all + theta[worldid, f]
+    if f != fing:
+      theta_others = theta_others + theta[worldid, f]
+  r_dir = -theta_others
+  if s >= 2:
+    r_dir = -theta_all
+
+  obj_pos = xpos[worldid, object_body]
+  rp = roll_pitch(xmat[worldid, object_body], init_xmat[worldid])
+  r_rot = -(wp.abs(rp[0]) + wp.abs(rp[1]))
+  disp = wp.length(obj_pos - init_pos[worldid])
+  r_pos = -disp
+
+  c = int(0)
+  if disp > params.drop_distance:
+    c = c | CAUSE_DROPPED
+  if theta_all > params.theta1:
+    c = c | CAUSE_FINGER_ANGLE
+  if wp.abs(rp[0]) > params.theta2:
+    c = c | CAUSE_ROLL
+  r_term = params.c_term
+  if c != 0:
+    r_term = -params.c_term
+
+  t_det = params.w_det * r_det
+  t_att = params.w_att * r_att
+  t_dir = params.w_dir * r_dir
+  t_rot = params.w_rot * r_rot
+  t_pos = params.w_pos * r_pos
+  terms[worldid, 0] = t_det
+  terms[worldid, 1] = r_x
+  terms[worldid, 2] = t_att
+  terms[worldid, 3] = t_dir
+  terms[worldid, 4] = t_rot
+  terms[worldid, 5] = t_pos
+  terms[worldid, 6] = r_term
+  reward[worldid] = t_det + r_x + t_att + t_dir + t_rot + t_pos + r_term
+
+  cause[worldid] = c
+  done = int(0)
+  if c != 0:
+    done = 1
+  terminated[worldid] = done
+  ok = int(0)
+  if s == 3 and done == 0:
+    ok = 1
+  success[worldid] = ok

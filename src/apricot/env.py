@@ -1,0 +1,244 @@
+"""The APriCoT environment: an rsl-rl VecEnv over the batched simulator.
+
+One env step, all on the device and captured as one graph (CUDA graph on GPU, warp's CPU
+capture on CPU), with no host synchronisation:
+  actions → joint targets → 6 physics steps + contact flags → contact-state → reward and
+  termination → episode clock → masked resets from the bank → kinematics → start records →
+  observations.
+Torch sees zero-copy views of every buffer; the step only copies the actions in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco_warp as mjw
+import numpy as np
+import torch
+import warp as wp
+from tensordict import TensorDict
+
+from apricot.bank import Bank
+from apricot.errors import ApricotError
+from apricot.grasp import load_grasp
+from apricot.kernels import contact_state as cs
+from apricot.kernels import episode as ep
+from apricot.kernels import observation as ob
+from apricot.kernels import reward as rw
+from apricot.shapes import ALL_SHAPES, shape_params
+from apricot.sim import NLINKS, DeviceBank, Sim, SimConfig
+
+BUFFER_OVERFLOW = (int(mjw.OverflowType.NEFC) | int(mjw.OverflowType.NJMAX_NNZ) | int(mjw.OverflowType.BROADPHASE)
+                   | int(mjw.OverflowType.NARROWPHASE) | int(mjw.OverflowType.CCD) | int(mjw.OverflowType.EPA_HORIZON))
+"""MuJoCo-Warp overflow bits that mean a full contact/constraint buffer (not solver iteration caps)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+  num_envs: int = 16
+  device: str | None = None
+  seed: int = 0
+  crossing_finger: int = 3
+  """0..3 = T, I, M, R: the finger this primitive moves to the other side."""
+  reward: dict = dataclasses.field(default_factory=dict)
+  """Table II row as a dict of RewardParams fields."""
+  episode_length: int = 100
+  action_scale: float = 0.05
+  """rad of target change per control step at |a| = 1."""
+  joint_noise: float = 0.05
+  """rad: U[−noise, noise] on the measured joint angles."""
+  history: int = 3
+  """frames of o_t kept (3 for the teacher, 30 for the student)."""
+  teacher_frames: int = 3
+  friction_range: tuple[float, float] = (0.7, 1.3)
+  max_speed: float = 200.0
+  """rad/s or m/s: a world faster than this is treated as blown up and reset."""
+  nconmax: int = 24
+  njmax: int = 64
+
+
+class ApricotEnv:
+  """rsl-rl VecEnv: observation groups 'policy' (o_{t−2:t}), 'privileged' (h_t) and,
+  with history > teacher_frames, 'student' (o_{t−H+1:t})."""
+
+  def __init__(self, cfg: EnvConfig, bank: Bank):
+    if not 0 <= cfg.crossing_finger <= 3:
+      raise ApricotError(f"crossing_finger must be 0..3, got {cfg.crossing_finger}")
+    if cfg.episode_length <= 0:
+      raise ApricotError(f"episode_length must be positive, got {cfg.episode_length}")
+    if cfg.history < cfg.teacher_frames:
+      raise ApricotError(f"history ({cfg.history}) must hold at least teacher_frames ({cfg.teacher_frames})")
+    self.cfg = cfg
+    present = np.unique(bank.shape_id)
+    rng = np.random.default_rng(cfg.seed)
+    world_shapes = present[rng.permutation(np.arange(cfg.num_envs) % len(present))]
+    self.sim = sim = Sim(SimConfig(num_envs=cfg.num_envs, device=cfg.device, seed=cfg.seed,
+                                   friction_range=cfg.friction_range, nconmax=cfg.nconmax, njmax=cfg.njmax),
+                         world_shapes=world_shapes)
+    if bank.qpos.shape[1] != sim.mjm.nq or bank.ctrl.shape[1] != sim.mjm.nu:
+      raise ApricotError(f"bank states have nq={bank.qpos.shape[1]}, nu={bank.ctrl.shape[1]}; "
+                         f"the model has nq={sim.mjm.nq}, nu={sim.mjm.nu}")
+    self.num_envs = n = cfg.num_envs
+    self.num_actions = sim.mjm.nu
+    self.max_episode_length = cfg.episode_length
+    self.device = sim.torch_device
+    self.frame_dim = 2 * sim.mjm.nu + sim.nhand
+    self.params = rw.make_params(**cfg.reward)
+    self.grasp_pos = wp.vec3(*load_grasp().object_pos.astype(np.float32))
+
+    order = np.argsort(bank.shape_id, kind="stable").astype(np.int32)
+    counts = np.bincount(bank.shape_id, minlength=len(ALL_SHAPES)).astype(np.int32)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
+    sq = shape_params(world_shapes)
+    with wp.ScopedDevice(sim.device):
+      self.bank = DeviceBank.from_numpy(bank.qpos, bank.qvel, bank.ctrl, sim.device, contacts=bank.contacts)
+      self._bank_order, self._bank_start, self._bank_count = (wp.array(a, dtype=int) for a in (order, starts, counts))
+      self._world_shape = wp.array(world_shapes.astype(np.int32), dtype=int)
+      self._half_extents = wp.array(sq[:, :3], dtype=wp.vec3)
+      self._eps = wp.array(sq[:, 3:5], dtype=wp.vec2)
+      self._ctrl_lo = wp.array(sim.mjm.actuator_ctrlrange[:, 0].astype(np.float32), dtype=float)
+      self._ctrl_hi = wp.array(sim.mjm.actuator_ctrlrange[:, 1].astype(np.float32), dtype=float)
+      self._tip_sites = wp.array(sim.tip_sites, dtype=int)
+      self._tip_radius = wp.array(sim.tip_radius, dtype=float)
+      z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype)  # noqa: E731
+      self._actions, self._last_action = z(n, self.num_actions), z(n, self.num_actions)
+      self._counter = z(1, dtype=int)
+      self._stage, self._stage_out = z(n, dtype=int), z(n, dtype=int)
+      self._start_side = z(n, 4)
+      self._init_pos, self._init_xmat = z(n, dtype=wp.vec3), z(n, dtype=wp.mat33)
+      self._side, self._dz, self._dx, self._theta = z(n, 4), z(n, 4), z(n, 4), z(n, 4)
+      self._touch = z(n, 4, dtype=int)
+      self._order_ok, self._all_touch, self._desired = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
+      self._reward, self._terms = z(n), z(n, len(rw.TERM_NAMES))
+      self._terminated, self._cause, self._success = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
+      self._episode_length, self._time_out = z(n, dtype=int), z(n, dtype=int)
+      self._done, self._broken, self._reset_src = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
+      self._history = z(n, cfg.history, self.frame_dim)
+      self._privileged = z(n, ob.PRIV_DIM)
+    t = wp.to_torch
+    self.actions_buf = t(self._actions)
+    self.rewards, self.terms = t(self._reward), t(self._terms)
+    self.episode_length_buf = t(self._episode_length)
+    self.dones, self.time_outs, self.broken = t(self._done), t(self._time_out), t(self._broken)
+    self.terminated, self.cause, self.success = t(self._terminated), t(self._cause), t(self._success)
+    self.stage = t(self._stage_out)
+    self.history, self.privileged = t(self._history), t(self._privileged)
+    self._graph = None
+    self._episode = EpisodeStats(n, self.device)
+    # every world starts from a stored state of its own shape
+    self._draw_starts(force=True)
+    self._restart_worlds()
+
+  # -- the captured step -----------------------------------------------------------------
+
+  def _launch(self, kernel, inputs, outputs=()):
+    wp.launch(kernel, dim=self.num_envs, inputs=inputs, outputs=list(outputs), device=self.sim.device)
+
+  def _draw_starts(self, force: bool = False) -> None:
+    s = self.sim
+    self._launch(ep.episode_kernel,
+                 [self.cfg.episode_length, self.cfg.max_speed, BUFFER_OVERFLOW, self.cfg.seed, int(force),
+                  self._world_shape,
+                  self._bank_start, self._bank_count, self._bank_order, self._terminated, s.data.qpos, s.data.qvel,
+                  s.data.overflow, self._counter],
+                 [self._episode_length, self._time_out, self._done, self._broken, self._reset_src])
+
+  def _restart_worlds(self) -> None:
+    """Worlds with done != 0 take their drawn bank state; then observations for everyone."""
+    s, d = self.sim, self.sim.data
+    lo, hi = self.cfg.friction_range
+    self._launch(ep.randomize_friction_kernel, [s.object_geom, lo, hi, self.cfg.seed, self._done, self._counter],
+                 [s.model.geom_friction])
+    s.reset_wp(self._done, self._reset_src, self.bank)
+    mjw.kinematics(s.model, d)
+    self._launch(cs.record_start_kernel, [s.object_body, self._tip_sites, d.xpos, d.xmat, d.site_xpos, self._done],
+                 [self._start_side, self._init_pos, self._init_xmat, self._stage])
+    self._launch(ob.observe_kernel,
+                 [s.nhand, s.object_body, s.object_geom, self.cfg.joint_noise, self.cfg.seed + 1, self.grasp_pos,
+                  self._half_extents, self._eps, s.model.geom_friction, d.ctrl, d.qpos, self._last_action, d.xpos,
+                  d.xquat, s.link_contact, self._done, self._counter],
+                 [self._history, self._privileged])
+    wp.launch(ep.advance_counter_kernel, dim=1, inputs=[self._counter], device=s.device)
+
+  def _env_step(self) -> None:
+    s, d = self.sim, self.sim.data
+    self._launch(ep.apply_actions_kernel, [self.cfg.action_scale, self._ctrl_lo, self._ctrl_hi, self._actions],
+                 [d.ctrl, self._last_action])
+    s.physics_step()
+    self._launch(cs.contact_state_kernel,
+                 [s.object_body, self._tip_sites, self._tip_radius, self.cfg.crossing_finger, self._half_extents,
+                  self._eps, d.xpos, d.xmat, d.site_xpos, d.site_xmat, s.link_contact, self._start_side, self._stage],
+                 [self._side, self._dz, self._dx, self._theta, self._touch, self._order_ok, self._all_touch,
+                  self._desired, self._stage_out])
+    self._launch(rw.reward_kernel,
+                 [self.params, self.cfg.crossing_finger, s.object_body, d.xpos, d.xmat, self._init_pos,
+                  self._init_xmat, self._stage_out, self._dz, self._dx, self._theta],
+                 [self._reward, self._terms, self._terminated, self._cause, self._success])
+    self._draw_starts()
+    self._restart_worlds()
+
+  # -- VecEnv interface ------------------------------------------------------------------
+
+  def get_observations(self) -> TensorDict:
+    n, k = self.num_envs, self.cfg.teacher_frames
+    groups = {"policy": self.history[:, -k:].reshape(n, -1), "privileged": self.privileged.clone()}
+    if self.cfg.history > k:
+      groups["student"] = self.history.reshape(n, -1).clone()
+    return TensorDict(groups, batch_size=[n], device=self.device)
+
+  def step(self, actions: torch.Tensor):
+    self.actions_buf.copy_(actions)
+    with wp.ScopedDevice(self.sim.device):
+      if self._graph is None:
+        self._env_step()  # compile every kernel before capture
+        with wp.ScopedCapture() as capture:
+          self._env_step()
+        self._graph = capture.graph
+      else:
+        wp.capture_launch(self._graph)
+    extras = {"time_outs": self.time_outs.clone(), "log": self._episode.update(self)}
+    return self.get_observations(), self.rewards.clone(), self.dones.clone(), extras
+
+  def reset(self) -> tuple[TensorDict, dict]:
+    return self.get_observations(), {}
+
+
+class EpisodeStats:
+  """Per-episode means of every reward term, success, crossing stage and termination causes,
+  kept per world for the last finished episode; logged as means over worlds (no host sync)."""
+
+  def __init__(self, n: int, device):
+    z = lambda *s: torch.zeros(*s, device=device)  # noqa: E731
+    self.sum_terms, self.sum_stage, self.steps = z(n, len(rw.TERM_NAMES)), z(n), z(n)
+    self.last_terms, self.last_stage = z(n, len(rw.TERM_NAMES)), z(n)
+    self.last_success, self.last_causes, self.last_broken = z(n), z(n, 3), z(n)
+    self.finished = z(n)
+
+  def update(self, env: ApricotEnv) -> dict[str, torch.Tensor]:
+    # the step's reward and stage belong to the episode that just ended in done worlds
+    self.sum_terms += env.terms
+    self.sum_stage += env.stage.float()
+    self.steps += 1
+    done = env.dones.bool()
+    d = done.unsqueeze(1)
+    steps = self.steps.clamp(min=1)
+    self.last_terms = torch.where(d, self.sum_terms / steps.unsqueeze(1), self.last_terms)
+    self.last_stage = torch.where(done, self.sum_stage / steps, self.last_stage)
+    self.last_success = torch.where(done, env.success.float(), self.last_success)
+    bits = torch.stack([(env.cause & b) != 0 for b in (1, 2, 4)], dim=1).float()
+    self.last_causes = torch.where(d, bits, self.last_causes)
+    self.last_broken = torch.where(done, env.broken.float(), self.last_broken)
+    self.finished = torch.maximum(self.finished, done.float())
+    self.sum_terms = torch.where(d, 0.0, self.sum_terms)
+    self.sum_stage = torch.where(done, 0.0, self.sum_stage)
+    self.steps = torch.where(done, 0.0, self.steps)
+    w = self.finished / self.finished.sum().clamp(min=1)
+    log = {f"Reward/{name}": (self.last_terms[:, i] * w).sum() for i, name in enumerate(rw.TERM_NAMES)}
+    log["Episode/success_rate"] = (self.last_success * w).sum()
+    log["Episode/mean_stage"] = (self.last_stage * w).sum()
+    for i, name in enumerate(("dropped", "finger_angle", "roll")):
+      log[f"Termination/{name}"] = (self.last_causes[:, i] * w).sum()
+    log["Termination/broken_world"] = (self.last_broken * w).sum()
+    log["Episode/stage_now"] = env.stage.float().mean()
+    log["Faults/broken_worlds_step"] = env.broken.float().sum()
+    return log

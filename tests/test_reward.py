@@ -1,0 +1,319 @@
+"""kernels/reward.py against tests/reference.py, the termination boundaries, and the
+step-wise reward along a scripted detach → crossover → attach trajectory.
+
+Random inputs are fresh every run: the seed is drawn per run (override with
+APRICOT_TEST_SEED) and printed in every assertion message.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+import reference as ref
+from apricot.kernels import reward as rw
+from test_contact_state import DEVICE, NBODY, OBJECT_BODY, Script, _arr, grasp_layout, msg, reference_state, rng_for
+
+
+def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dz, dx, theta):
+  nw = len(stage_out)
+  out = dict(reward=wp.zeros(nw, dtype=float, device=DEVICE), terms=wp.zeros((nw, 7), dtype=float, device=DEVICE),
+             terminated=wp.zeros(nw, dtype=int, device=DEVICE), cause=wp.zeros(nw, dtype=int, device=DEVICE),
+             success=wp.zeros(nw, dtype=int, device=DEVICE))
+  f32 = lambda v: np.asarray(v, np.float32)
+  wp.launch(rw.reward_kernel, dim=nw,
+            inputs=[params, int(crossing_finger), OBJECT_BODY, _arr(f32(xpos), wp.vec3), _arr(f32(xmat), wp.mat33),
+                    _arr(f32(init_pos), wp.vec3), _arr(f32(init_xmat), wp.mat33),
+                    _arr(np.asarray(stage_out, np.int32), int), _arr(f32(dz), float), _arr(f32(dx), float),
+                    _arr(f32(theta), float)],
+            outputs=list(out.values()), device=DEVICE)
+  return {k: v.numpy() for k, v in out.items()}
+
+
+def bodies(rng, obj_pos, obj_mat):
+  """[w, NBODY] pose arrays with the object at OBJECT_BODY and garbage elsewhere."""
+  nw = obj_pos.shape[0]
+  xpos = rng.normal(size=(nw, NBODY, 3))
+  xmat = ref.random_rotations(rng, nw * NBODY).reshape(nw, NBODY, 3, 3)
+  xpos[:, OBJECT_BODY], xmat[:, OBJECT_BODY] = obj_pos, obj_mat
+  return xpos.astype(np.float32), xmat.astype(np.float32)
+
+
+def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dz, dx, theta):
+  d = lambda v: np.asarray(v, np.float32).astype(np.float64)
+  return ref.reward(params, f, d(xpos)[:, OBJECT_BODY], d(xmat)[:, OBJECT_BODY], d(init_pos), d(init_xmat),
+                    stage_out, d(dz), d(dx), d(theta))
+
+
+# ----------------------------------------------------------------------------- parameters
+
+def test_table_ii_rows_and_overrides():
+  for row, make in (("abc", rw.params_abc), ("d", rw.params_d)):
+    got = rw.params_to_dict(make())
+    want = ref.table_params(row)
+    assert set(got) == set(want), msg(row, sorted(got))
+    for k in want:
+      assert got[k] == pytest.approx(want[k], rel=1e-6), msg(row, k, got[k], want[k])
+  p = rw.params_abc(theta2=0.3, drop_distance=0.05)
+  got = rw.params_to_dict(p)
+  assert got["theta2"] == pytest.approx(0.3) and got["drop_distance"] == pytest.approx(0.05), msg(got)
+  assert got["c_att"] == pytest.approx(1.0) and got["theta1"] == pytest.approx(np.deg2rad(120)), msg(got)
+  assert rw.params_to_dict(rw.params_abc())["theta2"] == pytest.approx(np.deg2rad(15)), msg("override leaked")
+  with pytest.raises(TypeError, match="theta_2"):
+    rw.params_d(theta_2=0.1)
+  for name, row in (("a", "abc"), ("B", "abc"), ("primitive_c", "abc"), ("d", "d")):
+    expect = rw.params_abc() if row == "abc" else rw.params_d()
+    assert rw.params_to_dict(rw.params_for(name)) == rw.params_to_dict(expect), msg("params_for", name)
+  with pytest.raises(ValueError):
+    rw.params_for("e")
+  assert rw.TERM_NAMES == ref.TERM_NAMES, msg(rw.TERM_NAMES)
+
+
+# ----------------------------------------------------------------------------- random worlds
+
+def random_reward_inputs(rng, nw):
+  init_pos = rng.uniform(-0.1, 0.1, (nw, 3))
+  init_mat = ref.random_rotations(rng, nw)
+  rel = np.stack([ref.rot_z(rng.uniform(-np.pi, np.pi)) @ ref.rot_x(rng.uniform(-0.3, 0.3))
+                  @ ref.rot_y(rng.uniform(-0.3, 0.3)) @ ref.rot_z(rng.uniform(-np.pi, np.pi)) for _ in range(nw)])
+  obj_mat = np.einsum("wij,wjk->wik", init_mat, rel)
+  u = rng.normal(size=(nw, 3))
+  obj_pos = init_pos + u / np.linalg.norm(u, axis=1, keepdims=True) * rng.uniform(0, 0.05, (nw, 1))
+  xpos, xmat = bodies(rng, obj_pos, obj_mat)
+  stage = rng.integers(0, 4, nw)
+  dz = rng.uniform(-0.03, 0.03, (nw, 4))
+  dx = rng.uniform(-0.005, 0.03, (nw, 4))
+  theta = rng.uniform(0.0, 0.8, (nw, 4))
+  return xpos, xmat, init_pos, init_mat, stage, dz, dx, theta
+
+
+def test_reward_matches_reference_on_random_worlds():
+  rng = rng_for("reward_random")
+  nw = 300
+  rows = [("abc", rw.params_abc(), ref.table_params("abc")), ("d", rw.params_d(), ref.table_params("d"))]
+  custom = dict(c_X1=rng.uniform(0, 1), c_X2=rng.uniform(0, 1), c_att=rng.uniform(0, 2), c_term=rng.uniform(0, 1),
+                theta1=rng.uniform(1.4, 2.4), theta2=rng.uniform(0.15, 0.3), w_det=rng.uniform(0, 3),
+                w_att=rng.uniform(0, 3), w_dir=rng.uniform(0, 1), w_rot=rng.uniform(0, 1), w_pos=rng.uniform(0, 1),
+                drop_distance=rng.uniform(0.02, 0.045))
+  rows.append(("custom", rw.params_abc(**custom), custom))
+  causes = np.zeros(3, int)
+  alive = success = ambiguous = 0
+  for name, params, ref_params in rows:
+    for f in range(4):
+      inputs = random_reward_inputs(rng, nw)
+      got = launch_reward(params, f, *inputs)
+      want = reference_reward(ref_params, f, *inputs)
+      tag = f"params {name}, crossing finger {f}"
+      np.testing.assert_allclose(got["reward"], got["terms"].sum(axis=1), atol=1e-6, err_msg=msg(tag, "reward != sum"))
+      clear = ((np.abs(want["theta_sum"] - ref_params["theta1"]) > 1e-5)
+               & (np.abs(np.abs(want["roll"]) - ref_params["theta2"]) > 1e-5)
+               & (np.abs(want["disp"] - ref_params["drop_distance"]) > 1e-6))
+      ambiguous += int((~clear).sum())
+      for k in ("terminated", "cause", "success"):
+        np.testing.assert_array_equal(got[k][clear], want[k][clear], err_msg=msg(tag, k))
+      for i, term in enumerate(rw.TERM_NAMES):
+        np.testing.assert_allclose(got["terms"][clear, i], want["terms"][clear, i], atol=3e-6, err_msg=msg(tag, term))
+      np.testing.assert_allclose(got["reward"][clear], want["reward"][clear], atol=1e-5, err_msg=msg(tag, "reward"))
+      causes += [np.sum(got["cause"] & b > 0) for b in (1, 2, 4)]
+      alive += int(np.sum(got["terminated"] == 0))
+      success += int(np.sum(got["success"]))
+  total = len(rows) * 4 * nw
+  assert ambiguous < 0.01 * total, msg(f"{ambiguous} worlds at a termination threshold")
+  assert np.all(causes >= 10) and 0.2 * total < alive < 0.95 * total and success >= 10, \
+    msg("random worlds did not cover the termination causes / success:", causes, alive, success)
+
+
+# ----------------------------------------------------------------------------- roll / pitch
+
+@wp.kernel
+def _roll_pitch_kernel(obj_mat: wp.array(dtype=wp.mat33), init_mat: wp.array(dtype=wp.mat33),
+                       out: wp.array(dtype=wp.vec2)):
+  i = wp.tid()
+  out[i] = rw.roll_pitch(obj_mat[i], init_mat[i])
+
+
+def _roll_pitch(obj_mat, init_mat):
+  out = wp.zeros(len(obj_mat), dtype=wp.vec2, device=DEVICE)
+  wp.launch(_roll_pitch_kernel, dim=len(obj_mat), inputs=[_arr(np.asarray(obj_mat, np.float32), wp.mat33),
+                                                         _arr(np.asarray(init_mat, np.float32), wp.mat33)],
+            outputs=[out], device=DEVICE)
+  return out.numpy()
+
+
+def test_roll_pitch_convention():
+  rng = rng_for("roll_pitch")
+  n = 64
+  r0 = ref.random_rotations(rng, n)
+  upright = np.stack([ref.rot_z(v) for v in rng.uniform(-np.pi, np.pi, n)])
+  phi, psi, gam = (rng.uniform(-1.2, 1.2, n) for _ in range(3))
+  cases = {
+    "R0 Rx(phi): roll = phi": (np.stack([r0[i] @ ref.rot_x(phi[i]) for i in range(n)]), r0, phi, 0 * phi),
+    "R0 Ry(psi): pitch = psi": (np.stack([r0[i] @ ref.rot_y(psi[i]) for i in range(n)]), r0, 0 * psi, psi),
+    "R0 Rz(yaw): nothing": (np.stack([r0[i] @ ref.rot_z(gam[i]) for i in range(n)]), r0, 0 * gam, 0 * gam),
+    "world yaw of an upright object: nothing": (np.stack([ref.rot_z(gam[i]) @ upright[i] for i in range(n)]), upright,
+                                                0 * gam, 0 * gam),
+    "yaw, then roll about the new depth axis": (np.stack([r0[i] @ ref.rot_z(gam[i]) @ ref.rot_x(phi[i])
+                                                           for i in range(n)]), r0, phi, 0 * phi),
+  }
+  for name, (m, m0, roll, pitch) in cases.items():
+    got = _roll_pitch(m, m0)
+    np.testing.assert_allclose(got[:, 0], roll, atol=2e-6, err_msg=msg(name, "roll"))
+    np.testing.assert_allclose(got[:, 1], pitch, atol=2e-6, err_msg=msg(name, "pitch"))
+    want_roll, want_pitch = ref.roll_pitch(m, m0)
+    np.testing.assert_allclose(got, np.stack([want_roll, want_pitch], 1), atol=2e-6, err_msg=msg(name, "reference"))
+  m = ref.random_rotations(rng, n)
+  np.testing.assert_allclose(_roll_pitch(m, r0), np.stack(ref.roll_pitch(m, r0), 1), atol=2e-6,
+                             err_msg=msg("random orientations"))
+
+
+# ----------------------------------------------------------------------------- termination
+
+def test_termination_boundaries():
+  rng = rng_for("termination")
+  for name, params, P in (("abc", rw.params_abc(), ref.table_params("abc")),
+                          ("custom", rw.params_d(theta1=1.5, theta2=0.1, drop_distance=0.02),
+                           {**ref.table_params("d"), "theta1": 1.5, "theta2": 0.1, "drop_distance": 0.02})):
+    t1, t2, drop = P["theta1"], P["theta2"], P["drop_distance"]
+    d_ang, d_pos = 1e-4, 1e-5
+    cases = []  # (label, theta [4], relative rotation, displacement, stage, expected cause)
+    quiet = np.full(4, 0.1)
+    cases.append(("all quiet, stage 3", quiet, np.eye(3), np.zeros(3), 3, 0))
+    cases.append(("sum theta just below", np.full(4, (t1 - d_ang) / 4), np.eye(3), np.zeros(3), 3, 0))
+    cases.append(("sum theta just above", np.full(4, (t1 + d_ang) / 4), np.eye(3), np.zeros(3), 3, 2))
+    cases.append(("one finger carries the sum", np.array([t1 + d_ang, 0, 0, 0]), np.eye(3), np.zeros(3), 1, 2))
+    cases.append(("roll just below", quiet, ref.rot_x(t2 - d_ang), np.zeros(3), 2, 0))
+    cases.append(("roll just above", quiet, ref.rot_x(t2 + d_ang), np.zeros(3), 3, 4))
+    cases.append(("negative roll just above", quiet, ref.rot_x(-t2 - d_ang), np.zeros(3), 0, 4))
+    cases.append(("pitch far beyond theta2 does not terminate", quiet, ref.rot_y(t2 + 0.2), np.zeros(3), 3, 0))
+    u = rng.normal(size=3)
+    u /= np.linalg.norm(u)
+    cases.append(("displacement just below drop", quiet, np.eye(3), (drop - d_pos) * u, 3, 0))
+    cases.append(("displacement just above drop", quiet, np.eye(3), (drop + d_pos) * u, 3, 1))
+    cases.append(("everything at once", np.full(4, t1), ref.rot_x(t2 + 0.1), 2 * drop * u, 3, 7))
+    nw = len(cases)
+    init_pos = rng.uniform(-0.1, 0.1, (nw, 3))
+    init_mat = ref.random_rotations(rng, nw)
+    obj_mat = np.einsum("wij,wjk->wik", init_mat, np.stack([c[2] for c in cases]))
+    xpos, xmat = bodies(rng, init_pos + np.stack([c[3] for c in cases]), obj_mat)
+    stage = np.array([c[4] for c in cases])
+    theta = np.stack([c[1] for c in cases])
+    dz, dx = rng.uniform(-0.02, 0.02, (2, nw, 4))
+    f = int(rng.integers(0, 4))
+    got = launch_reward(params, f, xpos, xmat, init_pos, init_mat, stage, dz, dx, theta)
+    want = reference_reward(P, f, xpos, xmat, init_pos, init_mat, stage, dz, dx, theta)
+    for w, c in enumerate(cases):
+      tag = f"params {name}: {c[0]}"
+      assert got["cause"][w] == c[5] and want["cause"][w] == c[5], msg(tag, "cause", got["cause"][w], want["cause"][w])
+      assert got["terminated"][w] == int(c[5] != 0), msg(tag, "terminated")
+      assert got["terms"][w, 6] == pytest.approx(-P["c_term"] if c[5] else P["c_term"]), msg(tag, "r_term")
+      assert got["success"][w] == int(c[4] == 3 and c[5] == 0), msg(tag, "success")
+    np.testing.assert_allclose(got["terms"], want["terms"], atol=3e-6, err_msg=msg(name, "terms"))
+    w = [c[0] for c in cases].index("pitch far beyond theta2 does not terminate")
+    assert got["terms"][w, 4] == pytest.approx(-P["w_rot"] * (t2 + 0.2), abs=1e-5), msg("pitch costs reward")
+
+
+def test_drop_distance_is_strict():
+  """A displacement of exactly drop_distance (exact in float32 along an axis) is alive."""
+  params = rw.params_abc()
+  drop = np.float32(ref.DROP_DISTANCE)
+  disp = np.array([[drop, 0, 0], [0, -drop, 0], [0, 0, np.nextafter(drop, np.float32(1))]], np.float32)
+  nw = len(disp)
+  xpos = np.zeros((nw, NBODY, 3), np.float32)
+  xpos[:, OBJECT_BODY] = disp
+  xmat = np.tile(np.eye(3, dtype=np.float32), (nw, NBODY, 1, 1))
+  got = launch_reward(params, 0, xpos, xmat, np.zeros((nw, 3)), np.tile(np.eye(3), (nw, 1, 1)), np.full(nw, 3),
+                      np.zeros((nw, 4)), np.zeros((nw, 4)), np.full((nw, 4), 0.1))
+  np.testing.assert_array_equal(got["cause"], [0, 0, 1], err_msg=msg("exactly at / one ulp above drop_distance"))
+
+
+# ----------------------------------------------------------------------------- scripted crossing
+
+@pytest.mark.parametrize("crossing_finger,row", [(3, "abc"), (1, "d")])
+def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row):
+  """F lifts off its start side, rises above the top, crosses it, comes down on the far
+  side and attaches, then loses and regains contact; the object stays put."""
+  rng = rng_for(f"trajectory{crossing_finger}")
+  f = crossing_finger
+  params = rw.params_abc() if row == "abc" else rw.params_d()
+  P = ref.table_params(row)
+  nw = 6
+  s = Script(rng, nw, f)
+  a = s.a.astype(np.float64)
+  a1, a3 = a[:, 0], a[:, 2]
+  g = a1 + s.tip_radius[f]
+  tips = grasp_layout(s.a, s.tip_radius)  # the final (clockwise) layout; F starts mirrored
+  s0 = -np.sign(tips[0, f, 0])
+  tips[:, f, 0] *= -1
+  y_f, z0 = tips[:, f, 1].copy(), tips[:, f, 2].copy()
+  theta = np.array([0.1, 0.15, 0.2, 0.25])
+  theta_moving = theta.copy()
+  theta_moving[f] = 0.4
+  s.start(tips, theta)
+  assert np.all(s.start_side[:, f] == s0), msg("start side")
+
+  everyone = np.ones(4, int)
+  without_f = everyone.copy()
+  without_f[f] = 0
+  lift = [a3 - 0.010, a3 - 0.006, a3 - 0.002, a3 + 0.004, a3 + 0.008]
+  script = [("touch at the start", s0 * g, z0, theta, everyone, 0)]
+  script.append(("detach", s0 * (g + 0.004), z0, theta_moving, without_f, 0))
+  script += [("lift", s0 * (g + 0.004), z, theta_moving, without_f, 0) for z in lift]
+  script += [("over the top", x, a3 + 0.008, theta_moving, without_f, 1)
+             for x in (s0 * 0.5 * a1, 0.0 * a1, -s0 * 0.5 * a1, -s0 * (g + 0.004))]
+  script += [("down the far side", -s0 * (g + 0.004), z, theta_moving, without_f, 2) for z in (a3 - 0.003, z0)]
+  script.append(("approach", -s0 * (g + 0.002), z0, theta_moving, without_f, 2))
+  script.append(("attach", -s0 * g, z0, theta, everyone, 3))
+  script.append(("contact lost", -s0 * g, z0, theta, without_f, 2))
+  script.append(("contact regained", -s0 * g, z0, theta, everyone, 3))
+
+  rows = []
+  prev = np.zeros(nw, np.int32)  # stored progress before the step (record_start reset it)
+  for label, x, z, th, touch, expect in script:
+    tips[:, f, 0], tips[:, f, 2] = x, z
+    d, links, got = s.step(tips, th, touch)
+    tag = f"step {len(rows)} ({label})"
+    assert np.all(got["stage_out"] == expect), msg(tag, "stage", got["stage_out"])
+    assert np.all(got["stage"] == min(expect, 2)), msg(tag, "stored progress", got["stage"])
+    rew = launch_reward(params, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, got["stage_out"], got["dz"],
+                        got["dx"], got["theta"])
+    rs = reference_state(d, s.a, s.eps, s.tip_radius, links, s.start_side, prev, f)
+    np.testing.assert_array_equal(rs["stage_out"], expect, err_msg=msg(tag, "reference stage"))
+    prev = got["stage"]
+    want = reference_reward(P, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, rs["stage_out"], rs["dz"], rs["dx"],
+                            rs["theta"])
+    np.testing.assert_allclose(rew["terms"], want["terms"], atol=1e-3 * max(P["w_att"], 1e-3) + 3e-6,
+                               err_msg=msg(tag, "terms vs the reference chain"))
+    np.testing.assert_allclose(rew["reward"], rew["terms"].sum(axis=1), atol=1e-6, err_msg=msg(tag, "reward != sum"))
+    t = dict(zip(rw.TERM_NAMES, rew["terms"].T))
+    dz_f = a3 - z
+    if expect == 0:
+      np.testing.assert_allclose(t["det"], -P["w_det"] * dz_f, atol=3e-6, err_msg=msg(tag, "r_det = -dz_F"))
+    else:
+      assert np.all(t["det"] == 0.0), msg(tag, "r_det after crossing")
+    want_x = (0.0, P["c_X1"], P["c_X1"] + P["c_X2"], P["c_X1"] + P["c_X2"])[expect]
+    np.testing.assert_allclose(t["X"], want_x, atol=1e-7, err_msg=msg(tag, "r_X"))
+    want_att = 0.0 if expect < 2 else -P["w_att"] * (got["dx"][:, f] - (P["c_att"] if expect == 3 else 0.0))
+    np.testing.assert_allclose(t["att"], want_att, atol=1e-6, err_msg=msg(tag, "r_att"))
+    if expect >= 2:
+      np.testing.assert_allclose(got["dx"][:, f], rs["dx"][:, f], atol=1e-3, err_msg=msg(tag, "dx_F"))
+    crossing = th[f] if expect >= 2 else 0.0
+    np.testing.assert_allclose(t["dir"], -P["w_dir"] * (th.sum() - th[f] + crossing), atol=2e-5,
+                               err_msg=msg(tag, "r_dir"))
+    assert np.all(np.abs(t["rot"]) < 1e-5) and np.all(np.abs(t["pos"]) < 1e-6), msg(tag, "object moved")
+    assert np.all(rew["terminated"] == 0) and np.allclose(t["term"], P["c_term"]), msg(tag, "terminated")
+    np.testing.assert_array_equal(rew["success"], int(expect == 3), err_msg=msg(tag, "success"))
+    rows.append((label, expect, rew["terms"], got["dx"][:, f].copy()))
+
+  labels = [r[0] for r in rows]
+  det = np.array([r[2][:, 0] for r in rows])
+  lifting = [i for i, l in enumerate(labels) if l in ("detach", "lift")]
+  assert np.all(np.diff(det[lifting], axis=0) > 0), msg("r_det must increase while lifting", det[lifting].T)
+  approach = [labels.index("down the far side") + 1, labels.index("approach"), labels.index("attach")]
+  dx_f = np.array([rows[i][3] for i in approach])
+  assert np.all(np.diff(dx_f, axis=0) < 0), msg("d^x must shrink while attaching", dx_f.T)
+  transition = np.array([r[2][:, 0] + r[2][:, 1] + r[2][:, 2] for r in rows])
+  stages = np.array([r[1] for r in rows])
+  for lo, hi in ((0, 1), (1, 2), (2, 3)):
+    assert np.all(transition[stages == lo].max(axis=0) < transition[stages == hi].min(axis=0)), \
+      msg(f"r_transition of stage {lo} must stay below stage {hi}", transition.T)
