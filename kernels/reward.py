@@ -12,7 +12,9 @@ with F the crossing finger and s its reported stage (contact_state_kernel's stag
   r_term = +c_term while alive, -c_term on the terminating step.
 
 Termination (cause bits): 1 object dropped, ||p - p_init|| > drop_distance;
-2 sum over all four fingers of theta_f > theta1; 4 |roll| > theta2 (pitch only costs
+2 the pointing-angle sum of the fingers that must hold the object exceeds theta1 (the same
+sum as r_dir: f != F at s <= 1, all four at s >= 2: the crossing finger has to turn away
+while it detaches and crosses, which is no loss of grip); 4 |roll| > theta2 (pitch only costs
 reward, as in the paper). All comparisons are strict: a value exactly at its threshold
 is still alive. success = (s == 3) and not terminated.
 
@@ -191,7 +193,7 @@ def reward_kernel(
   c = int(0)
   if disp > params.drop_distance:
     c = c | CAUSE_DROPPED
-  if theta_all > params.theta1:
+  if -r_dir > params.theta1:
     c = c | CAUSE_FINGER_ANGLE
   if wp.abs(rp[0]) > params.theta2:
     c = c | CAUSE_ROLL

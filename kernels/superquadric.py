@@ -3,6 +3,45 @@ collision mesh, and (below) the signed distance used by the reward.
 
 Object frame: x = depth (thin), y = width (long), z = height (up); half-extents a.
     F(x, y, z) = (|x/a1|^(2/e2) + |y/a2|^(2/e2))^(e2/e1) + |z/a3|^(2/e1),  surface F = 1.
+
+Signed distance (Warp: sq_signed_distance, sq_signed_distance_grad; NumPy wrappers
+signed_distance, signed_distance_grad). Method: nearest surface point by damped Newton.
+  * q = |p|: the shape is symmetric in its three planes, so the nearest point lies in q's
+    octant; sd = -|q - s*| inside (ln F(q) < 0), +|q - s*| outside.
+  * s* minimises |q - s(t, w)|^2 over Barr's angles in log-tan form, eta = atan(e^t),
+    omega = atan(e^w) (sp = softplus):
+        ln(s_x/a1) = -e1/2 sp(2t) - e2/2 sp(2w),   ln(s_y/a2) = -e1/2 sp(2t) - e2/2 sp(-2w),
+        ln(s_z/a3) = -e1/2 sp(-2t).
+    Why this chart: with e = 0.1 the plain angles squeeze a whole face into ~1e-3 rad
+    (|cos|^0.1), so Newton in them cannot work on the faces. In (t, w) a face is in log
+    coordinates (s_z ~ a3 e^(e1 t)) and an edge is an angle: position and normal change at
+    bounded rates everywhere, and everything stays in log space, so exponents of 20 never
+    overflow or underflow in float32. The radial estimate |p|(1 - F^(-e1/2)) is exact only
+    along the axes and is off by millimetres to centimetres beside flat faces and edges; it
+    is not used.
+  * Newton step with the exact 2x2 Hessian, its spectrum shifted where it is not positive
+    definite (smallest eigenvalue -> |lambda_min|, which keeps the curvature scale that
+    Gauss-Newton loses far from the surface), capped to one unit of log-position change
+    (trust region: the chart is exponential), then cut by 4 up to three times until
+    |q - s| does not grow by more than float32 rounding. Every iterate is on the surface,
+    so |q - s| is always an upper bound of the true distance.
+  * Starts: q projected onto each of the bounding box's three face planes (clamped to the
+    box), plus the box corner (needed when e is near 2: vertices sit at parameter infinity,
+    where the gradient vanishes). Outside, the distance has one critical point in the
+    octant (projection onto a convex set), so every start converges to it; inside, the
+    face starts fall into the basins of the faces' local minima (checked against the
+    reference over the grid) and the smallest wins. The winner gets _POLISH_ITERS more
+    steps: candidates tie within float32 noise of |q - s|, their points need not, and the
+    gradient needs the point.
+  * Fixed work: (4 x _NEWTON_ITERS + _POLISH_ITERS) steps x at most _BACKTRACKS trial
+    points; no loop bound depends on data. Against a float64 reference (dense sampling +
+    pattern search, tests/test_superquadric.py): worst error ~6e-9 m over the shape grid
+    (e1 = 0.1) within 3 cm of the surface, i.e. float32 rounding; ~1e-7 relative at 1 m;
+    ~2e-5 m for e near 2 (vertices sit at parameter infinity, convergence is linear).
+  * The gradient is normalize(±(q - s*) + _GRAD_BLEND n(s*)), n the closed-form normal at
+    s*, with the signs of p: (q - s*)/d is exact for any convex shape (sharp ones too) and
+    the normal takes over on the surface, where (q - s*)/d is undefined. Unit and finite
+    everywhere; at the centre and on the medial axis it belongs to one nearest point.
 """
 
 from __future__ import annotations
@@ -42,42 +81,24 @@ def inside_outside(points, half_extents, eps1: float, eps2: float) -> np.ndarray
 
 
 # ----------------------------------------------------------------------------- signed distance
-#
-# Method. sd(p) = ±|q - s*| with q = |p| (the shape is symmetric in all three planes, so
-# the nearest point lies in q's octant) and s* the nearest surface point, found by a damped
-# Newton minimisation of |q - s(t, w)|^2 over Barr's angles in log-tan form,
-# eta = atan(e^t), omega = atan(e^w):
-#   ln(s_x/a1) = -e1/2 sp(2t) - e2/2 sp(2w),  ln(s_y/a2) = -e1/2 sp(2t) - e2/2 sp(-2w),
-#   ln(s_z/a3) = -e1/2 sp(-2t)                                    (sp = softplus)
-# Why this chart: with e = 0.1 the plain angles put almost the whole face inside 1e-3 rad
-# of the axis (|cos|^0.1), so Newton in them is hopeless on the faces; in (t, w) a face is
-# log-coordinates of the point (s_z ~ a3 e^(e1 t)) and an edge is an angle, so both position
-# and normal change at bounded rates and every quantity stays in log space (no powers of
-# 20, no overflow or underflow in float32). The radial estimate |p|(1 - F^(-e1/2)) is only
-# exact on the axes and far off near flat faces and edges, so it is not used.
-# Each Newton step uses the exact Hessian where it is positive definite (always near the
-# minimum for outside points, where the Hessian is J^T J + d * curvature) and Gauss-Newton
-# otherwise, is capped to one unit of log-position change (a trust region: the chart is
-# exponential), and is halved up to three times until |q - s| does not grow: every
-# iterate is a surface point, so |q - s| only decreases and is always an upper bound.
-# Starts: the projections of q onto the three faces of the bounding box (clamped to it).
-# Outside, the distance has a single critical point in the octant (the convex projection),
-# so any start converges; inside, each face start lands in the basin of that face's local
-# minimum, and the smallest of the three is the distance. Fixed counts: 3 starts x
-# _NEWTON_ITERS steps x at most _BACKTRACKS trial points, no data-dependent loop bounds.
-# The gradient is the outward unit normal at s* (closed form in t, w), unfolded by the
-# signs of p: exact wherever the distance is differentiable, unit and finite everywhere
-# (on the medial axis and at the centre it is the normal of one of the nearest points).
+# (method: see the module docstring)
 
 wp.set_module_options({"enable_backward": False})
 
 _NEWTON_ITERS = wp.constant(14)
+_POLISH_ITERS = wp.constant(2)
 _BACKTRACKS = wp.constant(4)
 _LOG_SPAN = wp.constant(40.0)
 """|e t| and |e w| are clamped to this: a coordinate that small (a * e^-40) is the plane."""
 _TINY = wp.constant(1.0e-30)
+_ULPS = wp.constant(2.4e-7)
+"""Two float32 ulps: a trial point is accepted unless |q - s| grows by more than its rounding
+noise, _ULPS * (max q + max a), so the last steps still polish the point (the gradient
+needs it; the distance does not)."""
+_GRAD_BLEND = wp.constant(1.0e-4)
+"""[m] The gradient is normalize(sign (q - s) + _GRAD_BLEND n(s)): the normal at the surface."""
 _H_FLOOR = wp.constant(1.0e-20)
-"""Absolute Levenberg floor [m^2] of the Gauss-Newton fallback, far below its entries."""
+"""Absolute floor [m^2] added to the Hessian's diagonal, far below its entries."""
 
 
 @wp.func
@@ -131,17 +152,25 @@ def _sq_normal(t: float, w: float, a: wp.vec3, e1: float, e2: float) -> wp.vec3:
 
 
 @wp.func
-def _sq_foot(q: wp.vec3, a: wp.vec3, e1: float, e2: float, c: wp.vec3, iters: int) -> wp.vec2:
-  """(t, w) of a local nearest surface point to q (octant), by damped Newton from the
-  surface point radially below c. The radial point's parameters are log ratios of c."""
+def _sq_params(c: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec2:
+  """(t, w) of the surface point radially below c >= 0: log ratios, as F is homogeneous."""
   lx = wp.log(wp.max(c[0] / a[0], _TINY))
   ly = wp.log(wp.max(c[1] / a[1], _TINY))
   lz = wp.log(wp.max(c[2] / a[2], _TINY))
+  w = wp.clamp((ly - lx) / e2, -_LOG_SPAN / e2, _LOG_SPAN / e2)
+  lr = 0.5 * e2 * _logaddexp(lx * (2.0 / e2), ly * (2.0 / e2))
+  t = wp.clamp((lz - lr) / e1, -_LOG_SPAN / e1, _LOG_SPAN / e1)
+  return wp.vec2(t, w)
+
+
+@wp.func
+def _sq_newton(q: wp.vec3, a: wp.vec3, e1: float, e2: float, tw: wp.vec2, iters: int) -> wp.vec2:
+  """(t, w) of a local nearest surface point to q (octant): damped Newton from tw."""
   t_max = _LOG_SPAN / e1
   w_max = _LOG_SPAN / e2
-  w = wp.clamp((ly - lx) / e2, -w_max, w_max)
-  lr = 0.5 * e2 * _logaddexp(lx * (2.0 / e2), ly * (2.0 / e2))
-  t = wp.clamp((lz - lr) / e1, -t_max, t_max)
+  t = tw[0]
+  w = tw[1]
+  noise = _ULPS * (wp.max(q) + wp.max(a))
   s = _sq_point(t, w, a, e1, e2)
   r = q - s
   f = wp.dot(r, r)
@@ -163,14 +192,14 @@ def _sq_foot(q: wp.vec3, a: wp.vec3, e1: float, e2: float, c: wp.vec3, iters: in
     htt = wp.dot(m, wp.cw_mul(dt, dt)) + 2.0 * e1 * sa * sb * (rs[0] + rs[1] + rs[2])
     hww = wp.dot(m, wp.cw_mul(dw, dw)) + 2.0 * e2 * sc * sd * (rs[0] + rs[1])
     htw = wp.dot(m, wp.cw_mul(dt, dw))
-    if htt <= 0.0 or hww <= 0.0 or htt * hww - htw * htw <= 1.0e-6 * htt * hww:
-      # not convex here: Gauss-Newton (J^T J), Levenberg-damped
-      gtt = wp.dot(jt, jt)
-      gww = wp.dot(jw, jw)
-      lam = 1.0e-6 * (gtt + gww) + _H_FLOOR
-      htt = gtt + lam
-      hww = gww + lam
-      htw = wp.dot(jt, jw)
+    # Not convex everywhere (far points, or a log-coordinate far from its target): shift
+    # the spectrum so the smallest eigenvalue becomes |lambda_min|, keeping the curvature
+    # scale that plain Gauss-Newton (J^T J) loses far from the surface.
+    mid = 0.5 * (htt + hww)
+    rad = wp.sqrt(0.25 * (htt - hww) * (htt - hww) + htw * htw)
+    mu = wp.max(0.0, -2.0 * (mid - rad)) + 1.0e-6 * wp.abs(mid + rad) + _H_FLOOR
+    htt = htt + mu
+    hww = hww + mu
     tr = htt + hww
     htt = htt / tr
     hww = hww / tr
@@ -188,40 +217,43 @@ def _sq_foot(q: wp.vec3, a: wp.vec3, e1: float, e2: float, c: wp.vec3, iters: in
       s_c = _sq_point(tc, wc, a, e1, e2)
       r_c = q - s_c
       f_c = wp.dot(r_c, r_c)
-      if f_c <= f:
+      if f_c <= f + noise * (2.0 * wp.sqrt(f) + noise):
         t = tc
         w = wc
         s = s_c
         r = r_c
         f = f_c
         break
-      st = 0.5 * st
-      sw = 0.5 * sw
+      st = 0.25 * st
+      sw = 0.25 * sw
   return wp.vec2(t, w)
 
 
 @wp.func
 def _sq_nearest(q: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec2:
-  """(t, w) of the nearest surface point to q >= 0: the best of the three face starts."""
+  """(t, w) of the nearest surface point to q >= 0: the best of four starts, q projected
+  onto each face plane of the bounding box (clamped to it) and the box corner, then
+  polished (candidates within float32 noise of |q - s|^2 tie, their points need not)."""
   c = wp.vec3(wp.min(q[0], a[0]), wp.min(q[1], a[1]), wp.min(q[2], a[2]))
-  best = wp.vec2(0.0, 0.0)
-  best_f = float(1.0e38)
+  best = _sq_newton(q, a, e1, e2, _sq_params(a, a, e1, e2), _NEWTON_ITERS)
+  r = q - _sq_point(best[0], best[1], a, e1, e2)
+  best_f = wp.dot(r, r)
   for i in range(3):
     ci = c
     ci[i] = a[i]
-    tw = _sq_foot(q, a, e1, e2, ci, _NEWTON_ITERS)
+    tw = _sq_newton(q, a, e1, e2, _sq_params(ci, a, e1, e2), _NEWTON_ITERS)
     r = q - _sq_point(tw[0], tw[1], a, e1, e2)
     f = wp.dot(r, r)
     if f < best_f:
       best_f = f
       best = tw
-  return best
+  return _sq_newton(q, a, e1, e2, best, _POLISH_ITERS)
 
 
 @wp.func
 def sq_signed_distance(p: wp.vec3, a: wp.vec3, e1: float, e2: float) -> float:
   """Euclidean signed distance from p (object frame) to the superquadric (a, e1, e2):
-  negative inside. See the method note above."""
+  negative inside, zero on the surface (method: module docstring)."""
   q = wp.vec3(wp.abs(p[0]), wp.abs(p[1]), wp.abs(p[2]))
   tw = _sq_nearest(q, a, e1, e2)
   d = wp.length(q - _sq_point(tw[0], tw[1], a, e1, e2))
@@ -232,11 +264,25 @@ def sq_signed_distance(p: wp.vec3, a: wp.vec3, e1: float, e2: float) -> float:
 
 @wp.func
 def sq_signed_distance_grad(p: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec3:
-  """Gradient of sq_signed_distance: the outward unit normal at the nearest surface point."""
+  """Gradient of sq_signed_distance: the outward unit direction at the nearest point."""
   q = wp.vec3(wp.abs(p[0]), wp.abs(p[1]), wp.abs(p[2]))
   tw = _sq_nearest(q, a, e1, e2)
+  s = _sq_point(tw[0], tw[1], a, e1, e2)
+  v = q - s
+  if _sq_log_f(q, a, e1, e2) < 0.0:
+    v = -v
+  # (q - s)/d is exact for any convex shape, sharp ones included; on the surface it is
+  # undefined and the normal at s takes over smoothly within _GRAD_BLEND of it.
   n = _sq_normal(tw[0], tw[1], a, e1, e2)
-  return wp.vec3(wp.where(p[0] < 0.0, -n[0], n[0]), wp.where(p[1] < 0.0, -n[1], n[1]), wp.where(p[2] < 0.0, -n[2], n[2]))
+  g = v + _GRAD_BLEND * n
+  len_g = wp.length(g)
+  if len_g > 0.0:
+    n = g / len_g
+  return wp.vec3(
+    wp.where(p[0] < 0.0, -n[0], n[0]),
+    wp.where(p[1] < 0.0, -n[1], n[1]),
+    wp.where(p[2] < 0.0, -n[2], n[2]),
+  )
 
 
 @wp.kernel
@@ -261,9 +307,12 @@ def _checked_inputs(points, half_extents, eps1, eps2) -> tuple[np.ndarray, np.nd
     pts = np.asarray(points, dtype=np.float64)
   except (TypeError, ValueError) as err:
     raise ValueError(f"points must be an (N, 3) array of numbers: {err}") from None
+  if pts.ndim == 1 and pts.size == 0:
+    pts = pts.reshape(0, 3)
   if pts.ndim != 2 or pts.shape[1] != 3:
     raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
-  pts32 = pts.astype(np.float32)
+  with np.errstate(over="ignore"):
+    pts32 = pts.astype(np.float32)
   if not np.all(np.isfinite(pts32)):
     bad = int(np.flatnonzero(~np.all(np.isfinite(pts32), axis=1))[0])
     raise ValueError(f"points must be finite (float32), got {pts[bad].tolist()} at row {bad}")
@@ -278,6 +327,8 @@ def _checked_inputs(points, half_extents, eps1, eps2) -> tuple[np.ndarray, np.nd
   eps = []
   for name, value in (("eps1", eps1), ("eps2", eps2)):
     try:
+      if np.ndim(value) != 0 or isinstance(value, (str, bytes)):
+        raise TypeError
       v = float(value)
     except (TypeError, ValueError):
       raise ValueError(f"{name} must be a number in (0, 2], got {value!r}") from None

@@ -320,8 +320,9 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   r_x = np.select([s == 0, s == 1], [0.0, P["c_X1"]], P["c_X1"] + P["c_X2"])
   r_att = np.select([s < 2, s == 2], [0.0, -dx[:, f]], -dx[:, f] + P["c_att"])
   others = [g for g in range(4) if g != f]
-  theta_sum = theta.sum(axis=1)
-  r_dir = np.where(s >= 2, -theta_sum, -theta[:, others].sum(axis=1))
+  # the fingers that must hold the object: all but F until it is down the far side
+  theta_sum = np.where(s >= 2, theta.sum(axis=1), theta[:, others].sum(axis=1))
+  r_dir = -theta_sum
   roll, pitch = roll_pitch(obj_mat, init_mat)
   r_rot = -(np.abs(roll) + np.abs(pitch))
   disp = np.linalg.norm(obj_pos - init_pos, axis=1)

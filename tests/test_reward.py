@@ -181,7 +181,8 @@ def test_termination_boundaries():
     cases.append(("all quiet, stage 3", quiet, np.eye(3), np.zeros(3), 3, 0))
     cases.append(("sum theta just below", np.full(4, (t1 - d_ang) / 4), np.eye(3), np.zeros(3), 3, 0))
     cases.append(("sum theta just above", np.full(4, (t1 + d_ang) / 4), np.eye(3), np.zeros(3), 3, 2))
-    cases.append(("one finger carries the sum", np.array([t1 + d_ang, 0, 0, 0]), np.eye(3), np.zeros(3), 1, 2))
+    cases.append(("one finger carries the sum", "holder", np.eye(3), np.zeros(3), 1, 2))
+    cases.append(("the crossing finger turning away is no termination", "crosser", np.eye(3), np.zeros(3), 1, 0))
     cases.append(("roll just below", quiet, ref.rot_x(t2 - d_ang), np.zeros(3), 2, 0))
     cases.append(("roll just above", quiet, ref.rot_x(t2 + d_ang), np.zeros(3), 3, 4))
     cases.append(("negative roll just above", quiet, ref.rot_x(-t2 - d_ang), np.zeros(3), 0, 4))
@@ -197,9 +198,12 @@ def test_termination_boundaries():
     obj_mat = np.einsum("wij,wjk->wik", init_mat, np.stack([c[2] for c in cases]))
     xpos, xmat = bodies(rng, init_pos + np.stack([c[3] for c in cases]), obj_mat)
     stage = np.array([c[4] for c in cases])
-    theta = np.stack([c[1] for c in cases])
-    dz, dx = rng.uniform(-0.02, 0.02, (2, nw, 4))
     f = int(rng.integers(0, 4))
+    holder = (f + 1) % 4
+    special = {"holder": np.where(np.arange(4) == holder, t1 + d_ang, 0.0),
+               "crosser": np.where(np.arange(4) == f, t1 + d_ang, 0.0)}
+    theta = np.stack([special[c[1]] if isinstance(c[1], str) else c[1] for c in cases])
+    dz, dx = rng.uniform(-0.02, 0.02, (2, nw, 4))
     got = launch_reward(params, f, xpos, xmat, init_pos, init_mat, stage, dz, dx, theta)
     want = reference_reward(P, f, xpos, xmat, init_pos, init_mat, stage, dz, dx, theta)
     for w, c in enumerate(cases):

@@ -39,6 +39,16 @@ def non_negative_int(text: str) -> int:
   return value
 
 
+def positive_float(text: str) -> float:
+  try:
+    value = float(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+  if not value > 0 or value == float("inf"):
+    raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+  return value
+
+
 def output_path(text: str) -> Path:
   """A file path whose folder exists and is writable (checked before any work starts)."""
   path = Path(text)
@@ -93,6 +103,25 @@ def _cmd_grasp_search(args) -> None:
   print(f"wrote {args.out}")
 
 
+def _cmd_tasks(args) -> None:
+  from apricot.task import tasks
+
+  for name, spec in tasks().items():
+    print(f"{name:<13} {spec.summary}")
+
+
+def _cmd_train(args) -> None:
+  from apricot.sim import resolve_device
+  from apricot.train import TrainArgs, train
+
+  resolve_device(args.device)  # fail fast on --device cuda without a GPU
+  num_envs = args.num_envs or (4096 if resolve_device(args.device).startswith("cuda") else 64)
+  train(TrainArgs(task=args.task, num_envs=num_envs, device=args.device, max_iterations=args.max_iterations,
+                  seed=args.seed, log_dir=args.log_dir, resume=args.resume, bank=args.bank,
+                  max_minutes=args.max_minutes),
+        log=lambda s: print(s, flush=True))
+
+
 def build_parser() -> argparse.ArgumentParser:
   parser = _Parser(prog="apricot", description="APriCoT in-hand tool manipulation on MuJoCo-Warp.")
   sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -105,6 +134,24 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--control-iters", type=positive_int, default=50, help="hold duration in control steps")
   _add_device(p)
   p.set_defaults(run=_cmd_states)
+
+  p = sub.add_parser("tasks", help="list the registered tasks")
+  p.set_defaults(run=_cmd_tasks)
+
+  p = sub.add_parser("train", help="train a teacher policy with PPO (rsl-rl-lib)")
+  p.add_argument("--task", required=True, help="a task name (see `apricot tasks`)")
+  p.add_argument("--num-envs", type=positive_int, default=None,
+                 help="parallel worlds (default 4096 on a GPU, 64 on the CPU)")
+  p.add_argument("--max-iterations", type=positive_int, default=1000,
+                 help="train until this many PPO iterations in total (a resumed run keeps counting)")
+  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--log-dir", default=None, help="tensorboard logs and checkpoints (default runs/TASK/DATE)")
+  p.add_argument("--resume", default=None, help="continue from this checkpoint")
+  p.add_argument("--bank", default=None, help="initial-state bank (.npz); primitive_a generates one if omitted")
+  p.add_argument("--max-minutes", type=positive_float, default=None,
+                 help="stop and save after the iteration that passes this wall-clock budget")
+  _add_device(p)
+  p.set_defaults(run=_cmd_train)
 
   p = sub.add_parser("scene", help="write the whole scene (hand + every object mesh) as one MJCF")
   p.add_argument("--out", type=output_path, required=True)

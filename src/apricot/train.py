@@ -1,0 +1,180 @@
+"""Teacher training with rsl-rl-lib's OnPolicyRunner and PPO, and apricot's checkpoints.
+
+A checkpoint is a plain dict of tensors, numbers and strings (loadable with
+torch.load(weights_only=True)): the task, the full config, library versions, the iteration,
+model/optimizer/normaliser state, and the RNG streams, written atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from rsl_rl.runners import OnPolicyRunner
+
+from apricot.bank import Bank, BankConfig, atomic_write, format_report, generate_bank, load_bank
+from apricot.env import ApricotEnv, EnvConfig
+from apricot.errors import ApricotError
+from apricot.task import TaskSpec, get_task
+
+CHECKPOINT_FORMAT = "apricot-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+def versions() -> dict[str, str]:
+  import mujoco
+  import warp
+
+  import apricot
+
+  from importlib.metadata import version
+
+  out = {"apricot": apricot.__version__, "torch": str(torch.__version__), "warp": str(warp.__version__),
+         "mujoco": str(mujoco.__version__)}
+  for dist in ("mujoco-warp", "rsl-rl-lib"):
+    out[dist] = version(dist)
+  return out
+
+
+def load_checkpoint(path: str | Path) -> dict:
+  """Read an apricot checkpoint without running any code from it (weights_only=True)."""
+  path = Path(path)
+  if not path.is_file():
+    raise ApricotError(f"checkpoint not found: {path}")
+  try:
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+  except Exception as exc:
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    reason = next((ln for ln in lines if "Unsupported global" in ln or "WeightsUnpickler" in ln),
+                  lines[0] if lines else type(exc).__name__)
+    raise ApricotError(f"checkpoint {path} cannot be read safely (it is corrupt or holds code): {reason[:300]}") from None
+  if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+    raise ApricotError(f"{path} is not an apricot checkpoint")
+  if ckpt.get("version") != CHECKPOINT_VERSION:
+    raise ApricotError(f"{path} has checkpoint version {ckpt.get('version')}; this apricot reads {CHECKPOINT_VERSION}")
+  return ckpt
+
+
+def save_checkpoint(path: str | Path, ckpt: dict) -> None:
+  atomic_write(path, lambda tmp: torch.save(ckpt, tmp))
+
+
+class StopTraining(Exception):
+  """Raised after a finished iteration when the wall-clock budget is spent."""
+
+
+class ApricotRunner(OnPolicyRunner):
+  """rsl-rl's runner with apricot checkpoints (atomic, weights-only, carrying the task) and
+  an optional wall-clock budget checked after every iteration."""
+
+  def __init__(self, env: ApricotEnv, train_cfg: dict, task: TaskSpec, meta: dict, log_dir: str | None,
+               device: str, deadline: float | None = None):
+    self.task, self.meta, self.deadline = task, meta, deadline
+    self.completed: int | None = None
+    """The last iteration whose update finished in this process."""
+    super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+    log_iteration = self.logger.log
+
+    def log_and_check(**kwargs):
+      self.completed = kwargs["it"]
+      log_iteration(**kwargs)
+      if self.deadline is not None and time.time() > self.deadline:
+        raise StopTraining()
+
+    self.logger.log = log_and_check
+
+  def checkpoint(self) -> dict:
+    saved = self.alg.save()
+    return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "stage": "teacher",
+            "task": self.task.name, "iteration": self.current_learning_iteration, "config": json.dumps(self.meta),
+            "versions": versions(), "rng_torch": torch.get_rng_state(),
+            "env_counter": int(self.env._counter.numpy()[0]), **saved}
+
+  def save(self, path: str, infos: dict | None = None) -> None:
+    save_checkpoint(path, self.checkpoint())
+
+  def load_checkpoint(self, ckpt: dict) -> None:
+    if ckpt.get("stage") != "teacher":
+      raise ApricotError(f"--resume needs a teacher checkpoint; this one is a {ckpt.get('stage')} checkpoint")
+    if ckpt.get("task") != self.task.name:
+      raise ApricotError(f"checkpoint is of task {ckpt.get('task')!r}, not {self.task.name!r}")
+    self.alg.load(ckpt, None, strict=True)
+    self.current_learning_iteration = int(ckpt["iteration"]) + 1
+    torch.set_rng_state(ckpt["rng_torch"])
+    self.env._counter.assign(np.array([ckpt["env_counter"]], dtype=np.int32))
+
+
+@dataclasses.dataclass
+class TrainArgs:
+  task: str
+  num_envs: int
+  device: str | None = None
+  max_iterations: int = 1000
+  seed: int = 0
+  log_dir: str | None = None
+  resume: str | None = None
+  bank: str | None = None
+  max_minutes: float | None = None
+  """Stop (and save) after the iteration that passes this wall-clock budget."""
+
+
+def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | None, seed: int, log=print) -> Bank:
+  """The task's initial states: a given bank file, or (for tasks that start from the grasp)
+  a bank generated now."""
+  if path is not None:
+    return load_bank(path, nq=23, nv=22, nu=13)
+  if task.initial_states != "sim":
+    raise ApricotError(f"{task.name} starts from {task.initial_states}'s final states: make them with "
+                       f"`apricot states --from-checkpoint {task.initial_states.upper()}.pt --task {task.name} "
+                       f"--out FILE` and pass --bank FILE")
+  worlds = max(64, min(num_envs, 8192))
+  log(f"no --bank given: generating {worlds} grasps for {task.name} ...")
+  report = generate_bank(BankConfig(num_envs=worlds, device=device, seed=seed))
+  log(format_report(report))
+  return report.bank
+
+
+def train(args: TrainArgs, log=print) -> Path:
+  task = get_task(args.task)
+  torch.manual_seed(args.seed)
+  np.random.seed(args.seed)
+  resume = load_checkpoint(args.resume) if args.resume else None
+  if resume is not None and resume.get("task") != task.name:
+    raise ApricotError(f"--resume checkpoint is of task {resume.get('task')!r}, not {task.name!r}")
+  bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
+  env_cfg = EnvConfig(num_envs=args.num_envs, device=args.device, seed=args.seed,
+                      crossing_finger=task.crossing_finger, reward=task.reward, episode_length=task.episode_length)
+  env = ApricotEnv(env_cfg, bank)
+  cfg = task.ppo_config()
+  log_dir = Path(args.log_dir or f"runs/{task.name}/{time.strftime('%Y%m%d-%H%M%S')}")
+  log_dir.mkdir(parents=True, exist_ok=True)
+  meta = {"task": task.name, "train": cfg, "env": dataclasses.asdict(env_cfg), "args": dataclasses.asdict(args)}
+  deadline = time.time() + 60 * args.max_minutes if args.max_minutes else None
+  runner = ApricotRunner(env, cfg, task, meta, str(log_dir), str(env.device), deadline)
+  if resume is not None:
+    runner.load_checkpoint(resume)
+    log(f"resumed {args.resume} at iteration {runner.current_learning_iteration}")
+  remaining = args.max_iterations - runner.current_learning_iteration
+  if remaining <= 0:
+    raise ApricotError(f"the checkpoint is at iteration {runner.current_learning_iteration - 1}; "
+                       f"--max-iterations {args.max_iterations} leaves nothing to train")
+  try:
+    runner.learn(num_learning_iterations=remaining)
+  except StopTraining:
+    log(f"time budget of {args.max_minutes} min spent after iteration {runner.current_learning_iteration}")
+  except KeyboardInterrupt:
+    if runner.completed is None:
+      raise
+    log(f"interrupted: saving the last finished iteration, {runner.completed}")
+  if runner.completed is None:
+    raise ApricotError("training stopped before finishing an iteration; nothing to save")
+  runner.current_learning_iteration = runner.completed
+  final = log_dir / "model_final.pt"
+  runner.save(str(final))
+  log(f"wrote {final} (iteration {runner.current_learning_iteration})")
+  return final

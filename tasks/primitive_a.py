@@ -1,0 +1,15 @@
+"""primitive_a: the ring finger (R) detaches, crosses over the object and attaches on the other
+side; the other three fingers keep the grasp. Starts from the simulated initial-state bank (`apricot states`).
+Reward: SPEC §5 with Table II row A-C."""
+
+from apricot.kernels.reward import params_abc, params_to_dict
+from apricot.task import TaskSpec
+
+TASK = TaskSpec(
+  name="primitive_a",
+  summary="ring finger (R) crosses over the object; Table II row A-C; starts from the grasp bank",
+  crossing_finger=3,
+  reward=params_to_dict(params_abc()),
+  initial_states="sim",
+  episode_length=100,
+)

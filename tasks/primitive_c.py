@@ -1,0 +1,15 @@
+"""primitive_c: the middle finger (M) detaches, crosses over the object and attaches on the other
+side; the other three fingers keep the grasp. Starts from the final states of primitive_b's successful episodes (`apricot states --from-checkpoint`).
+Reward: SPEC §5 with Table II row A-C."""
+
+from apricot.kernels.reward import params_abc, params_to_dict
+from apricot.task import TaskSpec
+
+TASK = TaskSpec(
+  name="primitive_c",
+  summary="middle finger (M) crosses over the object; Table II row A-C; starts from primitive_b's final states",
+  crossing_finger=2,
+  reward=params_to_dict(params_abc()),
+  initial_states="primitive_b",
+  episode_length=100,
+)

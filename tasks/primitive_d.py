@@ -1,0 +1,15 @@
+"""primitive_d: the index finger (I) detaches, crosses over the object and attaches on the other
+side; the other three fingers keep the grasp. Starts from the final states of primitive_c's successful episodes (`apricot states --from-checkpoint`).
+Reward: SPEC §5 with Table II row D."""
+
+from apricot.kernels.reward import params_d, params_to_dict
+from apricot.task import TaskSpec
+
+TASK = TaskSpec(
+  name="primitive_d",
+  summary="index finger (I) crosses over the object; Table II row D; starts from primitive_c's final states",
+  crossing_finger=1,
+  reward=params_to_dict(params_d()),
+  initial_states="primitive_c",
+  episode_length=100,
+)
