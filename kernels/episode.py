@@ -126,3 +126,39 @@ def randomize_friction_kernel(
 @wp.kernel
 def advance_counter_kernel(counter: wp.array(dtype=int)):
   counter[0] = counter[0] + 1
+
+
+@wp.kernel
+def keep_final_kernel(
+  # Model:
+  object_geom: int,
+  geom_friction: wp.array2d(dtype=wp.vec3),
+  # Data in:
+  done: wp.array(dtype=int),
+  success: wp.array(dtype=int),
+  qpos: wp.array2d(dtype=float),
+  qvel: wp.array2d(dtype=float),
+  ctrl: wp.array2d(dtype=float),
+  link_contact: wp.array2d(dtype=int),
+  # Out:
+  final_qpos: wp.array2d(dtype=float),
+  final_qvel: wp.array2d(dtype=float),
+  final_ctrl: wp.array2d(dtype=float),
+  final_contacts: wp.array2d(dtype=int),
+  final_success: wp.array(dtype=int),
+  final_friction: wp.array(dtype=float),
+):
+  """Before a finished world restarts, keep its final state: the next primitive starts there."""
+  w = wp.tid()
+  if done[w] == 0:
+    return
+  for i in range(qpos.shape[1]):
+    final_qpos[w, i] = qpos[w, i]
+  for i in range(qvel.shape[1]):
+    final_qvel[w, i] = qvel[w, i]
+  for i in range(ctrl.shape[1]):
+    final_ctrl[w, i] = ctrl[w, i]
+  for i in range(link_contact.shape[1]):
+    final_contacts[w, i] = link_contact[w, i]
+  final_success[w] = success[w]
+  final_friction[w] = geom_friction[w, object_geom][0]

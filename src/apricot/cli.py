@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 EXIT_USAGE = 2
 
 
@@ -72,6 +74,10 @@ def _cmd_states(args) -> None:
   from apricot.bank import BankConfig, format_report, generate_bank, save_bank
   from apricot.shapes import SHAPE_SETS
 
+  if args.from_checkpoint:
+    return _chain_states(args)
+  if args.task or args.bank:
+    raise UsageError("--task and --bank go with --from-checkpoint (a chained bank)")
   if args.shape_set not in SHAPE_SETS:
     raise UsageError(f"unknown shape set {args.shape_set!r}; valid: {', '.join(SHAPE_SETS)}")
   print(f"apricot states: settling {args.num_envs} noisy grasps ({args.shape_set} shapes), "
@@ -83,6 +89,32 @@ def _cmd_states(args) -> None:
     raise UsageError("no grasp held; nothing written")
   save_bank(args.out, report.bank)
   print(f"wrote {len(report.bank)} states to {args.out} in {report.seconds:.1f} s")
+
+
+def _chain_states(args) -> None:
+  """`--from-checkpoint A.pt --task primitive_b`: A's successful final states start B."""
+  from apricot.bank import save_bank
+  from apricot.rollout import chain_bank
+  from apricot.shapes import ALL_SHAPES
+  from apricot.task import get_task
+  from apricot.train import load_checkpoint, obtain_bank
+
+  if not args.task:
+    raise UsageError("--from-checkpoint needs --task (the primitive that starts from these states)")
+  source = get_task(load_checkpoint(args.from_checkpoint).get("task", ""))
+  get_task(args.task)
+  start = obtain_bank(source, args.bank, args.num_envs, args.device, args.seed, log=print)
+  print(f"apricot states: rolling out {source.name} in {args.num_envs} worlds, one episode each ...", flush=True)
+  bank, finals = chain_bank(args.from_checkpoint, args.task, start, args.num_envs, args.device, args.seed)
+  for sid in np.unique(finals.shape_id):
+    sel = finals.shape_id == sid
+    print(f"{ALL_SHAPES[sid].name:<14}{int(finals.success[sel].sum()):>8d}{int(sel.sum()):>8d}"
+          f"{finals.success[sel].mean():>8.1%}")
+  print(f"{source.name} succeeded in {int(finals.success.sum())} of {len(finals.success)} episodes")
+  if len(bank) == 0:
+    raise UsageError(f"no episode of {source.name} succeeded; nothing written")
+  save_bank(args.out, bank)
+  print(f"wrote {len(bank)} states for {args.task} to {args.out}")
 
 
 def _cmd_scene(args) -> None:
@@ -132,6 +164,10 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--seed", type=non_negative_int, default=0)
   p.add_argument("--shape-set", default="train", help="train or grid (default train)")
   p.add_argument("--control-iters", type=positive_int, default=50, help="hold duration in control steps")
+  p.add_argument("--from-checkpoint", default=None,
+                 help="chain: roll out this policy and keep the final states of its successful episodes")
+  p.add_argument("--task", default=None, help="with --from-checkpoint: the task these states start")
+  p.add_argument("--bank", default=None, help="with --from-checkpoint: the policy's own initial states")
   _add_device(p)
   p.set_defaults(run=_cmd_states)
 
@@ -165,6 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--seed", type=non_negative_int, default=0)
   _add_device(p)
   p.set_defaults(run=_cmd_grasp_search)
+  from apricot import bench; bench.register(sub)
   return parser
 
 

@@ -113,6 +113,9 @@ class ApricotEnv:
       self._terminated, self._cause, self._success = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
       self._episode_length, self._time_out = z(n, dtype=int), z(n, dtype=int)
       self._done, self._broken, self._reset_src = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
+      self._final_qpos, self._final_qvel = z(n, sim.mjm.nq), z(n, sim.mjm.nv)
+      self._final_ctrl, self._final_contacts = z(n, sim.mjm.nu), z(n, NLINKS, dtype=int)
+      self._final_success, self._final_friction = z(n, dtype=int), z(n)
       self._history = z(n, cfg.history, self.frame_dim)
       self._privileged = z(n, ob.PRIV_DIM)
     t = wp.to_torch
@@ -123,6 +126,10 @@ class ApricotEnv:
     self.terminated, self.cause, self.success = t(self._terminated), t(self._cause), t(self._success)
     self.stage = t(self._stage_out)
     self.history, self.privileged = t(self._history), t(self._privileged)
+    self.final_qpos, self.final_qvel, self.final_ctrl = t(self._final_qpos), t(self._final_qvel), t(self._final_ctrl)
+    self.final_contacts, self.final_success = t(self._final_contacts), t(self._final_success)
+    self.final_friction = t(self._final_friction)
+    """The state each world was in when its last episode ended (before the restart)."""
     self._graph = None
     self._episode = EpisodeStats(n, self.device)
     # every world starts from a stored state of its own shape
@@ -146,6 +153,11 @@ class ApricotEnv:
   def _restart_worlds(self) -> None:
     """Worlds with done != 0 take their drawn bank state; then observations for everyone."""
     s, d = self.sim, self.sim.data
+    self._launch(ep.keep_final_kernel,
+                 [s.object_geom, s.model.geom_friction, self._done, self._success, d.qpos, d.qvel, d.ctrl,
+                  s.link_contact],
+                 [self._final_qpos, self._final_qvel, self._final_ctrl, self._final_contacts, self._final_success,
+                  self._final_friction])
     lo, hi = self.cfg.friction_range
     self._launch(ep.randomize_friction_kernel, [s.object_geom, lo, hi, self.cfg.seed, self._done, self._counter],
                  [s.model.geom_friction])

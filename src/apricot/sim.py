@@ -15,6 +15,7 @@ import numpy as np
 import torch
 import warp as wp
 
+from apricot import init_warp
 from apricot.errors import ApricotError
 from apricot.kernels.contact_state import contact_flags_kernel
 from apricot.scene import FINGER_LINKS, FINGERS, OBJECT_BODY, OBJECT_GEOM, TIP_SITES, SceneConfig
@@ -24,8 +25,7 @@ from apricot.shapes import ALL_SHAPES, shape_ids
 NLINKS = len(FINGERS) * len(FINGER_LINKS)
 TOUCH_DIST = 0.002
 """m: a finger link closer than this to the object counts as touching it."""
-wp.config.quiet = True  # no start-up banner or per-module load lines; errors still surface
-wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
+init_warp()
 
 
 class SimError(ApricotError):

@@ -1,0 +1,102 @@
+"""Running a trained policy: rebuild it from a checkpoint, roll it out for one episode per
+world, and keep the final states of its successful episodes as the next primitive's bank."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from rsl_rl.utils import resolve_class
+
+from apricot.bank import Bank
+from apricot.env import ApricotEnv, EnvConfig
+from apricot.errors import ApricotError
+from apricot.task import get_task
+from apricot.train import load_checkpoint
+
+
+def checkpoint_meta(ckpt: dict) -> dict:
+  return json.loads(ckpt["config"])
+
+
+def env_config_from(ckpt: dict, **overrides) -> EnvConfig:
+  """The checkpoint's environment settings, with sizes/devices replaced as given."""
+  fields = {f.name for f in dataclasses.fields(EnvConfig)}
+  saved = {k: v for k, v in checkpoint_meta(ckpt)["env"].items() if k in fields}
+  saved["friction_range"] = tuple(saved.get("friction_range", (0.7, 1.3)))
+  return EnvConfig(**{**saved, **overrides})
+
+
+def build_actor(ckpt: dict, env: ApricotEnv) -> torch.nn.Module:
+  """The teacher actor of a checkpoint, on the env's device, in eval mode."""
+  cfg = checkpoint_meta(ckpt)["train"]
+  actor_class, actor_cfg = resolve_class(dict(cfg["actor"]))
+  actor = actor_class(env.get_observations(), cfg["obs_groups"], "actor", env.num_actions, **actor_cfg)
+  actor.load_state_dict(ckpt["actor_state_dict"])
+  return actor.to(env.device).eval()
+
+
+@dataclasses.dataclass
+class EpisodeFinals:
+  """Per world: the state at the end of its first episode, and whether it succeeded."""
+
+  qpos: np.ndarray
+  qvel: np.ndarray
+  ctrl: np.ndarray
+  contacts: np.ndarray
+  friction: np.ndarray
+  success: np.ndarray
+  shape_id: np.ndarray
+  steps: int
+
+
+def first_episode_finals(env: ApricotEnv, act) -> EpisodeFinals:
+  """Step every world until its first episode ends; keep the state it ended in."""
+  n, dev = env.num_envs, env.device
+  seen = torch.zeros(n, dtype=torch.bool, device=dev)
+  keep = {k: torch.zeros_like(getattr(env, f"final_{k}")) for k in ("qpos", "qvel", "ctrl", "contacts", "friction",
+                                                                    "success")}
+  obs = env.get_observations()
+  steps = 0
+  with torch.inference_mode():
+    while steps < env.max_episode_length + 1:
+      obs, _, dones, _ = env.step(act(obs))
+      steps += 1
+      new = dones.bool() & ~seen
+      for k, v in keep.items():
+        src = getattr(env, f"final_{k}")
+        mask = new.view(-1, *([1] * (src.dim() - 1)))
+        v.copy_(torch.where(mask, src, v))
+      seen |= new
+      if steps >= env.max_episode_length and bool(seen.all()):
+        break
+  out = {k: v.cpu().numpy() for k, v in keep.items()}
+  return EpisodeFinals(**out, shape_id=env.sim.world_shapes.copy(), steps=steps)
+
+
+def chain_bank(checkpoint: str | Path, next_task: str, bank: Bank, num_envs: int, device: str | None,
+               seed: int = 0) -> tuple[Bank, EpisodeFinals]:
+  """Roll out the checkpoint's policy from `bank`; its successful final states start `next_task`."""
+  ckpt = load_checkpoint(checkpoint)
+  nxt = get_task(next_task)
+  if ckpt.get("stage") not in ("teacher", "student"):
+    raise ApricotError(f"{checkpoint} is not a policy checkpoint")
+  if nxt.initial_states != ckpt.get("task"):
+    raise ApricotError(f"{next_task} starts from {nxt.initial_states}'s final states, but {checkpoint} is a "
+                       f"{ckpt.get('task')} checkpoint")
+  if ckpt.get("stage") != "teacher":
+    raise ApricotError("chaining from a student checkpoint is not supported yet; use the teacher checkpoint")
+  env = ApricotEnv(env_config_from(ckpt, num_envs=num_envs, device=device, seed=seed), bank)
+  actor = build_actor(ckpt, env)
+  finals = first_episode_finals(env, actor)
+  return finals_to_bank(finals, f"{ckpt['task']}@{Path(checkpoint).name}:iteration{ckpt['iteration']}"), finals
+
+
+def finals_to_bank(finals: EpisodeFinals, source: str) -> Bank:
+  """The successful final states as a bank (what the next primitive starts from)."""
+  ok = finals.success.astype(bool)
+  return Bank(qpos=finals.qpos[ok], qvel=finals.qvel[ok], ctrl=finals.ctrl[ok], shape_id=finals.shape_id[ok],
+              friction=finals.friction[ok], contacts=finals.contacts[ok].astype(np.int8), source=source)

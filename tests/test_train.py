@@ -1,0 +1,144 @@
+"""Tasks, the environment and teacher training on the CPU (few worlds, few iterations)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from apricot.bank import load_bank, save_bank
+from apricot.env import ApricotEnv, EnvConfig
+from apricot.kernels import reward as rw
+from apricot.task import get_task, tasks
+from apricot.train import TrainArgs, load_checkpoint, train
+
+
+@pytest.fixture(scope="module")
+def bank_file(tmp_path_factory, bank_report):
+  path = tmp_path_factory.mktemp("bank") / "bank.npz"
+  save_bank(path, bank_report.bank)
+  return path
+
+
+@pytest.fixture(scope="module")
+def teacher(tmp_path_factory, bank_file):
+  log_dir = tmp_path_factory.mktemp("teacher")
+  path = train(TrainArgs(task="primitive_c", num_envs=16, device="cpu", max_iterations=2, log_dir=str(log_dir),
+                         bank=str(bank_file)), log=lambda s: None)
+  return path
+
+
+def test_registry_lists_every_primitive():
+  assert {"primitive_a", "primitive_b", "primitive_c", "primitive_d"} <= set(tasks())
+  assert get_task("primitive_a").crossing_finger == 3 and get_task("primitive_b").crossing_finger == 0
+  assert get_task("primitive_d").reward["w_det"] == pytest.approx(2.0)
+  out = subprocess.run([sys.executable, "-m", "apricot.cli", "tasks"], capture_output=True, text=True)
+  assert out.returncode == 0 and len(out.stdout.strip().splitlines()) == len(tasks())
+
+
+@pytest.mark.parametrize("name", ["primitive_a", "primitive_b", "primitive_c", "primitive_d"])
+def test_each_task_builds_and_steps(name, bank_report):
+  task = get_task(name)
+  env = ApricotEnv(EnvConfig(num_envs=4, device="cpu", crossing_finger=task.crossing_finger, reward=task.reward,
+                             episode_length=task.episode_length), bank_report.bank)
+  obs = env.get_observations()
+  assert obs["policy"].shape == (4, 3 * env.frame_dim) and obs["privileged"].shape == (4, 25)
+  for _ in range(3):
+    obs, rew, done, extras = env.step(torch.zeros(4, env.num_actions))
+  assert torch.isfinite(rew).all() and torch.isfinite(obs["policy"]).all()
+  assert "time_outs" in extras and "Episode/success_rate" in extras["log"]
+
+
+def test_logged_terms_match_the_reward(bank_report):
+  env = ApricotEnv(EnvConfig(num_envs=6, device="cpu", reward=get_task("primitive_a").reward), bank_report.bank)
+  gen = torch.Generator().manual_seed(0)
+  for _ in range(5):
+    _, rew, _, _ = env.step(torch.randn(6, env.num_actions, generator=gen))
+    assert torch.allclose(env.terms.sum(dim=1), rew, atol=1e-5)
+    assert env.terms.shape[1] == len(rw.TERM_NAMES)
+
+
+def test_train_writes_a_checkpoint_that_resumes(teacher, bank_file, tmp_path):
+  ckpt = load_checkpoint(teacher)
+  assert ckpt["task"] == "primitive_c" and ckpt["iteration"] == 1 and ckpt["stage"] == "teacher"
+  assert "actor_state_dict" in ckpt and "optimizer_state_dict" in ckpt
+  out = train(TrainArgs(task="primitive_c", num_envs=16, device="cpu", max_iterations=3, log_dir=str(tmp_path),
+                        bank=str(bank_file), resume=str(teacher)), log=lambda s: None)
+  assert load_checkpoint(out)["iteration"] == 2
+
+
+def test_cli_train_runs_and_resumes(tmp_path, bank_file):
+  cmd = [sys.executable, "-m", "apricot.cli", "train", "--task", "primitive_c", "--num-envs", "16",
+         "--max-iterations", "2", "--device", "cpu", "--log-dir", str(tmp_path / "a"), "--bank", str(bank_file)]
+  out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+  assert out.returncode == 0, out.stderr[-2000:]
+  first = tmp_path / "a" / "model_final.pt"
+  assert load_checkpoint(first)["iteration"] == 1
+  cmd2 = cmd[:9] + ["3"] + cmd[10:12] + ["--log-dir", str(tmp_path / "b"), "--bank", str(bank_file),
+                                         "--resume", str(first)]
+  out = subprocess.run(cmd2, capture_output=True, text=True, timeout=900)
+  assert out.returncode == 0, out.stderr[-2000:]
+  assert "resumed" in out.stdout and "Learning iteration 2/3" in out.stdout
+  assert load_checkpoint(tmp_path / "b" / "model_final.pt")["iteration"] == 2
+
+
+def test_chained_bank_is_loadable_by_the_next_task(teacher, bank_report, tmp_path):
+  """Roll the primitive_c teacher out for one episode per world; its final states (as
+  successes, since a 2-iteration policy rarely succeeds) form primitive_d's bank."""
+  from apricot.rollout import build_actor, env_config_from, finals_to_bank, first_episode_finals
+
+  ckpt = load_checkpoint(teacher)
+  env = ApricotEnv(env_config_from(ckpt, num_envs=6, device="cpu"), bank_report.bank)
+  finals = first_episode_finals(env, build_actor(ckpt, env))
+  assert finals.steps >= 1 and finals.qpos.shape == (6, 23)
+  assert np.all(np.isfinite(finals.qpos))
+  finals.success[:] = 1  # the bank path under test, not the policy's skill
+  path = tmp_path / "d.npz"
+  save_bank(path, finals_to_bank(finals, "primitive_c@test"))
+  bank = load_bank(path, nq=23, nv=22, nu=13)
+  assert bank.source == "primitive_c@test" and len(bank) == 6
+  task = get_task("primitive_d")
+  nxt = ApricotEnv(EnvConfig(num_envs=4, device="cpu", crossing_finger=task.crossing_finger, reward=task.reward),
+                   bank)
+  _, rew, _, _ = nxt.step(torch.zeros(4, nxt.num_actions))
+  assert torch.isfinite(rew).all()
+
+
+def test_chain_refuses_the_wrong_order(teacher, tmp_path, bank_file):
+  out = subprocess.run([sys.executable, "-m", "apricot.cli", "states", "--from-checkpoint", str(teacher), "--task",
+                        "primitive_b", "--bank", str(bank_file), "--num-envs", "4", "--out", str(tmp_path / "x.npz"),
+                        "--device", "cpu"], capture_output=True, text=True)
+  assert out.returncode == 2 and "primitive_b starts from primitive_a" in out.stderr
+  assert not (tmp_path / "x.npz").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+  (["--task", "primitive_z"], "unknown task 'primitive_z'; valid tasks: primitive_a"),
+  (["--task", "primitive_a", "--num-envs", "0"], "positive integer"),
+  (["--task", "primitive_a", "--max-iterations", "-1"], "positive integer"),
+  (["--task", "primitive_b", "--num-envs", "4"], "primitive_b starts from primitive_a"),
+  (["--task", "primitive_a", "--num-envs", "4", "--bank", "/nonexistent/bank.npz"], "bank file not found"),
+])
+def test_train_bad_input(args, message, tmp_path):
+  out = subprocess.run([sys.executable, "-m", "apricot.cli", "train", "--device", "cpu", "--log-dir",
+                        str(tmp_path / "x"), *args], capture_output=True, text=True)
+  assert out.returncode == 2, out.stderr
+  lines = out.stderr.strip().splitlines()
+  assert len(lines) == 1 and message in lines[0], out.stderr
+
+
+def test_resume_rejects_other_tasks_and_corrupt_files(teacher, bank_file, tmp_path):
+  out = subprocess.run([sys.executable, "-m", "apricot.cli", "train", "--task", "primitive_a", "--num-envs", "4",
+                        "--device", "cpu", "--bank", str(bank_file), "--resume", str(teacher),
+                        "--log-dir", str(tmp_path / "x")], capture_output=True, text=True)
+  assert out.returncode == 2 and "of task 'primitive_c', not 'primitive_a'" in out.stderr
+  corrupt = tmp_path / "corrupt.pt"
+  corrupt.write_bytes(teacher.read_bytes()[:1000])
+  out = subprocess.run([sys.executable, "-m", "apricot.cli", "train", "--task", "primitive_c", "--num-envs", "4",
+                        "--device", "cpu", "--bank", str(bank_file), "--resume", str(corrupt),
+                        "--log-dir", str(tmp_path / "y")], capture_output=True, text=True)
+  assert out.returncode == 2 and "cannot be read safely" in out.stderr
+  assert len(out.stderr.strip().splitlines()) == 1
