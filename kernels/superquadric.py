@@ -26,14 +26,16 @@ signed_distance, signed_distance_grad). Method: nearest surface point by damped 
     |q - s| does not grow by more than float32 rounding. Every iterate is on the surface,
     so |q - s| is always an upper bound of the true distance.
   * Starts: q projected onto each of the bounding box's three face planes (clamped to the
-    box), plus the box corner (needed when e is near 2: vertices sit at parameter infinity,
-    where the gradient vanishes). Outside, the distance has one critical point in the
-    octant (projection onto a convex set), so every start converges to it; inside, the
+    box), the box corner, and the point whose normal is along q (exact for far q). The
+    last two matter when e is near 2: vertices sit at parameter infinity, where the
+    gradient vanishes, so a start there cannot leave. Outside, the distance has one
+    critical point in the octant (projection onto a convex set), so every start converges
+    to it; inside, the
     face starts fall into the basins of the faces' local minima (checked against the
     reference over the grid) and the smallest wins. The winner gets _POLISH_ITERS more
     steps: candidates tie within float32 noise of |q - s|, their points need not, and the
     gradient needs the point.
-  * Fixed work: (4 x _NEWTON_ITERS + _POLISH_ITERS) steps x at most _BACKTRACKS trial
+  * Fixed work: (5 x _NEWTON_ITERS + _POLISH_ITERS) steps x at most _BACKTRACKS trial
     points; no loop bound depends on data. Against a float64 reference (dense sampling +
     pattern search, tests/test_superquadric.py): worst error ~6e-9 m over the shape grid
     (e1 = 0.1) within 3 cm of the surface, i.e. float32 rounding; ~1e-7 relative at 1 m;
@@ -91,6 +93,7 @@ _BACKTRACKS = wp.constant(4)
 _LOG_SPAN = wp.constant(40.0)
 """|e t| and |e w| are clamped to this: a coordinate that small (a * e^-40) is the plane."""
 _TINY = wp.constant(1.0e-30)
+_K_MIN = wp.constant(1.0e-3)
 _ULPS = wp.constant(2.4e-7)
 """Two float32 ulps: a trial point is accepted unless |q - s| grows by more than its rounding
 noise, _ULPS * (max q + max a), so the last steps still polish the point (the gradient
@@ -152,15 +155,28 @@ def _sq_normal(t: float, w: float, a: wp.vec3, e1: float, e2: float) -> wp.vec3:
 
 
 @wp.func
-def _sq_params(c: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec2:
-  """(t, w) of the surface point radially below c >= 0: log ratios, as F is homogeneous."""
-  lx = wp.log(wp.max(c[0] / a[0], _TINY))
-  ly = wp.log(wp.max(c[1] / a[1], _TINY))
-  lz = wp.log(wp.max(c[2] / a[2], _TINY))
-  w = wp.clamp((ly - lx) / e2, -_LOG_SPAN / e2, _LOG_SPAN / e2)
-  lr = 0.5 * e2 * _logaddexp(lx * (2.0 / e2), ly * (2.0 / e2))
-  t = wp.clamp((lz - lr) / e1, -_LOG_SPAN / e1, _LOG_SPAN / e1)
+def _sq_params(l: wp.vec3, k1: float, k2: float, e1: float, e2: float) -> wp.vec2:
+  """(t, w) from the logs l of a chart's three factors, known up to a common scale, with
+  exponents k: k = e for positions (l = ln(s/a)), k = 2 - e for normals (l = ln(n a))."""
+  w = wp.clamp((l[1] - l[0]) / k2, -_LOG_SPAN / e2, _LOG_SPAN / e2)
+  lr = 0.5 * k2 * _logaddexp(l[0] * (2.0 / k2), l[1] * (2.0 / k2))
+  t = wp.clamp((l[2] - lr) / k1, -_LOG_SPAN / e1, _LOG_SPAN / e1)
   return wp.vec2(t, w)
+
+
+@wp.func
+def _sq_radial_start(c: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec2:
+  """(t, w) of the surface point radially below c >= 0 (F is homogeneous)."""
+  l = wp.vec3(wp.log(wp.max(c[0] / a[0], _TINY)), wp.log(wp.max(c[1] / a[1], _TINY)), wp.log(wp.max(c[2] / a[2], _TINY)))
+  return _sq_params(l, e1, e2, e1, e2)
+
+
+@wp.func
+def _sq_support_start(q: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec2:
+  """(t, w) of the surface point whose normal is along q: the nearest point in the limit
+  of far q; for e near 2 (k -> 0) it is a vertex, as it should be."""
+  l = wp.vec3(wp.log(wp.max(q[0] * a[0], _TINY)), wp.log(wp.max(q[1] * a[1], _TINY)), wp.log(wp.max(q[2] * a[2], _TINY)))
+  return _sq_params(l, wp.max(2.0 - e1, _K_MIN), wp.max(2.0 - e2, _K_MIN), e1, e2)
 
 
 @wp.func
@@ -231,17 +247,18 @@ def _sq_newton(q: wp.vec3, a: wp.vec3, e1: float, e2: float, tw: wp.vec2, iters:
 
 @wp.func
 def _sq_nearest(q: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec2:
-  """(t, w) of the nearest surface point to q >= 0: the best of four starts, q projected
-  onto each face plane of the bounding box (clamped to it) and the box corner, then
-  polished (candidates within float32 noise of |q - s|^2 tie, their points need not)."""
-  c = wp.vec3(wp.min(q[0], a[0]), wp.min(q[1], a[1]), wp.min(q[2], a[2]))
-  best = _sq_newton(q, a, e1, e2, _sq_params(a, a, e1, e2), _NEWTON_ITERS)
+  """(t, w) of the nearest surface point to q >= 0: the best of five starts, then polished
+  (candidates tie within float32 noise of |q - s|^2, their points need not)."""
+  best = _sq_newton(q, a, e1, e2, _sq_support_start(q, a, e1, e2), _NEWTON_ITERS)
   r = q - _sq_point(best[0], best[1], a, e1, e2)
   best_f = wp.dot(r, r)
-  for i in range(3):
-    ci = c
-    ci[i] = a[i]
-    tw = _sq_newton(q, a, e1, e2, _sq_params(ci, a, e1, e2), _NEWTON_ITERS)
+  c = wp.vec3(wp.min(q[0], a[0]), wp.min(q[1], a[1]), wp.min(q[2], a[2]))
+  for i in range(4):
+    ci = a  # i = 3: the box corner
+    if i < 3:
+      ci = c
+      ci[i] = a[i]  # q projected onto the box face plane i
+    tw = _sq_newton(q, a, e1, e2, _sq_radial_start(ci, a, e1, e2), _NEWTON_ITERS)
     r = q - _sq_point(tw[0], tw[1], a, e1, e2)
     f = wp.dot(r, r)
     if f < best_f:

@@ -40,8 +40,10 @@ class EnvConfig:
   seed: int = 0
   crossing_finger: int = 3
   """0..3 = T, I, M, R: the finger this primitive moves to the other side."""
-  reward: dict = dataclasses.field(default_factory=dict)
-  """Table II row as a dict of RewardParams fields."""
+  reward_kind: str = "apricot"
+  """'apricot' (contact-state transition reward, kernels/reward.py) or 'rotation' (baselines)."""
+  reward: dict = dataclasses.field(default_factory=lambda: rw.params_to_dict(rw.params_abc()))
+  """Reward parameters as a dict of RewardParams fields (default: Table II row A–C)."""
   episode_length: int = 100
   action_scale: float = 0.05
   """rad of target change per control step at |a| = 1."""
@@ -61,7 +63,12 @@ class ApricotEnv:
   """rsl-rl VecEnv: observation groups 'policy' (o_{t−2:t}), 'privileged' (h_t) and,
   with history > teacher_frames, 'student' (o_{t−H+1:t})."""
 
-  def __init__(self, cfg: EnvConfig, bank: Bank):
+  def __init__(self, cfg: EnvConfig, bank: Bank, start_rows: np.ndarray | None = None):
+    """`start_rows[w]`, if given, is the bank row world w starts its first episode from (with
+    that row's shape and friction): how a chain continues each world where the previous
+    primitive left it. Otherwise worlds get shapes round-robin and random rows of their shape."""
+    if cfg.reward_kind not in ("apricot", "rotation"):
+      raise ApricotError(f"reward_kind must be 'apricot' or 'rotation', got {cfg.reward_kind!r}")
     if not 0 <= cfg.crossing_finger <= 3:
       raise ApricotError(f"crossing_finger must be 0..3, got {cfg.crossing_finger}")
     if cfg.episode_length <= 0:
@@ -69,12 +76,19 @@ class ApricotEnv:
     if cfg.history < cfg.teacher_frames:
       raise ApricotError(f"history ({cfg.history}) must hold at least teacher_frames ({cfg.teacher_frames})")
     self.cfg = cfg
-    present = np.unique(bank.shape_id)
     rng = np.random.default_rng(cfg.seed)
-    world_shapes = present[rng.permutation(np.arange(cfg.num_envs) % len(present))]
+    friction = None
+    if start_rows is not None:
+      start_rows = np.asarray(start_rows, dtype=np.int64)
+      if start_rows.shape != (cfg.num_envs,) or start_rows.min() < 0 or start_rows.max() >= len(bank):
+        raise ApricotError(f"start_rows must be {cfg.num_envs} row indices into a bank of {len(bank)} states")
+      world_shapes, friction = bank.shape_id[start_rows], bank.friction[start_rows]
+    else:
+      present = np.unique(bank.shape_id)
+      world_shapes = present[rng.permutation(np.arange(cfg.num_envs) % len(present))]
     self.sim = sim = Sim(SimConfig(num_envs=cfg.num_envs, device=cfg.device, seed=cfg.seed,
                                    friction_range=cfg.friction_range, nconmax=cfg.nconmax, njmax=cfg.njmax),
-                         world_shapes=world_shapes)
+                         world_shapes=world_shapes, world_friction=friction)
     if bank.qpos.shape[1] != sim.mjm.nq or bank.ctrl.shape[1] != sim.mjm.nu:
       raise ApricotError(f"bank states have nq={bank.qpos.shape[1]}, nu={bank.ctrl.shape[1]}; "
                          f"the model has nq={sim.mjm.nq}, nu={sim.mjm.nu}")
@@ -83,7 +97,9 @@ class ApricotEnv:
     self.max_episode_length = cfg.episode_length
     self.device = sim.torch_device
     self.frame_dim = 2 * sim.mjm.nu + sim.nhand
-    self.params = rw.make_params(**cfg.reward)
+    self.rotation = cfg.reward_kind == "rotation"
+    self.params = rw.make_rotation_params(**cfg.reward) if self.rotation else rw.make_params(**cfg.reward)
+    self.term_names = rw.BASELINE_TERM_NAMES if self.rotation else rw.TERM_NAMES
     self.grasp_pos = wp.vec3(*load_grasp().object_pos.astype(np.float32))
 
     order = np.argsort(bank.shape_id, kind="stable").astype(np.int32)
@@ -109,7 +125,8 @@ class ApricotEnv:
       self._side, self._dz, self._dx, self._theta = z(n, 4), z(n, 4), z(n, 4), z(n, 4)
       self._touch = z(n, 4, dtype=int)
       self._order_ok, self._all_touch, self._desired = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
-      self._reward, self._terms = z(n), z(n, len(rw.TERM_NAMES))
+      self._reward, self._terms = z(n), z(n, len(self.term_names))
+      self._total_yaw, self._prev_yaw, self._prev_q = z(n), z(n), z(n, sim.nhand)
       self._terminated, self._cause, self._success = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
       self._episode_length, self._time_out = z(n, dtype=int), z(n, dtype=int)
       self._done, self._broken, self._reset_src = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
@@ -131,10 +148,12 @@ class ApricotEnv:
     self.final_friction = t(self._final_friction)
     """The state each world was in when its last episode ended (before the restart)."""
     self._graph = None
-    self._episode = EpisodeStats(n, self.device)
+    self._episode = EpisodeStats(n, self.device, self.term_names)
     # every world starts from a stored state of its own shape
     self._draw_starts(force=True)
-    self._restart_worlds()
+    if start_rows is not None:
+      self._reset_src.assign(start_rows.astype(np.int32))
+    self._restart_worlds(keep_friction=start_rows is not None)
 
   # -- the captured step -----------------------------------------------------------------
 
@@ -150,7 +169,7 @@ class ApricotEnv:
                   s.data.overflow, self._counter],
                  [self._episode_length, self._time_out, self._done, self._broken, self._reset_src])
 
-  def _restart_worlds(self) -> None:
+  def _restart_worlds(self, keep_friction: bool = False) -> None:
     """Worlds with done != 0 take their drawn bank state; then observations for everyone."""
     s, d = self.sim, self.sim.data
     self._launch(ep.keep_final_kernel,
@@ -159,12 +178,16 @@ class ApricotEnv:
                  [self._final_qpos, self._final_qvel, self._final_ctrl, self._final_contacts, self._final_success,
                   self._final_friction])
     lo, hi = self.cfg.friction_range
-    self._launch(ep.randomize_friction_kernel, [s.object_geom, lo, hi, self.cfg.seed, self._done, self._counter],
-                 [s.model.geom_friction])
+    if not keep_friction:
+      self._launch(ep.randomize_friction_kernel, [s.object_geom, lo, hi, self.cfg.seed, self._done, self._counter],
+                   [s.model.geom_friction])
     s.reset_wp(self._done, self._reset_src, self.bank)
     mjw.kinematics(s.model, d)
     self._launch(cs.record_start_kernel, [s.object_body, self._tip_sites, d.xpos, d.xmat, d.site_xpos, self._done],
                  [self._start_side, self._init_pos, self._init_xmat, self._stage])
+    if self.rotation:
+      self._launch(rw.rotation_start_kernel, [self._done, d.qpos, s.nhand],
+                   [self._total_yaw, self._prev_yaw, self._prev_q])
     self._launch(ob.observe_kernel,
                  [s.nhand, s.object_body, s.object_geom, self.cfg.joint_noise, self.cfg.seed + 1, self.grasp_pos,
                   self._half_extents, self._eps, s.model.geom_friction, d.ctrl, d.qpos, self._last_action, d.xpos,
@@ -182,10 +205,16 @@ class ApricotEnv:
                   self._eps, d.xpos, d.xmat, d.site_xpos, d.site_xmat, s.link_contact, self._start_side, self._stage],
                  [self._side, self._dz, self._dx, self._theta, self._touch, self._order_ok, self._all_touch,
                   self._desired, self._stage_out])
-    self._launch(rw.reward_kernel,
-                 [self.params, self.cfg.crossing_finger, s.object_body, d.xpos, d.xmat, self._init_pos,
-                  self._init_xmat, self._stage_out, self._dz, self._dx, self._theta],
-                 [self._reward, self._terms, self._terminated, self._cause, self._success])
+    outputs = [self._reward, self._terms, self._terminated, self._cause, self._success]
+    if self.rotation:
+      self._launch(rw.rotation_reward_kernel,
+                   [self.params, s.object_body, s.nhand, d.xpos, d.xmat, d.qpos, self._init_pos, self._init_xmat,
+                    self._side, self._start_side, self._all_touch, self._order_ok, self._total_yaw, self._prev_yaw,
+                    self._prev_q], outputs)
+    else:
+      self._launch(rw.reward_kernel,
+                   [self.params, self.cfg.crossing_finger, s.object_body, d.xpos, d.xmat, self._init_pos,
+                    self._init_xmat, self._stage_out, self._dz, self._dx, self._theta], outputs)
     self._draw_starts()
     self._restart_worlds()
 
@@ -219,10 +248,11 @@ class EpisodeStats:
   """Per-episode means of every reward term, success, crossing stage and termination causes,
   kept per world for the last finished episode; logged as means over worlds (no host sync)."""
 
-  def __init__(self, n: int, device):
+  def __init__(self, n: int, device, term_names: tuple[str, ...]):
     z = lambda *s: torch.zeros(*s, device=device)  # noqa: E731
-    self.sum_terms, self.sum_stage, self.steps = z(n, len(rw.TERM_NAMES)), z(n), z(n)
-    self.last_terms, self.last_stage = z(n, len(rw.TERM_NAMES)), z(n)
+    self.term_names = term_names
+    self.sum_terms, self.sum_stage, self.steps = z(n, len(term_names)), z(n), z(n)
+    self.last_terms, self.last_stage = z(n, len(term_names)), z(n)
     self.last_success, self.last_causes, self.last_broken = z(n), z(n, 3), z(n)
     self.finished = z(n)
 
@@ -245,7 +275,7 @@ class EpisodeStats:
     self.sum_stage = torch.where(done, 0.0, self.sum_stage)
     self.steps = torch.where(done, 0.0, self.steps)
     w = self.finished / self.finished.sum().clamp(min=1)
-    log = {f"Reward/{name}": (self.last_terms[:, i] * w).sum() for i, name in enumerate(rw.TERM_NAMES)}
+    log = {f"Reward/{name}": (self.last_terms[:, i] * w).sum() for i, name in enumerate(self.term_names)}
     log["Episode/success_rate"] = (self.last_success * w).sum()
     log["Episode/mean_stage"] = (self.last_stage * w).sum()
     for i, name in enumerate(("dropped", "finger_angle", "roll")):

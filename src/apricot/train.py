@@ -139,6 +139,12 @@ def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | N
   return report.bank
 
 
+def task_env_config(task: TaskSpec, **overrides) -> EnvConfig:
+  """The environment a task trains in."""
+  return EnvConfig(crossing_finger=task.crossing_finger or 0, reward=task.reward, reward_kind=task.reward_kind,
+                   episode_length=task.episode_length, **overrides)
+
+
 def train(args: TrainArgs, log=print) -> Path:
   task = get_task(args.task)
   torch.manual_seed(args.seed)
@@ -147,8 +153,7 @@ def train(args: TrainArgs, log=print) -> Path:
   if resume is not None and resume.get("task") != task.name:
     raise ApricotError(f"--resume checkpoint is of task {resume.get('task')!r}, not {task.name!r}")
   bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
-  env_cfg = EnvConfig(num_envs=args.num_envs, device=args.device, seed=args.seed,
-                      crossing_finger=task.crossing_finger, reward=task.reward, episode_length=task.episode_length)
+  env_cfg = task_env_config(task, num_envs=args.num_envs, device=args.device, seed=args.seed)
   env = ApricotEnv(env_cfg, bank)
   cfg = task.ppo_config()
   log_dir = Path(args.log_dir or f"runs/{task.name}/{time.strftime('%Y%m%d-%H%M%S')}")
