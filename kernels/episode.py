@@ -8,6 +8,11 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
+BROKEN_STATE = wp.constant(1)
+"""broken[w] bit: non-finite or blown-up state."""
+BROKEN_OVERFLOW = wp.constant(2)
+"""broken[w] bit: a contact or constraint buffer overflowed in this world."""
+
 
 @wp.kernel
 def apply_actions_kernel(
@@ -68,6 +73,8 @@ def episode_kernel(
   counter: wp.array(dtype=int),
   # In/out:
   episode_length: wp.array(dtype=int),
+  reward: wp.array(dtype=float),
+  terms: wp.array2d(dtype=float),
   # Out:
   time_out: wp.array(dtype=int),
   done: wp.array(dtype=int),
@@ -76,12 +83,20 @@ def episode_kernel(
 ):
   """Advance the episode clock; a world is done when terminated, timed out, broken (NaN or
   blown-up state) or overflowing its contact/constraint buffers (or force_reset != 0, for
-  the first episode). Done worlds draw a stored state of their own shape to restart from."""
+  the first episode). A broken world's reward is zeroed. Done worlds draw a stored state of
+  their own shape to restart from."""
   w = wp.tid()
   length = episode_length[w] + 1
   bad = int(0)
-  if world_is_broken(qpos, qvel, w, max_speed) or (overflow[w] & overflow_mask) != 0:
-    bad = 1
+  if world_is_broken(qpos, qvel, w, max_speed):
+    bad = BROKEN_STATE
+  if (overflow[w] & overflow_mask) != 0:
+    bad = bad | BROKEN_OVERFLOW
+  if bad != 0:
+    # nothing computed from a broken state reaches the learner: zero reward, fresh start
+    reward[w] = 0.0
+    for k in range(terms.shape[1]):
+      terms[w, k] = 0.0
   broken[w] = bad
   out = int(0)
   if length >= max_episode_length and terminated[w] == 0 and bad == 0:

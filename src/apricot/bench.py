@@ -244,25 +244,23 @@ def bench_size(n: int, cfg: BenchConfig, task, bank, log=print) -> dict:
   release_memory(cfg.device)
   env = ApricotEnv(EnvConfig(num_envs=n, device=cfg.device, seed=cfg.seed, crossing_finger=task.crossing_finger,
                              reward=task.reward, episode_length=task.episode_length), bank)
-  dec = env.sim.cfg.decimation
   log(f"  {n} worlds: env step and its parts ...")
   sec, contacts = time_step_parts(env, cfg.steps, cfg.repeats)
   runner = make_runner(env, task, cfg.seed)
   log(f"  {n} worlds: policy inference and {cfg.train_iterations} PPO iterations ...")
-  policy_s = time_policy(runner.get_inference_policy(str(env.device)), env, cfg.steps, cfg.repeats)
+  sec["policy"] = time_policy(runner.get_inference_policy(str(env.device)), env, cfg.steps, cfg.repeats)
   iteration_s = time_training(runner, cfg.device, cfg.train_iterations)
   samples = runner.cfg["num_steps_per_env"] * n
-  env_rate, raw_rate = n / sec["env_step"], n / sec["raw"]
-  train_rate = samples / statistics.median(iteration_s)
-  row = {"worlds": n, **{f"{name}_ms": 1e3 * s for name, s in sec.items()}, "policy_ms": 1e3 * policy_s,
-         "raw_control_steps_per_s": raw_rate, "raw_physics_steps_per_s": dec * raw_rate,
-         "env_control_steps_per_s": env_rate, "env_physics_steps_per_s": dec * env_rate,
-         "env_graph_control_steps_per_s": n / sec["env_graph"], "env_raw_ratio": env_rate / raw_rate,
-         "policy_samples_per_s": n / policy_s, "train_samples_per_s": train_rate,
-         "train_env_ratio": train_rate / env_rate, "train_samples_per_iteration": samples,
-         "train_iteration_s": iteration_s, "contacts_per_world_raw": contacts["raw"],
-         "contacts_per_world_env": contacts["env_step"], "memory": memory_in_use(cfg.device)}
-  return row
+  dec = env.sim.cfg.decimation
+  raw, env_rate, train = n / sec["raw"], n / sec["env_step"], samples / statistics.median(iteration_s)
+  return {"worlds": n, "decimation": dec, **{f"{name}_ms": 1e3 * s for name, s in sec.items()},
+          "raw_control_steps_per_s": raw, "raw_physics_steps_per_s": dec * raw,
+          "env_control_steps_per_s": env_rate, "env_physics_steps_per_s": dec * env_rate,
+          "env_graph_control_steps_per_s": n / sec["env_graph"], "env_raw_ratio": env_rate / raw,
+          "policy_samples_per_s": n / sec["policy"], "train_samples_per_s": train, "train_env_ratio": train / env_rate,
+          "train_samples_per_iteration": samples, "train_iteration_s": iteration_s,
+          "contacts_per_world_raw": contacts["raw"], "contacts_per_world_env": contacts["env_step"],
+          "memory": memory_in_use(cfg.device)}
 
 
 def bank_for(cfg: BenchConfig, task, log=print):
@@ -345,10 +343,12 @@ def format_report(report: dict) -> str:
   head = (f"apricot bench: {report['task']} on {report['device_name']}; {report['steps']} control steps x "
           f"{report['repeats']} repeats (median), zero actions; train = median of {report['train_iterations']} "
           f"PPO iterations")
-  return "\n".join([head, "", _table(THROUGHPUT_COLUMNS, thr), "",
-                    "ms per control step of all worlds (each part captured in its own graph and timed separately; "
-                    "raw = mujoco_warp.step only)",
-                    _table(BREAKDOWN_COLUMNS, ms)])
+  lines = [head, "", _table(THROUGHPUT_COLUMNS, thr), "",
+           "ms per control step of all worlds (each part captured in its own graph and timed separately; "
+           "raw = mujoco_warp.step only)", _table(BREAKDOWN_COLUMNS, ms)]
+  if report["bank"]["note"]:
+    lines += ["", f"note: {report['bank']['note']}"]
+  return "\n".join(lines)
 
 
 def write_json(path: Path, report: dict) -> None:
@@ -367,7 +367,7 @@ def write_plot(path: Path, report: dict) -> None:
   x = [r["worlds"] for r in rs]
   fig = Figure(figsize=(6.4, 4.4), layout="constrained")
   ax = fig.add_subplot()
-  ax.plot(x, [r["raw_control_steps_per_s"] for r in rs], "o-", label="raw: mujoco_warp.step x 6")
+  ax.plot(x, [r["raw_control_steps_per_s"] for r in rs], "o-", label=f"raw: mujoco_warp.step x {rs[0]['decimation']}")
   ax.plot(x, [r["env_control_steps_per_s"] for r in rs], "s-", label="apricot env.step")
   ax.plot(x, [r["train_samples_per_s"] for r in rs], "^--", label="training (collection + PPO), samples/s")
   ax.set_xscale("log", base=2)
@@ -418,8 +418,7 @@ def _cmd_bench(args) -> None:
   cfg = BenchConfig(task=args.task, sizes=args.num_envs, device=args.device, steps=args.steps, repeats=args.repeats,
                     train_iterations=args.train_iterations, bank=args.bank, seed=args.seed)
   device = resolve_device(args.device)
-  print(f"apricot bench: {args.task}, worlds {', '.join(map(str, cfg.resolved(device).sizes))} on {device}",
-        flush=True)
+  print(f"apricot bench: {args.task}, worlds {','.join(map(str, cfg.resolved(device).sizes))} on {device}", flush=True)
   report = run(cfg, args.json, log=lambda s: print(s, flush=True))
   print(format_report(report))
   if args.json is not None:
@@ -429,27 +428,29 @@ def _cmd_bench(args) -> None:
     print(f"wrote {args.plot}")
 
 
+def _defaults(table: dict) -> str:
+  show = lambda v: ",".join(map(str, v)) if isinstance(v, tuple) else str(v)  # noqa: E731
+  return f"default {show(table['cuda'])} on a GPU, {show(table['cpu'])} on the CPU"
+
+
 def register(subparsers) -> None:
   """Add `apricot bench` to the CLI."""
   from apricot.cli import non_negative_int, output_path, positive_int
 
   p = subparsers.add_parser("bench", help="env-step and training throughput against raw MuJoCo-Warp")
-  p.add_argument("--task", default="primitive_c", help="a task name (default primitive_c)")
-  p.add_argument("--num-envs", type=world_counts, default=None,
-                 help="comma-separated world counts, run in increasing order "
-                      f"(default {','.join(map(str, DEFAULT_SIZES['cuda']))} on a GPU, "
-                      f"{','.join(map(str, DEFAULT_SIZES['cpu']))} on the CPU)")
-  p.add_argument("--steps", type=positive_int, default=None,
-                 help=f"control steps per timed repeat (default {DEFAULT_STEPS['cuda']} GPU, {DEFAULT_STEPS['cpu']} CPU)")
-  p.add_argument("--repeats", type=positive_int, default=None,
-                 help=f"timed repeats, the median is reported (default {DEFAULT_REPEATS['cuda']} GPU, "
-                      f"{DEFAULT_REPEATS['cpu']} CPU)")
-  p.add_argument("--train-iterations", type=positive_int, default=None,
-                 help=f"timed PPO iterations after one warm-up (default {DEFAULT_TRAIN_ITERATIONS['cuda']} GPU, "
-                      f"{DEFAULT_TRAIN_ITERATIONS['cpu']} CPU)")
-  p.add_argument("--bank", default=None, help="initial-state bank (.npz); default: a small generated grasp bank")
-  p.add_argument("--json", type=output_path, default=None, help="write every figure to this JSON file")
-  p.add_argument("--plot", type=png_path, default=None, help="write the scaling curve to this PNG")
+  p.add_argument("--task", default="primitive_c", metavar="NAME", help="a task name (default primitive_c)")
+  p.add_argument("--num-envs", type=world_counts, default=None, metavar="N[,N...]",
+                 help=f"comma-separated world counts, run in increasing order ({_defaults(DEFAULT_SIZES)})")
+  p.add_argument("--steps", type=positive_int, default=None, metavar="N",
+                 help=f"control steps per timed repeat ({_defaults(DEFAULT_STEPS)})")
+  p.add_argument("--repeats", type=positive_int, default=None, metavar="N",
+                 help=f"timed repeats, the median is reported ({_defaults(DEFAULT_REPEATS)})")
+  p.add_argument("--train-iterations", type=positive_int, default=None, metavar="N",
+                 help=f"timed PPO iterations after one warm-up ({_defaults(DEFAULT_TRAIN_ITERATIONS)})")
+  p.add_argument("--bank", default=None, metavar="FILE",
+                 help="initial-state bank (.npz); default: a small generated grasp bank")
+  p.add_argument("--json", type=output_path, default=None, metavar="OUT.json", help="write every figure as JSON")
+  p.add_argument("--plot", type=png_path, default=None, metavar="OUT.png", help="write the scaling curve as a PNG")
   p.add_argument("--seed", type=non_negative_int, default=0)
   p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when a GPU is present, else cpu)")
   p.set_defaults(run=_cmd_bench)

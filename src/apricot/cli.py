@@ -146,11 +146,23 @@ def _cmd_train(args) -> None:
   from apricot.sim import resolve_device
   from apricot.train import TrainArgs, train
 
+  if args.stage == "student" and args.teacher is None:
+    raise UsageError("--stage student needs --teacher CKPT (a teacher checkpoint of the same task)")
+  if args.stage == "teacher" and args.teacher is not None:
+    raise UsageError("--teacher is only for --stage student")
   resolve_device(args.device)  # fail fast on --device cuda without a GPU
   num_envs = args.num_envs or (4096 if resolve_device(args.device).startswith("cuda") else 64)
+  if args.stage == "student":
+    from apricot.student import StudentArgs, train_student
+
+    train_student(StudentArgs(task=args.task, teacher=args.teacher, num_envs=num_envs, device=args.device,
+                              max_iterations=args.max_iterations, seed=args.seed, log_dir=args.log_dir,
+                              resume=args.resume, bank=args.bank, max_minutes=args.max_minutes),
+                  log=lambda s: print(s, flush=True))
+    return
   train(TrainArgs(task=args.task, num_envs=num_envs, device=args.device, max_iterations=args.max_iterations,
                   seed=args.seed, log_dir=args.log_dir, resume=args.resume, bank=args.bank,
-                  max_minutes=args.max_minutes),
+                  max_minutes=args.max_minutes, nconmax=args.nconmax, njmax=args.njmax),
         log=lambda s: print(s, flush=True))
 
 
@@ -186,6 +198,11 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--bank", default=None, help="initial-state bank (.npz); primitive_a generates one if omitted")
   p.add_argument("--max-minutes", type=positive_float, default=None,
                  help="stop and save after the iteration that passes this wall-clock budget")
+  p.add_argument("--nconmax", type=positive_int, default=24, help="contacts allocated per world (default 24)")
+  p.add_argument("--njmax", type=positive_int, default=64, help="constraint rows per world (default 64)")
+  p.add_argument("--stage", choices=("teacher", "student"), default="teacher",
+                 help="teacher: PPO with privileged h_t; student: distil --teacher's latent into φ")
+  p.add_argument("--teacher", default=None, help="teacher checkpoint to distil (--stage student)")
   _add_device(p)
   p.set_defaults(run=_cmd_train)
 
@@ -202,6 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
   _add_device(p)
   p.set_defaults(run=_cmd_grasp_search)
   from apricot import bench; bench.register(sub)
+  from apricot import export; export.register(sub)
   return parser
 
 

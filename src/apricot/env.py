@@ -167,7 +167,8 @@ class ApricotEnv:
                   self._world_shape,
                   self._bank_start, self._bank_count, self._bank_order, self._terminated, s.data.qpos, s.data.qvel,
                   s.data.overflow, self._counter],
-                 [self._episode_length, self._time_out, self._done, self._broken, self._reset_src])
+                 [self._episode_length, self._reward, self._terms, self._time_out, self._done, self._broken,
+                  self._reset_src])
 
   def _restart_worlds(self, keep_friction: bool = False) -> None:
     """Worlds with done != 0 take their drawn bank state; then observations for everyone."""
@@ -240,6 +241,17 @@ class ApricotEnv:
     extras = {"time_outs": self.time_outs.clone(), "log": self._episode.update(self)}
     return self.get_observations(), self.rewards.clone(), self.dones.clone(), extras
 
+  def overflow_report(self) -> str:
+    """What filled up, with the observed peaks, naming the setting to raise."""
+    d = self.sim.data
+    nacon = int(d.nacon.numpy()[0])
+    worlds = d.contact.worldid.numpy()[: min(nacon, d.naconmax)]
+    peak_con = int(np.bincount(worlds, minlength=1).max()) if len(worlds) else 0
+    peak_efc = int(self.sim.nefc.max())
+    return (f"contact/constraint buffers overflow persistently: peak {peak_con} contacts in one world "
+            f"(nconmax {self.cfg.nconmax} per world, {d.naconmax} shared), peak {peak_efc} constraint rows "
+            f"(njmax {self.cfg.njmax}); raise --nconmax / --njmax")
+
   def reset(self) -> tuple[TensorDict, dict]:
     return self.get_observations(), {}
 
@@ -253,8 +265,11 @@ class EpisodeStats:
     self.term_names = term_names
     self.sum_terms, self.sum_stage, self.steps = z(n, len(term_names)), z(n), z(n)
     self.last_terms, self.last_stage = z(n, len(term_names)), z(n)
-    self.last_success, self.last_causes, self.last_broken = z(n), z(n, 3), z(n)
+    self.last_success, self.last_causes = z(n), z(n, 3)
     self.finished = z(n)
+    self.faults = torch.zeros(2, dtype=torch.int64, device=device)
+    """Worlds reset for a broken state (NaN / blow-up) and for a buffer overflow, since the runner last read it."""
+    self.faults_total = torch.zeros(2, dtype=torch.int64, device=device)
 
   def update(self, env: ApricotEnv) -> dict[str, torch.Tensor]:
     # the step's reward and stage belong to the episode that just ended in done worlds
@@ -269,7 +284,6 @@ class EpisodeStats:
     self.last_success = torch.where(done, env.success.float(), self.last_success)
     bits = torch.stack([(env.cause & b) != 0 for b in (1, 2, 4)], dim=1).float()
     self.last_causes = torch.where(d, bits, self.last_causes)
-    self.last_broken = torch.where(done, env.broken.float(), self.last_broken)
     self.finished = torch.maximum(self.finished, done.float())
     self.sum_terms = torch.where(d, 0.0, self.sum_terms)
     self.sum_stage = torch.where(done, 0.0, self.sum_stage)
@@ -280,7 +294,10 @@ class EpisodeStats:
     log["Episode/mean_stage"] = (self.last_stage * w).sum()
     for i, name in enumerate(("dropped", "finger_angle", "roll")):
       log[f"Termination/{name}"] = (self.last_causes[:, i] * w).sum()
-    log["Termination/broken_world"] = (self.last_broken * w).sum()
+    faults = torch.stack([((env.broken & b) != 0).sum() for b in (1, 2)])
+    self.faults += faults
+    self.faults_total += faults
     log["Episode/stage_now"] = env.stage.float().mean()
-    log["Faults/broken_worlds_step"] = env.broken.float().sum()
+    log["Faults/nan_or_blowup_resets"] = faults[0].float()
+    log["Faults/overflow_resets"] = faults[1].float()
     return log

@@ -68,6 +68,10 @@ class StopTraining(Exception):
   """Raised after a finished iteration when the wall-clock budget is spent."""
 
 
+class PersistentOverflow(StopTraining):
+  """Contact/constraint buffers overflow in many worlds, iteration after iteration."""
+
+
 class ApricotRunner(OnPolicyRunner):
   """rsl-rl's runner with apricot checkpoints (atomic, weights-only, carrying the task) and
   an optional wall-clock budget checked after every iteration."""
@@ -77,16 +81,35 @@ class ApricotRunner(OnPolicyRunner):
     self.task, self.meta, self.deadline = task, meta, deadline
     self.completed: int | None = None
     """The last iteration whose update finished in this process."""
+    self.overflow_streak = 0
     super().__init__(env, train_cfg, log_dir=log_dir, device=device)
     log_iteration = self.logger.log
 
     def log_and_check(**kwargs):
       self.completed = kwargs["it"]
       log_iteration(**kwargs)
+      self.check_faults()
       if self.deadline is not None and time.time() > self.deadline:
         raise StopTraining()
 
     self.logger.log = log_and_check
+
+  overflow_patience: int = 3
+  """Iterations in a row with overflowing worlds above overflow_fraction before the run stops."""
+  overflow_fraction: float = 0.01
+
+  def check_faults(self) -> None:
+    """Once per iteration (one host read): report reset worlds; stop on persistent overflow."""
+    stats = self.env._episode
+    nan, over = (int(v) for v in stats.faults.tolist())
+    stats.faults.zero_()
+    if nan or over:
+      print(f"faults this iteration: {nan} worlds reset for a NaN/blown-up state, {over} for a buffer overflow",
+            flush=True)
+    samples = self.env.num_envs * self.cfg["num_steps_per_env"]
+    self.overflow_streak = self.overflow_streak + 1 if over > self.overflow_fraction * samples else 0
+    if self.overflow_streak >= self.overflow_patience:
+      raise PersistentOverflow(self.env.overflow_report())
 
   def checkpoint(self) -> dict:
     saved = self.alg.save()
@@ -121,6 +144,8 @@ class TrainArgs:
   bank: str | None = None
   max_minutes: float | None = None
   """Stop (and save) after the iteration that passes this wall-clock budget."""
+  nconmax: int = EnvConfig.nconmax
+  njmax: int = EnvConfig.njmax
 
 
 def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | None, seed: int, log=print) -> Bank:
@@ -153,7 +178,8 @@ def train(args: TrainArgs, log=print) -> Path:
   if resume is not None and resume.get("task") != task.name:
     raise ApricotError(f"--resume checkpoint is of task {resume.get('task')!r}, not {task.name!r}")
   bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
-  env_cfg = task_env_config(task, num_envs=args.num_envs, device=args.device, seed=args.seed)
+  env_cfg = task_env_config(task, num_envs=args.num_envs, device=args.device, seed=args.seed,
+                            nconmax=args.nconmax, njmax=args.njmax)
   env = ApricotEnv(env_cfg, bank)
   cfg = task.ppo_config()
   log_dir = Path(args.log_dir or f"runs/{task.name}/{time.strftime('%Y%m%d-%H%M%S')}")
@@ -168,8 +194,11 @@ def train(args: TrainArgs, log=print) -> Path:
   if remaining <= 0:
     raise ApricotError(f"the checkpoint is at iteration {runner.current_learning_iteration - 1}; "
                        f"--max-iterations {args.max_iterations} leaves nothing to train")
+  stopped = None
   try:
     runner.learn(num_learning_iterations=remaining)
+  except PersistentOverflow as exc:
+    stopped = str(exc)
   except StopTraining:
     log(f"time budget of {args.max_minutes} min spent after iteration {runner.current_learning_iteration}")
   except KeyboardInterrupt:
@@ -182,4 +211,6 @@ def train(args: TrainArgs, log=print) -> Path:
   final = log_dir / "model_final.pt"
   runner.save(str(final))
   log(f"wrote {final} (iteration {runner.current_learning_iteration})")
+  if stopped:
+    raise ApricotError(stopped)
   return final

@@ -1,0 +1,444 @@
+"""The student policy and its latent-matching distillation (SPEC §6, Hora's stage 2).
+
+Student = φ + the teacher's π. φ is a temporal conv net over o_{t−29:t} → ẑ_t; π, its
+proprio normaliser and the teacher's μ stay frozen. The student acts in the environment
+(deterministic, on-policy) and φ is fit to the teacher's latent: L = ‖z_t − ẑ_t‖², Adam.
+
+The runner is built on rsl-rl's parts, not on its `Distillation` (that one clones actions):
+its RolloutStorage ("distillation": `actions` = ẑ the student acted with, `privileged_actions`
+= z), its Logger (tensorboard + the console block) and its "module:Class" resolution of the
+teacher's actor. Each iteration collects K steps with the student acting, then runs a few
+epochs of shuffled minibatch MSE over the rollout. We chose that over Hora's per-step update
+because shuffling across time and worlds decorrelates the minibatches, each sample is used
+several times (which matters with the few worlds of a CPU run), and checkpoints and logs
+then fall on the same iteration boundaries as the teacher's.
+
+"Teacher success on the same states": every `eval_interval` iterations the student plays one
+episode in a freshly built env with the training env's config, seed and bank. Construction
+draws every world's start (bank state, friction) at RNG counter 0 and the joint noise follows
+the same counter, so every evaluation — of the student or of the teacher — starts from the same
+states. The frozen, deterministic teacher on those fixed starts gives one number, so it is
+measured once per run and logged beside every student evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from rsl_rl.storage import RolloutStorage
+from rsl_rl.utils import resolve_class
+from rsl_rl.utils.logger import Logger
+from tensordict import TensorDict
+from torch import nn
+
+from apricot.env import ApricotEnv, EnvConfig
+from apricot.errors import ApricotError
+from apricot.models import TeacherActor
+from apricot.task import get_task
+from apricot.train import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_checkpoint, obtain_bank, save_checkpoint, versions
+
+
+@dataclasses.dataclass(frozen=True)
+class StudentConfig:
+  history: int = 30
+  """frames of o_t that φ sees (l2 = 29 → 30)."""
+  frame_dims: tuple[int, ...] = (32, 32)
+  """per-step MLP before the temporal convolutions (Hora)."""
+  channels: int = 32
+  kernels: tuple[int, ...] = (9, 5, 5)
+  strides: tuple[int, ...] = (2, 1, 1)
+  activation: str = "elu"
+  num_steps_per_env: int = 24
+  num_learning_epochs: int = 5
+  num_mini_batches: int = 4
+  learning_rate: float = 5e-4
+  max_grad_norm: float = 1.0
+  eval_interval: int = 50
+  """iterations between same-start evaluations (0: none)."""
+  save_interval: int = 50
+
+  @classmethod
+  def from_dict(cls, d: dict) -> "StudentConfig":
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def _activation(name: str) -> nn.Module:
+  from rsl_rl.utils import resolve_nn_activation
+
+  return resolve_nn_activation(name)
+
+
+class TemporalEncoder(nn.Module):
+  """φ: per-step MLP, Conv1d over time (kernels 9/5/5, strides 2/1/1), flatten, linear, tanh."""
+
+  def __init__(self, frame_dim: int, history: int, latent_dim: int, cfg: StudentConfig):
+    super().__init__()
+    layers, width = [], frame_dim
+    for d in cfg.frame_dims:
+      layers += [nn.Linear(width, d), _activation(cfg.activation)]
+      width = d
+    self.frame_mlp = nn.Sequential(*layers)
+    convs, length = [], history
+    for k, s in zip(cfg.kernels, cfg.strides, strict=True):
+      convs += [nn.Conv1d(width, cfg.channels, k, stride=s), _activation(cfg.activation)]
+      width, length = cfg.channels, (length - k) // s + 1
+    if length < 1:
+      raise ApricotError(f"a history of {history} frames is too short for conv kernels {cfg.kernels}")
+    self.temporal = nn.Sequential(*convs)
+    self.proj = nn.Linear(width * length, latent_dim)
+
+  def forward(self, frames: torch.Tensor) -> torch.Tensor:
+    """frames (n, H, frame_dim), oldest first → ẑ (n, latent_dim) in (−1, 1)."""
+    x = self.frame_mlp(frames).transpose(1, 2)
+    return torch.tanh(self.proj(self.temporal(x).flatten(1)))
+
+
+class StudentPolicy(nn.Module):
+  """φ + the teacher's frozen π on {ẑ_t, o_{t−2:t}}; input: the flat H-frame history.
+
+  The history is normalised with the teacher's own o_{t−2:t} normaliser, applied to each
+  group of `teacher_frames` frames, so the last group is exactly what the teacher's π saw and
+  φ gets the same scaling for free (H must be a multiple of teacher_frames)."""
+
+  def __init__(self, teacher: TeacherActor, encoder: TemporalEncoder, history: int, frame_dim: int):
+    super().__init__()
+    self.teacher, self.encoder = teacher, encoder
+    self.history, self.frame_dim = history, frame_dim
+    self.teacher_frames = teacher.proprio_dim // frame_dim
+    if self.teacher_frames * frame_dim != teacher.proprio_dim or history % self.teacher_frames:
+      raise ApricotError(f"a {history}-frame history of {frame_dim} floats cannot feed a teacher that reads "
+                         f"{teacher.proprio_dim} proprio floats")
+    dist = teacher.distribution
+    self.mean = dist.as_deterministic_output_module() if dist is not None else nn.Identity()
+    teacher.requires_grad_(False)
+    teacher.eval()
+
+  def train(self, mode: bool = True) -> "StudentPolicy":
+    super().train(mode)
+    self.teacher.eval()  # frozen: its normalisers never update
+    return self
+
+  def _frames(self, history: torch.Tensor) -> torch.Tensor:
+    k = self.teacher_frames
+    x = self.teacher.proprio_normalizer(history.reshape(-1, self.history // k, k * self.frame_dim))
+    return x.reshape(-1, self.history, self.frame_dim)
+
+  def act(self, history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(ẑ, deterministic actions)."""
+    frames = self._frames(history)
+    z_hat = self.encoder(frames)
+    o = frames[:, -self.teacher_frames:].reshape(-1, self.teacher.proprio_dim)
+    return z_hat, self.mean(self.teacher.mlp(torch.cat([z_hat, o], dim=-1)))
+
+  def latent(self, history: torch.Tensor) -> torch.Tensor:
+    return self.encoder(self._frames(history))
+
+  def forward(self, history: torch.Tensor) -> torch.Tensor:
+    return self.act(history)[1]
+
+
+# -- teacher and student from checkpoints -----------------------------------------------------
+
+def _teacher_meta(ckpt: dict, path) -> dict:
+  try:
+    meta = json.loads(ckpt["config"])
+    meta["train"]["actor"], meta["env"]
+  except (KeyError, TypeError, ValueError):
+    raise ApricotError(f"teacher checkpoint {path} lacks its config") from None
+  return meta
+
+
+def _teacher_class(actor_cfg: dict):
+  try:
+    cls, kwargs = resolve_class(actor_cfg)
+  except Exception as exc:
+    raise ApricotError(f"teacher actor class {actor_cfg.get('class_name')!r} cannot be resolved: {exc}") from None
+  if not (isinstance(cls, type) and issubclass(cls, TeacherActor)):
+    raise ApricotError(f"teacher actor {actor_cfg.get('class_name')!r} is not a TeacherActor: it has no latent "
+                       f"encoder to distil")
+  return cls, kwargs
+
+
+def teacher_latent_dim(teacher_meta: dict) -> int:
+  """The teacher's latent size, from its config (the class default when the config omits it)."""
+  cls, kwargs = _teacher_class(teacher_meta["train"]["actor"])
+  return int(kwargs.get("latent_dim", inspect.signature(cls).parameters["latent_dim"].default))
+
+
+def build_teacher(teacher_meta: dict, state_dict: dict, dims: dict, device) -> TeacherActor:
+  """The teacher's actor from its config ("module:Class") and weights, frozen."""
+  cls, kwargs = _teacher_class(teacher_meta["train"]["actor"])
+  groups = teacher_meta["train"].get("obs_groups", {}).get("actor", ["policy", "privileged"])
+  obs = TensorDict({"policy": torch.zeros(1, dims["teacher_frames"] * dims["frame"]),
+                    "privileged": torch.zeros(1, dims["privileged"])}, batch_size=[1])
+  try:
+    teacher = cls(obs, {"actor": groups}, "actor", dims["actions"], **kwargs)
+    teacher.load_state_dict(state_dict, strict=True)
+  except (RuntimeError, ValueError, KeyError, TypeError) as exc:
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    raise ApricotError(f"the teacher's weights do not fit this environment: {first[:300]}") from None
+  return teacher.to(device).requires_grad_(False).eval()
+
+
+def load_student(ckpt: dict, device="cpu") -> StudentPolicy:
+  """A student checkpoint alone → the policy (it carries the teacher's config and weights)."""
+  if ckpt.get("stage") != "student":
+    raise ApricotError(f"this is a {ckpt.get('stage')} checkpoint, not a student one")
+  meta = json.loads(ckpt["config"])
+  cfg, dims = StudentConfig.from_dict(meta["student"]), ckpt["dims"]
+  teacher = build_teacher(json.loads(ckpt["teacher_config"]), ckpt["teacher_actor_state_dict"], dims, device)
+  encoder = TemporalEncoder(dims["frame"], dims["history"], teacher.latent_dim, cfg)
+  encoder.load_state_dict(ckpt["encoder_state_dict"], strict=True)
+  return StudentPolicy(teacher, encoder.to(device), dims["history"], dims["frame"]).eval()
+
+
+# -- same-start evaluation ------------------------------------------------------------------
+
+def evaluate(env_cfg: EnvConfig, bank, act) -> float:
+  """Success rate of one episode per world from the fixed starts of a fresh env (see the
+  module docstring); a blown-up world counts as a failure. act: TensorDict obs → actions."""
+  env = ApricotEnv(env_cfg, bank)
+  obs = env.get_observations()
+  finished = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
+  success = torch.zeros_like(finished)
+  with torch.inference_mode():
+    for _ in range(env.max_episode_length):  # every world times out by then at the latest
+      obs, _, dones, _ = env.step(act(obs))
+      new = dones.bool() & ~finished
+      success |= new & env.success.bool() & ~env.broken.bool()
+      finished |= new
+  return success.float().mean().item()
+
+
+# -- the distillation runner ----------------------------------------------------------------
+
+class StudentRunner:
+  """Collect K student steps, then fit φ to the teacher's latent over the rollout."""
+
+  def __init__(self, env: ApricotEnv, policy: StudentPolicy, cfg: StudentConfig, bank, meta: dict,
+               log_dir: str, device):
+    self.env, self.policy, self.cfg, self.bank, self.meta = env, policy, cfg, bank, meta
+    self.device, self.log_dir = device, log_dir
+    self.teacher = policy.teacher
+    self.optimizer = torch.optim.Adam(policy.encoder.parameters(), lr=cfg.learning_rate)
+    obs = env.get_observations()
+    self.storage = RolloutStorage("distillation", env.num_envs, cfg.num_steps_per_env, obs.select("student"),
+                                  [self.teacher.latent_dim], str(device))
+    self.logger = Logger(log_dir, {"num_steps_per_env": cfg.num_steps_per_env, "algorithm": {},
+                                   "logger": "tensorboard"}, meta["env"], env.num_envs, False, 1, 0, str(device))
+    self.current_learning_iteration = 0
+    self.completed: int | None = None
+    self.teacher_success: float | None = None
+
+  def rollout(self) -> None:
+    obs = self.env.get_observations()
+    tr = RolloutStorage.Transition()
+    with torch.inference_mode():
+      for _ in range(self.cfg.num_steps_per_env):
+        tr.observations = obs.select("student")
+        tr.actions, actions = self.policy.act(obs["student"])
+        tr.privileged_actions = self.teacher.encode(obs)
+        obs, tr.rewards, tr.dones, extras = self.env.step(actions)
+        self.storage.add_transition(tr)
+        self.logger.process_env_step(tr.rewards, tr.dones, extras)
+        tr.clear()
+
+  def update(self) -> dict[str, float]:
+    """Minibatch epochs of ‖z − ẑ‖² on φ only; returns the rollout's and the fit's MSE."""
+    s = self.storage
+    rollout_mse = (s.actions - s.privileged_actions).square().mean().item()
+    hist, z = s.observations["student"].flatten(0, 1), s.privileged_actions.flatten(0, 1)
+    size = len(z) // self.cfg.num_mini_batches
+    total, count = 0.0, 0
+    self.policy.train()
+    for _ in range(self.cfg.num_learning_epochs):
+      order = torch.randperm(len(z)).to(z.device)  # the CPU stream, saved in checkpoints
+      for i in range(self.cfg.num_mini_batches):
+        idx = order[i * size:(i + 1) * size]
+        loss = (self.policy.latent(hist[idx]) - z[idx]).square().mean()
+        self.optimizer.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.policy.encoder.parameters(), self.cfg.max_grad_norm)
+        self.optimizer.step()
+        total, count = total + loss.item(), count + 1
+    self.policy.eval()
+    s.clear()
+    return {"latent_mse": rollout_mse, "latent_mse_fit": total / max(count, 1)}
+
+  def evaluate(self) -> dict[str, float]:
+    eval_cfg = self.env.cfg
+    if self.teacher_success is None:
+      self.teacher_success = evaluate(eval_cfg, self.bank, lambda obs: self.teacher(obs))
+    student = evaluate(eval_cfg, self.bank, lambda obs: self.policy(obs["student"]))
+    return {"Eval/student_success": student, "Eval/teacher_success": self.teacher_success}
+
+  def learn(self, num_iterations: int, deadline: float | None = None) -> list[dict]:
+    """Run iterations; returns each one's losses (and evaluation, when there was one)."""
+    self.logger.init_logging_writer()
+    records = []
+    start_it = self.current_learning_iteration
+    total_it = start_it + num_iterations
+    for it in range(start_it, total_it):
+      start = time.time()
+      self.rollout()
+      collect_time, start = time.time() - start, time.time()
+      losses = self.update()
+      learn_time = time.time() - start
+      self.current_learning_iteration = it
+      record = {"iteration": it, **losses}
+      if self.cfg.eval_interval and (it % self.cfg.eval_interval == 0 or it == total_it - 1):
+        record.update(self.evaluate())
+        self.logger.ep_extras.append({k: v for k, v in record.items() if k.startswith("Eval/")})
+      records.append(record)
+      self.logger.log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time, learn_time=learn_time,
+                      loss_dict=losses, learning_rate=self.cfg.learning_rate, action_std=torch.zeros(1),
+                      rnd_weight=None)
+      self.completed = it
+      if self.cfg.save_interval and it % self.cfg.save_interval == 0:
+        self.save(os.path.join(self.log_dir, f"model_{it}.pt"))
+      if deadline is not None and time.time() > deadline:
+        break
+    return records
+
+  def checkpoint(self) -> dict:
+    env = self.env
+    dims = {"frame": env.frame_dim, "history": self.cfg.history, "teacher_frames": self.policy.teacher_frames,
+            "privileged": int(env.privileged.shape[1]), "actions": env.num_actions}
+    return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "stage": "student",
+            "task": self.meta["task"], "iteration": self.current_learning_iteration, "config": json.dumps(self.meta),
+            "versions": versions(), "rng_torch": torch.get_rng_state(), "env_counter": int(env._counter.numpy()[0]),
+            "dims": dims, "teacher_config": self.meta["teacher_config"],
+            "teacher_iteration": self.meta["teacher_iteration"],
+            "teacher_actor_state_dict": self.teacher.state_dict(),
+            "encoder_state_dict": self.policy.encoder.state_dict(),
+            "optimizer_state_dict": self.optimizer.state_dict()}
+
+  def save(self, path: str) -> None:
+    save_checkpoint(path, self.checkpoint())
+
+  def load(self, ckpt: dict) -> None:
+    self.policy.encoder.load_state_dict(ckpt["encoder_state_dict"], strict=True)
+    self.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
+    self.current_learning_iteration = int(ckpt["iteration"]) + 1
+    torch.set_rng_state(ckpt["rng_torch"])
+    self.env._counter.assign(np.array([ckpt["env_counter"]], dtype=np.int32))
+
+
+# -- entry point ------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class StudentArgs:
+  task: str
+  teacher: str
+  num_envs: int
+  device: str | None = None
+  max_iterations: int = 1000
+  seed: int = 0
+  log_dir: str | None = None
+  resume: str | None = None
+  bank: str | None = None
+  max_minutes: float | None = None
+  config: StudentConfig = StudentConfig()
+  """Hyperparameters of a new run; a resumed run keeps its checkpoint's."""
+
+
+def _check_teacher(ckpt: dict, path, task: str) -> dict:
+  if ckpt.get("stage") != "teacher":
+    raise ApricotError(f"--teacher needs a teacher checkpoint; {path} is a {ckpt.get('stage')} checkpoint")
+  if ckpt.get("task") != task:
+    raise ApricotError(f"--teacher checkpoint is of task {ckpt.get('task')!r}, not {task!r}")
+  if "actor_state_dict" not in ckpt:
+    raise ApricotError(f"teacher checkpoint {path} holds no actor weights")
+  meta = _teacher_meta(ckpt, path)
+  teacher_latent_dim(meta)  # the class resolves and is a TeacherActor
+  return meta
+
+
+def _check_resume(resume: dict, path, task: str, teacher: dict, latent: int) -> StudentConfig:
+  if resume.get("stage") != "student":
+    raise ApricotError(f"--resume with --stage student needs a student checkpoint; {path} is a "
+                       f"{resume.get('stage')} checkpoint")
+  if resume.get("task") != task:
+    raise ApricotError(f"--resume checkpoint is of task {resume.get('task')!r}, not {task!r}")
+  try:
+    cfg = StudentConfig.from_dict(json.loads(resume["config"])["student"])
+    out = resume["encoder_state_dict"]["proj.weight"].shape[0]
+    stored = resume["teacher_actor_state_dict"]
+  except (KeyError, TypeError, ValueError):
+    raise ApricotError(f"{path} is not a complete student checkpoint") from None
+  if out != latent:
+    raise ApricotError(f"the resumed student's φ outputs {out} latents but the teacher's latent size is {latent}")
+  given = teacher["actor_state_dict"]
+  if stored.keys() != given.keys() or any(not torch.equal(stored[k], given[k]) for k in stored):
+    raise ApricotError(f"--teacher is not the teacher {path} was distilled from")
+  return cfg
+
+
+def student_env_config(teacher_meta: dict, num_envs: int, device, seed: int, history: int) -> EnvConfig:
+  """The teacher's env (rewards, scales, noise) with the student's worlds and history."""
+  known = {f.name for f in dataclasses.fields(EnvConfig)}
+  stored = {k: tuple(v) if isinstance(v, list) else v for k, v in teacher_meta["env"].items() if k in known}
+  return dataclasses.replace(EnvConfig(**stored), num_envs=num_envs, device=device, seed=seed, history=history)
+
+
+def build_runner(args: StudentArgs, log=print) -> StudentRunner:
+  """Check the inputs (before any heavy work), then the env, the student and its runner,
+  resumed when asked."""
+  task = get_task(args.task)
+  torch.manual_seed(args.seed)
+  np.random.seed(args.seed)
+  teacher_ckpt = load_checkpoint(args.teacher)
+  teacher_meta = _check_teacher(teacher_ckpt, args.teacher, task.name)
+  latent = teacher_latent_dim(teacher_meta)
+  resume = load_checkpoint(args.resume) if args.resume else None
+  cfg = args.config
+  if resume is not None:
+    cfg = _check_resume(resume, args.resume, task.name, teacher_ckpt, latent)
+    if int(resume["iteration"]) + 1 >= args.max_iterations:
+      raise ApricotError(f"the checkpoint is at iteration {resume['iteration']}; --max-iterations "
+                         f"{args.max_iterations} leaves nothing to train")
+  bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
+  env_cfg = student_env_config(teacher_meta, args.num_envs, args.device, args.seed, cfg.history)
+  env = ApricotEnv(env_cfg, bank)
+  dims = {"frame": env.frame_dim, "teacher_frames": env_cfg.teacher_frames, "privileged": int(env.privileged.shape[1]),
+          "actions": env.num_actions}
+  teacher = build_teacher(teacher_meta, teacher_ckpt["actor_state_dict"], dims, env.device)
+  encoder = TemporalEncoder(env.frame_dim, cfg.history, teacher.latent_dim, cfg).to(env.device)
+  policy = StudentPolicy(teacher, encoder, cfg.history, env.frame_dim).eval()
+  log_dir = Path(args.log_dir or f"runs/{task.name}_student/{time.strftime('%Y%m%d-%H%M%S')}")
+  log_dir.mkdir(parents=True, exist_ok=True)
+  meta = {"task": task.name, "student": dataclasses.asdict(cfg), "env": dataclasses.asdict(env_cfg),
+          "args": dataclasses.asdict(args), "teacher_config": teacher_ckpt["config"],
+          "teacher_iteration": int(teacher_ckpt.get("iteration", -1))}
+  runner = StudentRunner(env, policy, cfg, bank, meta, str(log_dir), env.device)
+  if resume is not None:
+    runner.load(resume)
+    log(f"resumed {args.resume} at iteration {runner.current_learning_iteration}")
+  return runner
+
+
+def train_student(args: StudentArgs, log=print) -> Path:
+  runner = build_runner(args, log)
+  deadline = time.time() + 60 * args.max_minutes if args.max_minutes else None
+  try:
+    runner.learn(args.max_iterations - runner.current_learning_iteration, deadline)
+  except KeyboardInterrupt:
+    if runner.completed is None:
+      raise
+    log(f"interrupted: saving the last finished iteration, {runner.completed}")
+  if runner.completed is None:
+    raise ApricotError("training stopped before finishing an iteration; nothing to save")
+  if runner.completed < args.max_iterations - 1 and deadline is not None and time.time() > deadline:
+    log(f"time budget of {args.max_minutes} min spent after iteration {runner.completed}")
+  runner.current_learning_iteration = runner.completed
+  final = Path(runner.log_dir) / "model_final.pt"
+  runner.save(str(final))
+  log(f"wrote {final} (iteration {runner.current_learning_iteration})")
+  return final
