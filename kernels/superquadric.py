@@ -94,6 +94,7 @@ _LOG_SPAN = wp.constant(40.0)
 """|e t| and |e w| are clamped to this: a coordinate that small (a * e^-40) is the plane."""
 _TINY = wp.constant(1.0e-30)
 _K_MIN = wp.constant(1.0e-3)
+"""Floor of the normal exponent 2 - e in the support start (e = 2, a polyhedron: a vertex)."""
 _ULPS = wp.constant(2.4e-7)
 """Two float32 ulps: a trial point is accepted unless |q - s| grows by more than its rounding
 noise, _ULPS * (max q + max a), so the last steps still polish the point (the gradient
@@ -167,7 +168,9 @@ def _sq_params(l: wp.vec3, k1: float, k2: float, e1: float, e2: float) -> wp.vec
 @wp.func
 def _sq_radial_start(c: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec2:
   """(t, w) of the surface point radially below c >= 0 (F is homogeneous)."""
-  l = wp.vec3(wp.log(wp.max(c[0] / a[0], _TINY)), wp.log(wp.max(c[1] / a[1], _TINY)), wp.log(wp.max(c[2] / a[2], _TINY)))
+  l = wp.vec3(
+    wp.log(wp.max(c[0] / a[0], _TINY)), wp.log(wp.max(c[1] / a[1], _TINY)), wp.log(wp.max(c[2] / a[2], _TINY))
+  )
   return _sq_params(l, e1, e2, e1, e2)
 
 
@@ -175,7 +178,9 @@ def _sq_radial_start(c: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec2:
 def _sq_support_start(q: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.vec2:
   """(t, w) of the surface point whose normal is along q: the nearest point in the limit
   of far q; for e near 2 (k -> 0) it is a vertex, as it should be."""
-  l = wp.vec3(wp.log(wp.max(q[0] * a[0], _TINY)), wp.log(wp.max(q[1] * a[1], _TINY)), wp.log(wp.max(q[2] * a[2], _TINY)))
+  l = wp.vec3(
+    wp.log(wp.max(q[0] * a[0], _TINY)), wp.log(wp.max(q[1] * a[1], _TINY)), wp.log(wp.max(q[2] * a[2], _TINY))
+  )
   return _sq_params(l, wp.max(2.0 - e1, _K_MIN), wp.max(2.0 - e2, _K_MIN), e1, e2)
 
 

@@ -5,8 +5,9 @@ The reference shares nothing with the kernel's method (damped Newton in Barr's a
 it samples the surface through the radial projection of the bounding box's six faces,
 s = a u / F(a u)^(e1/2) with F = inside_outside, a chart that covers faces and rounded
 edges at comparable density (Barr's angles put nearly all samples on the edges when
-e = 0.1). Every local minimum of the sampled distance (4 best) is refined by a shrinking
-7x7 pattern search in its chart, and the sign comes from inside_outside.
+e = 0.1). The 4 best local minima of the sampled distance, and p's own coordinates in
+each chart, start a shrinking 7x7 pattern search in their chart; the best result is the
+distance, the sign comes from inside_outside.
 
 Random inputs are fresh every run: the seed is drawn per run (override with
 APRICOT_TEST_SEED) and printed in every assertion message.
@@ -31,8 +32,6 @@ from apricot.kernels.superquadric import (
   surface_points,
 )
 
-wp.config.quiet = True
-
 SEED = int(os.environ.get("APRICOT_TEST_SEED") or np.random.SeedSequence().entropy % (2**31))
 
 E1 = 0.1
@@ -40,7 +39,8 @@ EPS2_GRID = (0.1, 0.25, 0.5, 0.75, 1.0)
 DEPTHS = (0.020, 0.023, 0.026, 0.029, 0.032, 0.035)
 GRID = [((d / 2, 0.055, 0.05), E1, e2) for d in DEPTHS for e2 in EPS2_GRID]
 GRID_IDS = [f"d{d * 1000:.0f}-e2_{e2:g}" for d in DEPTHS for e2 in EPS2_GRID]
-OFF_GRID = [((0.015, 0.055, 0.05), e1, e2) for e1, e2 in ((0.5, 0.3), (1.0, 1.0), (1.0, 2.0), (2.0, 0.1), (2.0, 2.0), (0.05, 1.5))]
+OFF_GRID = [((0.015, 0.055, 0.05), e1, e2)
+            for e1, e2 in ((0.5, 0.3), (1.0, 1.0), (1.0, 2.0), (2.0, 0.1), (2.0, 2.0), (0.05, 1.5))]
 OFF_GRID_IDS = [f"e1_{e1:g}-e2_{e2:g}" for _, e1, e2 in OFF_GRID]
 
 TOL = 1e-3
@@ -80,8 +80,8 @@ def _chart_points(face, v, w, a, e1, e2) -> np.ndarray:
 
 
 def reference_distance(points, half_extents, e1, e2, n=41, k_minima=4, m=7, levels=40) -> np.ndarray:
-  """True signed distance, float64: dense chart sampling, then a pattern search from each
-  of the k_minima best local minima of the samples (ties between faces inside)."""
+  """True signed distance, float64: dense chart sampling, then a pattern search from the
+  k_minima best local minima of the samples and from p's coordinates in each chart."""
   p = np.asarray(points, np.float64).reshape(-1, 3)
   a = np.asarray(half_extents, np.float64)
   npt = len(p)
@@ -98,14 +98,29 @@ def reference_distance(points, half_extents, e1, e2, n=41, k_minima=4, m=7, leve
     if di or dj:
       is_min &= d2 <= padded[:, :, 1 + di:1 + di + n, 1 + dj:1 + dj + n]
   cand = np.where(is_min, d2, np.inf).reshape(npt, -1)
-  pick = np.argpartition(cand, k_minima - 1, axis=1)[:, :k_minima].ravel()
-  face, cv, cw = faces[pick], sv[pick], sw[pick]
-  pp = np.repeat(p, k_minima, axis=0)
+  pick = np.argpartition(cand, k_minima - 1, axis=1)[:, :k_minima]
+  # more starts: p's own coordinates in each chart, the foot on a flat face (a foot within
+  # a few samples of an edge can share the edge's discrete basin)
+  pf = np.broadcast_to(np.arange(6), (npt, 6))
+  pv = (p[:, None, :] * _CHART[None, :, 1, :]).sum(-1) / (a * _CHART[:, 1, :]).sum(-1)
+  pw = (p[:, None, :] * _CHART[None, :, 2, :]).sum(-1) / (a * _CHART[:, 2, :]).sum(-1)
+  ps = _chart_points(pf, pv, pw, a, e1, e2)
+  face = np.concatenate([faces[pick], pf], 1)
+  cv = np.concatenate([sv[pick], pv], 1)
+  cw = np.concatenate([sw[pick], pw], 1)
+  cd2 = np.concatenate([np.take_along_axis(cand, pick, 1), ((ps - p[:, None, :]) ** 2).sum(-1)], 1)
+  cd = np.sqrt(np.maximum(cd2, 0.0))  # the expanded d2 above can round below 0
+  # refine only starts that can still win: a sample is within ~2 spacings of the minimum
+  # of its basin (the radial chart stretches lengths by less than 2)
+  live = cd <= cd.min(1, keepdims=True) + 4.0 * (g[1] - g[0]) * a.max()
+  rows_p, cols = np.nonzero(live)
+  face, cv, cw = face[rows_p, cols], cv[rows_p, cols], cw[rows_p, cols]
+  pp = p[rows_p]
   h = np.full(len(pp), 2.0 * (g[1] - g[0]))
   off = np.linspace(-1.0, 1.0, m)
   ov, ow = (x.ravel() for x in np.meshgrid(off, off, indexing="ij"))
   rows = np.arange(len(pp))
-  best = None
+  best = np.full(len(pp), np.inf)
   for _ in range(levels):
     vv = cv[:, None] + h[:, None] * ov[None]
     ww = cw[:, None] + h[:, None] * ow[None]
@@ -115,7 +130,10 @@ def reference_distance(points, half_extents, e1, e2, n=41, k_minima=4, m=7, leve
     cv, cw, best = vv[rows, k], ww[rows, k], dd[rows, k]
     on_rim = (k // m == 0) | (k // m == m - 1) | (k % m == 0) | (k % m == m - 1)
     h = np.where(on_rim, h, 0.5 * h)  # keep the window while the minimum moves
-  dist = np.sqrt(best.reshape(npt, k_minima).min(1))
+  dist2 = np.full(npt, np.inf)
+  np.minimum.at(dist2, rows_p, best)
+  dist = np.sqrt(dist2)
+  assert np.all(np.isfinite(dist)), "reference failed"
   return np.where(inside_outside(p, a, e1, e2) < 1.0, -dist, dist)
 
 
@@ -144,11 +162,18 @@ def _near_surface_points(rng, a, e1, e2) -> np.ndarray:
 
 
 def test_reference_sanity():
-  """The reference itself: exact on a box-like shape's axes and face regions."""
+  """The reference (and the kernel) where the distance is known in closed form: a sphere
+  (e1 = e2 = 1, equal axes), and a box-like shape's axes and face centres."""
+  rng = _rng("sanity")
+  p = _f32(rng.uniform(-0.06, 0.06, (300, 3)))
+  exact = np.linalg.norm(p, axis=1) - 0.03
+  np.testing.assert_allclose(reference_distance(p, (0.03,) * 3, 1.0, 1.0), exact, atol=1e-12, err_msg=_msg())
+  np.testing.assert_allclose(signed_distance(p, (0.03,) * 3, 1.0, 1.0), exact, atol=1e-7, err_msg=_msg())
   a = (0.01, 0.055, 0.05)
   p = np.array([[0.03, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.07, 0.0], [0.0, 0.0, -0.06], [0.004, 0.0, 0.0]])
   want = np.array([0.02, -0.01, 0.015, 0.01, -0.006])
   np.testing.assert_allclose(reference_distance(p, a, 0.1, 0.1), want, atol=1e-12)
+  np.testing.assert_allclose(signed_distance(p, a, 0.1, 0.1), want, atol=1e-7)
 
 
 @pytest.mark.parametrize("shape", GRID + OFF_GRID, ids=GRID_IDS + OFF_GRID_IDS)
@@ -163,7 +188,8 @@ def test_accuracy_within_3cm(shape):
   assert d.shape == (len(p),) and np.all(np.isfinite(d)), _msg("non-finite distances")
   err = np.abs(d - ref)
   i = int(err.argmax())
-  where = f"shape a={a} e1={e1} e2={e2}: worst |err| {err[i]:.3g} m at p={p[i].tolist()} (ref {ref[i]:.9f}, got {d[i]:.9f})"
+  where = (f"shape a={a} e1={e1} e2={e2}: worst |err| {err[i]:.3g} m at p={p[i].tolist()} "
+           f"(ref {ref[i]:.9f}, got {d[i]:.9f})")
   print(where)
   assert err[i] < TOL, _msg(where)
   assert err[i] < (TIGHT if shape in GRID else TIGHT_OFF_GRID), _msg("regression:", where)
@@ -255,8 +281,8 @@ def test_gradient_matches_finite_differences(k):
   a, e1, e2 = (GRID + OFF_GRID)[k]
   a = np.asarray(a)
   rng = _rng(f"grad{a}{e1}{e2}")
-  u = rng.normal(size=(400, 3))
-  out = _f32(u / np.linalg.norm(u, axis=1, keepdims=True) * rng.uniform(0.5, 1.0, (400, 1)) * (a + 0.03) * 1.6)
+  u = rng.normal(size=(150, 3))
+  out = _f32(u / np.linalg.norm(u, axis=1, keepdims=True) * rng.uniform(0.5, 1.0, (150, 1)) * (a + 0.03) * 1.6)
   ref_out = reference_distance(out, a, e1, e2)
   out = out[(ref_out > 1e-3) & (ref_out < 0.03)][:30]
   # x and top faces; the y ends only where they are flat (box-like cross-sections)
@@ -281,7 +307,8 @@ def test_gradient_matches_finite_differences(k):
   dk = dk.reshape(len(p), 6).astype(np.float64)
   fdk = (dk[:, :3] - dk[:, 3:]) / (2 * hk)
   errk = np.linalg.norm(g - fdk, axis=1)
-  assert errk.max() < 1e-3, _msg(f"kernel finite difference at {p[int(errk.argmax())].tolist()}: {fdk[int(errk.argmax())]}")
+  j = int(errk.argmax())
+  assert errk[j] < 1e-3, _msg(f"p={p[j].tolist()} grad {g[j]} kernel finite-difference {fdk[j]}")
 
 
 @wp.kernel
@@ -302,8 +329,8 @@ def test_funcs_in_another_kernel():
   params = np.array([[*a, e2] for a, _, e2 in shapes], np.float32)
   d = wp.zeros(64, dtype=float, device="cpu")
   g = wp.zeros(64, dtype=wp.vec3, device="cpu")
-  wp.launch(_user_kernel, dim=64, inputs=[wp.array(p, dtype=wp.vec3, device="cpu"), wp.array(params, dtype=wp.vec4, device="cpu")],
-            outputs=[d, g], device="cpu")
+  inputs = [wp.array(p, dtype=wp.vec3, device="cpu"), wp.array(params, dtype=wp.vec4, device="cpu")]
+  wp.launch(_user_kernel, dim=64, inputs=inputs, outputs=[d, g], device="cpu")
   want_d = np.array([signed_distance(p[i:i + 1], a, e1, e2)[0] for i, (a, e1, e2) in enumerate(shapes)])
   want_g = np.concatenate([signed_distance_grad(p[i:i + 1], a, e1, e2) for i, (a, e1, e2) in enumerate(shapes)])
   np.testing.assert_allclose(d.numpy(), want_d, atol=1e-7, err_msg=_msg())

@@ -116,7 +116,7 @@ def test_chain_refuses_the_wrong_order(teacher, tmp_path, bank_file):
 
 
 @pytest.mark.parametrize("args, message", [
-  (["--task", "primitive_z"], "unknown task 'primitive_z'; valid tasks: primitive_a"),
+  (["--task", "primitive_z"], "unknown task 'primitive_z'; valid tasks: baseline_a, baseline_b, primitive_a"),
   (["--task", "primitive_a", "--num-envs", "0"], "positive integer"),
   (["--task", "primitive_a", "--max-iterations", "-1"], "positive integer"),
   (["--task", "primitive_b", "--num-envs", "4"], "primitive_b starts from primitive_a"),

@@ -147,8 +147,8 @@ def part_graphs(env) -> dict:
 
 
 def time_step_parts(env, steps: int, repeats: int) -> tuple[dict, dict]:
-  """Median seconds per control step of every part, and the contacts per world seen after
-  the raw and env rounds (to show both ran the same workload)."""
+  """Seconds per control step of every part in every repeat, and the contacts per world seen
+  after the raw and env rounds (to show both ran the same workload)."""
   import torch
 
   sim, n = env.sim, env.num_envs
@@ -168,19 +168,18 @@ def time_step_parts(env, steps: int, repeats: int) -> tuple[dict, dict]:
       seconds[name].append(_seconds(sim.device, fn, steps) / steps)
       if name in contacts:
         contacts[name].append(sim.nacon.item() / n)
-  return ({name: statistics.median(s) for name, s in seconds.items()},
-          {name: statistics.fmean(c) for name, c in contacts.items()})
+  return seconds, {name: statistics.fmean(c) for name, c in contacts.items()}
 
 
-def time_policy(policy, env, steps: int, repeats: int) -> float:
-  """Median seconds of one actor forward over all worlds' observations."""
+def time_policy(policy, env, steps: int, repeats: int) -> list[float]:
+  """Seconds of one actor forward over all worlds' observations, per repeat."""
   import torch
 
   obs = env.get_observations()
   with torch.inference_mode():
     fn = lambda: policy(obs)  # noqa: E731
     fn()
-    return statistics.median(_seconds(env.sim.device, fn, steps) / steps for _ in range(repeats))
+    return [_seconds(env.sim.device, fn, steps) / steps for _ in range(repeats)]
 
 
 def time_training(runner, device: str, iterations: int) -> list[float]:
@@ -239,16 +238,17 @@ def memory_in_use(device: str) -> dict | None:
 
 def bench_size(n: int, cfg: BenchConfig, task, bank, log=print) -> dict:
   """Every figure for n worlds, on one env."""
-  from apricot.env import ApricotEnv, EnvConfig
+  from apricot.env import ApricotEnv
+  from apricot.train import task_env_config
 
   release_memory(cfg.device)
-  env = ApricotEnv(EnvConfig(num_envs=n, device=cfg.device, seed=cfg.seed, crossing_finger=task.crossing_finger,
-                             reward=task.reward, episode_length=task.episode_length), bank)
+  env = ApricotEnv(task_env_config(task, num_envs=n, device=cfg.device, seed=cfg.seed), bank)
   log(f"  {n} worlds: env step and its parts ...")
-  sec, contacts = time_step_parts(env, cfg.steps, cfg.repeats)
+  per_repeat, contacts = time_step_parts(env, cfg.steps, cfg.repeats)
   runner = make_runner(env, task, cfg.seed)
-  log(f"  {n} worlds: policy inference and {cfg.train_iterations} PPO iterations ...")
-  sec["policy"] = time_policy(runner.get_inference_policy(str(env.device)), env, cfg.steps, cfg.repeats)
+  log(f"  {n} worlds: policy inference and {_count(cfg.train_iterations, 'PPO iteration')} ...")
+  per_repeat["policy"] = time_policy(runner.get_inference_policy(str(env.device)), env, cfg.steps, cfg.repeats)
+  sec = {name: statistics.median(s) for name, s in per_repeat.items()}
   iteration_s = time_training(runner, cfg.device, cfg.train_iterations)
   samples = runner.cfg["num_steps_per_env"] * n
   dec = env.sim.cfg.decimation
@@ -259,6 +259,7 @@ def bench_size(n: int, cfg: BenchConfig, task, bank, log=print) -> dict:
           "env_graph_control_steps_per_s": n / sec["env_graph"], "env_raw_ratio": env_rate / raw,
           "policy_samples_per_s": n / sec["policy"], "train_samples_per_s": train, "train_env_ratio": train / env_rate,
           "train_samples_per_iteration": samples, "train_iteration_s": iteration_s,
+          "repeat_ms": {name: [1e3 * x for x in s] for name, s in per_repeat.items()},
           "contacts_per_world_raw": contacts["raw"], "contacts_per_world_env": contacts["env_step"],
           "memory": memory_in_use(cfg.device)}
 
@@ -318,10 +319,19 @@ def run(cfg: BenchConfig, json_out: Path | None = None, log=print) -> dict:
 
 
 def _rate(x: float) -> str:
+  x = float(f"{x:.3g}")  # round first, so 999.7k shows as 1M
   for unit, scale in (("G", 1e9), ("M", 1e6), ("k", 1e3)):
     if x >= scale:
       return f"{x / scale:.3g}{unit}"
   return f"{x:.3g}"
+
+
+def _ms(x: float) -> str:
+  return f"{x:.3g}" if x < 100 else f"{x:.0f}"
+
+
+def _count(n: int, noun: str) -> str:
+  return f"{n} {noun}{'s' if n != 1 else ''}"
 
 
 def _table(columns, rows) -> str:
@@ -338,11 +348,11 @@ def format_report(report: dict) -> str:
           _rate(r["env_physics_steps_per_s"]), f"{r['env_raw_ratio']:.3f}", _rate(r["policy_samples_per_s"]),
           _rate(r["train_samples_per_s"]), f"{r['train_env_ratio']:.3f}",
           f"{r['memory']['device_used_gib']:.2f}" if r["memory"] else "n/a"] for r in rs]
-  ms = [[str(r["worlds"]), *(f"{r[f'{k}_ms']:.3g}" for k in (*STEP_PARTS, "policy")),
+  ms = [[str(r["worlds"]), *(_ms(r[f"{k}_ms"]) for k in (*STEP_PARTS, "policy")),
          f"{r['contacts_per_world_raw']:.2f}|{r['contacts_per_world_env']:.2f}"] for r in rs]
-  head = (f"apricot bench: {report['task']} on {report['device_name']}; {report['steps']} control steps x "
-          f"{report['repeats']} repeats (median), zero actions; train = median of {report['train_iterations']} "
-          f"PPO iterations")
+  head = (f"apricot bench: {report['task']} on {report['device_name']}; {_count(report['steps'], 'control step')} x "
+          f"{_count(report['repeats'], 'repeat')} (median), zero actions; train = median of "
+          f"{_count(report['train_iterations'], 'PPO iteration')}")
   lines = [head, "", _table(THROUGHPUT_COLUMNS, thr), "",
            "ms per control step of all worlds (each part captured in its own graph and timed separately; "
            "raw = mujoco_warp.step only)", _table(BREAKDOWN_COLUMNS, ms)]

@@ -157,7 +157,8 @@ def _cmd_train(args) -> None:
 
     train_student(StudentArgs(task=args.task, teacher=args.teacher, num_envs=num_envs, device=args.device,
                               max_iterations=args.max_iterations, seed=args.seed, log_dir=args.log_dir,
-                              resume=args.resume, bank=args.bank, max_minutes=args.max_minutes),
+                              resume=args.resume, bank=args.bank, max_minutes=args.max_minutes,
+                              nconmax=args.nconmax, njmax=args.njmax),
                   log=lambda s: print(s, flush=True))
     return
   train(TrainArgs(task=args.task, num_envs=num_envs, device=args.device, max_iterations=args.max_iterations,
@@ -220,6 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
   p.set_defaults(run=_cmd_grasp_search)
   from apricot import bench; bench.register(sub)
   from apricot import export; export.register(sub)
+  from apricot import evaluate; evaluate.register(sub)
   return parser
 
 

@@ -183,7 +183,7 @@ class ApricotEnv:
       self._launch(ep.randomize_friction_kernel, [s.object_geom, lo, hi, self.cfg.seed, self._done, self._counter],
                    [s.model.geom_friction])
     s.reset_wp(self._done, self._reset_src, self.bank)
-    mjw.kinematics(s.model, d)
+    mjw.kinematics(s.model, d)  # restarted worlds; the others' poses are unchanged by it
     self._launch(cs.record_start_kernel, [s.object_body, self._tip_sites, d.xpos, d.xmat, d.site_xpos, self._done],
                  [self._start_side, self._init_pos, self._init_xmat, self._stage])
     if self.rotation:
@@ -201,6 +201,9 @@ class ApricotEnv:
     self._launch(ep.apply_actions_kernel, [self.cfg.action_scale, self._ctrl_lo, self._ctrl_hi, self._actions],
                  [d.ctrl, self._last_action])
     s.physics_step()
+    # poses of the state the physics step produced (mjw.step leaves those of the state before
+    # its last integration); the contact-state, reward and observations all read these
+    mjw.kinematics(s.model, d)
     self._launch(cs.contact_state_kernel,
                  [s.object_body, self._tip_sites, self._tip_radius, self.cfg.crossing_finger, self._half_extents,
                   self._eps, d.xpos, d.xmat, d.site_xpos, d.site_xmat, s.link_contact, self._start_side, self._stage],

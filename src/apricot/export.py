@@ -8,6 +8,9 @@ privileged state no real hand has.
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import warnings
 from pathlib import Path
 
 OPSET = 18
@@ -36,12 +39,28 @@ def export_onnx(checkpoint: str | Path, out: str | Path) -> dict:
   example = torch.zeros(2, dims["history"] * dims["frame"])
 
   def write(tmp):
-    torch.onnx.export(policy, (example,), tmp, input_names=["history"], output_names=["actions"],
-                      opset_version=OPSET, dynamo=True, external_data=False,
-                      dynamic_shapes={"history": {0: torch.export.Dim("batch")}}, verbose=False)
+    with _quiet_exporter():
+      torch.onnx.export(policy, (example,), tmp, input_names=["history"], output_names=["actions"],
+                        opset_version=OPSET, dynamo=True, external_data=False,
+                        dynamic_shapes={"history": {0: torch.export.Dim("batch")}}, verbose=False)
 
   atomic_write(out, write)
   return dims
+
+
+@contextlib.contextmanager
+def _quiet_exporter():
+  """torch's exporter warns about optional packages (torchvision) and its own deprecations;
+  none of it concerns this graph."""
+  log = logging.getLogger("torch.onnx")
+  level = log.level
+  log.setLevel(logging.ERROR)
+  try:
+    with warnings.catch_warnings():
+      warnings.simplefilter("ignore", FutureWarning)
+      yield
+  finally:
+    log.setLevel(level)
 
 
 def _cmd_export(args) -> None:

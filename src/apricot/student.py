@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from rsl_rl.storage import RolloutStorage
-from rsl_rl.utils import resolve_class
+from rsl_rl.utils import resolve_class, resolve_nn_activation
 from rsl_rl.utils.logger import Logger
 from tensordict import TensorDict
 from torch import nn
@@ -42,11 +42,14 @@ from apricot.env import ApricotEnv, EnvConfig
 from apricot.errors import ApricotError
 from apricot.models import TeacherActor
 from apricot.task import get_task
-from apricot.train import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_checkpoint, obtain_bank, save_checkpoint, versions
+from apricot.train import (CHECKPOINT_FORMAT, CHECKPOINT_VERSION, ApricotRunner, PersistentOverflow, load_checkpoint,
+                           obtain_bank, save_checkpoint, versions)
 
 
 @dataclasses.dataclass(frozen=True)
 class StudentConfig:
+  """The student's architecture and distillation hyperparameters, stored in its checkpoints."""
+
   history: int = 30
   """frames of o_t that φ sees (l2 = 29 → 30)."""
   frame_dims: tuple[int, ...] = (32, 32)
@@ -69,12 +72,6 @@ class StudentConfig:
     return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
-def _activation(name: str) -> nn.Module:
-  from rsl_rl.utils import resolve_nn_activation
-
-  return resolve_nn_activation(name)
-
-
 class TemporalEncoder(nn.Module):
   """φ: per-step MLP, Conv1d over time (kernels 9/5/5, strides 2/1/1), flatten, linear, tanh."""
 
@@ -82,12 +79,12 @@ class TemporalEncoder(nn.Module):
     super().__init__()
     layers, width = [], frame_dim
     for d in cfg.frame_dims:
-      layers += [nn.Linear(width, d), _activation(cfg.activation)]
+      layers += [nn.Linear(width, d), resolve_nn_activation(cfg.activation)]
       width = d
     self.frame_mlp = nn.Sequential(*layers)
     convs, length = [], history
     for k, s in zip(cfg.kernels, cfg.strides, strict=True):
-      convs += [nn.Conv1d(width, cfg.channels, k, stride=s), _activation(cfg.activation)]
+      convs += [nn.Conv1d(width, cfg.channels, k, stride=s), resolve_nn_activation(cfg.activation)]
       width, length = cfg.channels, (length - k) // s + 1
     if length < 1:
       raise ApricotError(f"a history of {history} frames is too short for conv kernels {cfg.kernels}")
@@ -116,7 +113,7 @@ class StudentPolicy(nn.Module):
       raise ApricotError(f"a {history}-frame history of {frame_dim} floats cannot feed a teacher that reads "
                          f"{teacher.proprio_dim} proprio floats")
     dist = teacher.distribution
-    self.mean = dist.as_deterministic_output_module() if dist is not None else nn.Identity()
+    self.deterministic = dist.as_deterministic_output_module() if dist is not None else nn.Identity()
     teacher.requires_grad_(False)
     teacher.eval()
 
@@ -125,20 +122,20 @@ class StudentPolicy(nn.Module):
     self.teacher.eval()  # frozen: its normalisers never update
     return self
 
-  def _frames(self, history: torch.Tensor) -> torch.Tensor:
+  def normalized_frames(self, history: torch.Tensor) -> torch.Tensor:
     k = self.teacher_frames
     x = self.teacher.proprio_normalizer(history.reshape(-1, self.history // k, k * self.frame_dim))
     return x.reshape(-1, self.history, self.frame_dim)
 
   def act(self, history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(ẑ, deterministic actions)."""
-    frames = self._frames(history)
+    frames = self.normalized_frames(history)
     z_hat = self.encoder(frames)
     o = frames[:, -self.teacher_frames:].reshape(-1, self.teacher.proprio_dim)
-    return z_hat, self.mean(self.teacher.mlp(torch.cat([z_hat, o], dim=-1)))
+    return z_hat, self.deterministic(self.teacher.mlp(torch.cat([z_hat, o], dim=-1)))
 
   def latent(self, history: torch.Tensor) -> torch.Tensor:
-    return self.encoder(self._frames(history))
+    return self.encoder(self.normalized_frames(history))
 
   def forward(self, history: torch.Tensor) -> torch.Tensor:
     return self.act(history)[1]
@@ -149,9 +146,11 @@ class StudentPolicy(nn.Module):
 def _teacher_meta(ckpt: dict, path) -> dict:
   try:
     meta = json.loads(ckpt["config"])
-    meta["train"]["actor"], meta["env"]
+    ok = isinstance(meta["train"]["actor"], dict) and isinstance(meta["env"], dict)
   except (KeyError, TypeError, ValueError):
-    raise ApricotError(f"teacher checkpoint {path} lacks its config") from None
+    ok = False
+  if not ok:
+    raise ApricotError(f"teacher checkpoint {path} lacks its actor or env config")
   return meta
 
 
@@ -201,7 +200,7 @@ def load_student(ckpt: dict, device="cpu") -> StudentPolicy:
 
 # -- same-start evaluation ------------------------------------------------------------------
 
-def evaluate(env_cfg: EnvConfig, bank, act) -> float:
+def same_start_success(env_cfg: EnvConfig, bank, act) -> float:
   """Success rate of one episode per world from the fixed starts of a fresh env (see the
   module docstring); a blown-up world counts as a failure. act: TensorDict obs → actions."""
   env = ApricotEnv(env_cfg, bank)
@@ -236,6 +235,7 @@ class StudentRunner:
     self.current_learning_iteration = 0
     self.completed: int | None = None
     self.teacher_success: float | None = None
+    self.overflow_streak = 0
 
   def rollout(self) -> None:
     obs = self.env.get_observations()
@@ -251,12 +251,14 @@ class StudentRunner:
         tr.clear()
 
   def update(self) -> dict[str, float]:
-    """Minibatch epochs of ‖z − ẑ‖² on φ only; returns the rollout's and the fit's MSE."""
+    """Minibatch epochs of the latent MSE on φ only (‖z − ẑ‖² / latent size: the paper's L up to a
+    constant, which Adam does not see); returns the rollout's MSE (the φ that acted, before this
+    update) and the mean minibatch MSE of the fit."""
     s = self.storage
     rollout_mse = (s.actions - s.privileged_actions).square().mean().item()
     hist, z = s.observations["student"].flatten(0, 1), s.privileged_actions.flatten(0, 1)
     size = len(z) // self.cfg.num_mini_batches
-    total, count = 0.0, 0
+    total, count = torch.zeros((), device=z.device), 0
     self.policy.train()
     for _ in range(self.cfg.num_learning_epochs):
       order = torch.randperm(len(z)).to(z.device)  # the CPU stream, saved in checkpoints
@@ -267,24 +269,32 @@ class StudentRunner:
         loss.backward()
         nn.utils.clip_grad_norm_(self.policy.encoder.parameters(), self.cfg.max_grad_norm)
         self.optimizer.step()
-        total, count = total + loss.item(), count + 1
+        total, count = total + loss.detach(), count + 1  # no host sync per minibatch
     self.policy.eval()
     s.clear()
-    return {"latent_mse": rollout_mse, "latent_mse_fit": total / max(count, 1)}
+    return {"latent_mse": rollout_mse, "latent_mse_fit": total.item() / max(count, 1)}
 
   def evaluate(self) -> dict[str, float]:
     eval_cfg = self.env.cfg
     if self.teacher_success is None:
-      self.teacher_success = evaluate(eval_cfg, self.bank, lambda obs: self.teacher(obs))
-    student = evaluate(eval_cfg, self.bank, lambda obs: self.policy(obs["student"]))
+      self.teacher_success = same_start_success(eval_cfg, self.bank, lambda obs: self.teacher(obs))
+    student = same_start_success(eval_cfg, self.bank, lambda obs: self.policy(obs["student"]))
     return {"Eval/student_success": student, "Eval/teacher_success": self.teacher_success}
 
   def learn(self, num_iterations: int, deadline: float | None = None) -> list[dict]:
     """Run iterations; returns each one's losses (and evaluation, when there was one)."""
-    self.logger.init_logging_writer()
+    if self.logger.writer is None:
+      self.logger.init_logging_writer()
     records = []
     start_it = self.current_learning_iteration
     total_it = start_it + num_iterations
+    try:
+      self._iterations(start_it, total_it, deadline, records)
+    finally:
+      self.logger.writer.flush()
+    return records
+
+  def _iterations(self, start_it: int, total_it: int, deadline: float | None, records: list) -> None:
     for it in range(start_it, total_it):
       start = time.time()
       self.rollout()
@@ -303,9 +313,24 @@ class StudentRunner:
       self.completed = it
       if self.cfg.save_interval and it % self.cfg.save_interval == 0:
         self.save(os.path.join(self.log_dir, f"model_{it}.pt"))
+      self.check_faults()
       if deadline is not None and time.time() > deadline:
         break
-    return records
+
+  def check_faults(self) -> None:
+    """The teacher's fault policy (ApricotRunner.check_faults), once per iteration: report worlds
+    reset for a NaN or a full buffer; stop when buffers overflow in many worlds, iteration after
+    iteration."""
+    stats = self.env._episode
+    nan, over = (int(v) for v in stats.faults.tolist())
+    stats.faults.zero_()
+    if nan or over:
+      print(f"faults this iteration: {nan} worlds reset for a NaN/blown-up state, {over} for a buffer overflow",
+            flush=True)
+    samples = self.env.num_envs * self.cfg.num_steps_per_env
+    self.overflow_streak = self.overflow_streak + 1 if over > ApricotRunner.overflow_fraction * samples else 0
+    if self.overflow_streak >= ApricotRunner.overflow_patience:
+      raise PersistentOverflow(self.env.overflow_report())
 
   def checkpoint(self) -> dict:
     env = self.env
@@ -347,6 +372,10 @@ class StudentArgs:
   max_minutes: float | None = None
   config: StudentConfig = StudentConfig()
   """Hyperparameters of a new run; a resumed run keeps its checkpoint's."""
+  nconmax: int | None = None
+  """Contacts per world: the teacher's, or this when larger."""
+  njmax: int | None = None
+  """Constraint rows per world: the teacher's, or this when larger."""
 
 
 def _check_teacher(ckpt: dict, path, task: str) -> dict:
@@ -381,11 +410,13 @@ def _check_resume(resume: dict, path, task: str, teacher: dict, latent: int) -> 
   return cfg
 
 
-def student_env_config(teacher_meta: dict, num_envs: int, device, seed: int, history: int) -> EnvConfig:
-  """The teacher's env (rewards, scales, noise) with the student's worlds and history."""
+def student_env_config(teacher_meta: dict, args: StudentArgs, history: int) -> EnvConfig:
+  """The teacher's env (rewards, scales, noise, buffers) with the student's worlds and history."""
   known = {f.name for f in dataclasses.fields(EnvConfig)}
-  stored = {k: tuple(v) if isinstance(v, list) else v for k, v in teacher_meta["env"].items() if k in known}
-  return dataclasses.replace(EnvConfig(**stored), num_envs=num_envs, device=device, seed=seed, history=history)
+  fields = {k: tuple(v) if isinstance(v, list) else v for k, v in teacher_meta["env"].items() if k in known}
+  stored = EnvConfig(**fields)
+  return dataclasses.replace(stored, num_envs=args.num_envs, device=args.device, seed=args.seed, history=history,
+                             nconmax=max(stored.nconmax, args.nconmax or 0), njmax=max(stored.njmax, args.njmax or 0))
 
 
 def build_runner(args: StudentArgs, log=print) -> StudentRunner:
@@ -405,7 +436,7 @@ def build_runner(args: StudentArgs, log=print) -> StudentRunner:
       raise ApricotError(f"the checkpoint is at iteration {resume['iteration']}; --max-iterations "
                          f"{args.max_iterations} leaves nothing to train")
   bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
-  env_cfg = student_env_config(teacher_meta, args.num_envs, args.device, args.seed, cfg.history)
+  env_cfg = student_env_config(teacher_meta, args, cfg.history)
   env = ApricotEnv(env_cfg, bank)
   dims = {"frame": env.frame_dim, "teacher_frames": env_cfg.teacher_frames, "privileged": int(env.privileged.shape[1]),
           "actions": env.num_actions}
@@ -427,8 +458,11 @@ def build_runner(args: StudentArgs, log=print) -> StudentRunner:
 def train_student(args: StudentArgs, log=print) -> Path:
   runner = build_runner(args, log)
   deadline = time.time() + 60 * args.max_minutes if args.max_minutes else None
+  stopped = None
   try:
     runner.learn(args.max_iterations - runner.current_learning_iteration, deadline)
+  except PersistentOverflow as exc:
+    stopped = str(exc)
   except KeyboardInterrupt:
     if runner.completed is None:
       raise
@@ -441,4 +475,6 @@ def train_student(args: StudentArgs, log=print) -> Path:
   final = Path(runner.log_dir) / "model_final.pt"
   runner.save(str(final))
   log(f"wrote {final} (iteration {runner.current_learning_iteration})")
+  if stopped:
+    raise ApricotError(stopped)
   return final

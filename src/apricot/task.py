@@ -16,6 +16,7 @@ def default_ppo() -> dict:
   π and critic = MLP[512, 256, 128, 64] on {z, o_{t−2:t}}, ELU."""
   return {
     "num_steps_per_env": 24,
+    "check_for_nan": False,  # the env already resets broken worlds and zeroes their rewards
     "save_interval": 50,
     "obs_groups": {"actor": ["policy", "privileged"], "critic": ["policy", "privileged"]},
     "actor": {
