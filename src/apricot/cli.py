@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -152,6 +153,8 @@ def _cmd_train(args) -> None:
     raise UsageError("--teacher is only for --stage student")
   resolve_device(args.device)  # fail fast on --device cuda without a GPU
   num_envs = args.num_envs or (4096 if resolve_device(args.device).startswith("cuda") else 64)
+  if args.gpus > 1 and "WORLD_SIZE" not in os.environ:
+    return _launch_ranks(args)
   if args.stage == "student":
     from apricot.student import StudentArgs, train_student
 
@@ -165,6 +168,28 @@ def _cmd_train(args) -> None:
                   seed=args.seed, log_dir=args.log_dir, resume=args.resume, bank=args.bank,
                   max_minutes=args.max_minutes, nconmax=args.nconmax, njmax=args.njmax),
         log=lambda s: print(s, flush=True))
+
+
+def _launch_ranks(args) -> None:
+  """`--gpus N`: the same command in N processes under torchrun (one per GPU; gloo on the CPU)."""
+  from torch.distributed.run import main as torchrun
+
+  if args.stage != "teacher":
+    raise UsageError("--gpus is for teacher training; distil the student on one GPU")
+  if (args.device or "cuda").startswith("cuda"):
+    import torch
+
+    if torch.cuda.device_count() < args.gpus:
+      raise UsageError(f"--gpus {args.gpus} but only {torch.cuda.device_count()} CUDA device(s) are visible")
+  argv, skip = [], False
+  for a in args.argv:
+    if skip:
+      skip = False
+    elif a == "--gpus":
+      skip = True
+    elif not a.startswith("--gpus="):
+      argv.append(a)
+  torchrun([f"--nproc-per-node={args.gpus}", "--standalone", "-m", "apricot.cli", *argv])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -199,6 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--bank", default=None, help="initial-state bank (.npz); primitive_a generates one if omitted")
   p.add_argument("--max-minutes", type=positive_float, default=None,
                  help="stop and save after the iteration that passes this wall-clock budget")
+  p.add_argument("--gpus", type=positive_int, default=1,
+                 help="processes (one per GPU) under torchrun; --num-envs is per process, so N x num-envs worlds "
+                      "in all; rank 0 logs and writes checkpoints")
   p.add_argument("--nconmax", type=positive_int, default=24, help="contacts allocated per world (default 24)")
   p.add_argument("--njmax", type=positive_int, default=64, help="constraint rows per world (default 64)")
   p.add_argument("--stage", choices=("teacher", "student"), default="teacher",
@@ -229,7 +257,9 @@ def main(argv: list[str] | None = None) -> int:
   from apricot.errors import ApricotError
 
   try:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     args.run(args)
   except (UsageError, ApricotError) as exc:
     print(f"apricot: error: {exc}", file=sys.stderr)

@@ -111,6 +111,36 @@ class ApricotRunner(OnPolicyRunner):
     if self.overflow_streak >= self.overflow_patience:
       raise PersistentOverflow(self.env.overflow_report())
 
+  def _configure_multi_gpu(self) -> None:
+    """rsl-rl's torch.distributed set-up (torchrun's RANK / LOCAL_RANK / WORLD_SIZE), with the
+    backend chosen by device: NCCL between GPUs, gloo between CPU processes (for tests)."""
+    self.gpu_world_size = int(os.getenv("WORLD_SIZE", "1"))
+    self.is_distributed = self.gpu_world_size > 1
+    self.gpu_local_rank = int(os.getenv("LOCAL_RANK", "0"))
+    self.gpu_global_rank = int(os.getenv("RANK", "0"))
+    if not self.is_distributed:
+      self.cfg["multi_gpu"] = None
+      return
+    self.cfg["multi_gpu"] = {"global_rank": self.gpu_global_rank, "local_rank": self.gpu_local_rank,
+                             "world_size": self.gpu_world_size}
+    cuda = str(self.device).startswith("cuda")
+    if cuda and str(self.device) != f"cuda:{self.gpu_local_rank}":
+      raise ApricotError(f"rank {self.gpu_local_rank} must run on cuda:{self.gpu_local_rank}, not {self.device}")
+    if not torch.distributed.is_initialized():
+      torch.distributed.init_process_group(backend="nccl" if cuda else "gloo", rank=self.gpu_global_rank,
+                                           world_size=self.gpu_world_size)
+    if cuda:
+      torch.cuda.set_device(self.gpu_local_rank)
+
+  def ranks_agree(self) -> bool:
+    """After distributed training: does every rank hold rank 0's policy weights?"""
+    flat = torch.cat([p.detach().flatten() for p in self.alg.get_policy().parameters()])
+    ref = flat.clone()
+    torch.distributed.broadcast(ref, src=0)
+    same = torch.tensor([int(torch.equal(flat, ref))], device=flat.device)
+    torch.distributed.all_reduce(same, op=torch.distributed.ReduceOp.MIN)
+    return bool(same.item())
+
   def checkpoint(self) -> dict:
     saved = self.alg.save()
     return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "stage": "teacher",
@@ -170,8 +200,25 @@ def task_env_config(task: TaskSpec, **overrides) -> EnvConfig:
                    episode_length=task.episode_length, **overrides)
 
 
-def train(args: TrainArgs, log=print) -> Path:
+def distributed_rank() -> tuple[int, int, int]:
+  """(rank, local rank, world size) under torchrun; (0, 0, 1) otherwise."""
+  return int(os.getenv("RANK", "0")), int(os.getenv("LOCAL_RANK", "0")), int(os.getenv("WORLD_SIZE", "1"))
+
+
+def train(args: TrainArgs, log=print) -> Path | None:
+  """Train a teacher. Under torchrun every rank runs this with its own worlds (num_envs per
+  rank, seed + rank, its own GPU); gradients and normaliser statistics are all-reduced by
+  rsl-rl; rank 0 alone logs and writes checkpoints."""
   task = get_task(args.task)
+  rank, local_rank, world = distributed_rank()
+  if world > 1:
+    if args.device is not None and args.device.startswith("cuda"):
+      args = dataclasses.replace(args, device=f"cuda:{local_rank}")
+    args = dataclasses.replace(args, seed=args.seed + rank)
+    print(f"rank {rank}/{world}: {args.num_envs} worlds on {args.device or 'the default device'}, seed {args.seed} "
+          f"({world * args.num_envs} worlds in all)", flush=True)
+    if rank != 0:
+      log = lambda s: None  # noqa: E731
   torch.manual_seed(args.seed)
   np.random.seed(args.seed)
   resume = load_checkpoint(args.resume) if args.resume else None
@@ -208,6 +255,11 @@ def train(args: TrainArgs, log=print) -> Path:
   if runner.completed is None:
     raise ApricotError("training stopped before finishing an iteration; nothing to save")
   runner.current_learning_iteration = runner.completed
+  if world > 1:
+    agree = runner.ranks_agree()
+    log(f"all {world} ranks hold the same policy weights: {agree}")
+    if rank != 0:
+      return None
   final = log_dir / "model_final.pt"
   runner.save(str(final))
   log(f"wrote {final} (iteration {runner.current_learning_iteration})")
