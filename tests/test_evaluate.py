@@ -184,7 +184,9 @@ def test_host_fingertips_match_the_batched_simulator(bank_report):
 def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_report, monkeypatch):
   """A 1-iteration policy never succeeds, so success is forced for even worlds (the hand-over
   under test, not the skill); each primitive must start them exactly from their last state."""
-  real, seen = ev.first_episode, []
+  from apricot import rollout
+
+  real, seen = rollout.first_episode, []
 
   def forced(env, actor, on_step=None):
     start = {"qpos": env.sim.qpos.numpy().copy(), "shape": env.sim.world_shapes.copy(),
@@ -194,7 +196,7 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
     seen.append((start, ep))
     return ep
 
-  monkeypatch.setattr(ev, "first_episode", forced)
+  monkeypatch.setattr(rollout, "first_episode", forced)
   bank = bank_report.bank.select(np.arange(8))
   policies = [ev.load_policy(ckpts[n]) for n in "ABCD"]
   run = ev.run_chain(policies, bank, "cpu", 0)

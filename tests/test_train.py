@@ -88,11 +88,11 @@ def test_cli_train_runs_and_resumes(tmp_path, bank_file):
 def test_chained_bank_is_loadable_by_the_next_task(teacher, bank_report, tmp_path):
   """Roll the primitive_c teacher out for one episode per world; its final states (as
   successes, since a 2-iteration policy rarely succeeds) form primitive_d's bank."""
-  from apricot.rollout import build_actor, env_config_from, finals_to_bank, first_episode_finals
+  from apricot.rollout import build_actor, env_config_from, finals_to_bank, first_episode
 
   ckpt = load_checkpoint(teacher)
   env = ApricotEnv(env_config_from(ckpt, num_envs=6, device="cpu"), bank_report.bank)
-  finals = first_episode_finals(env, build_actor(ckpt, env))
+  finals = first_episode(env, build_actor(ckpt, env))
   assert finals.steps >= 1 and finals.qpos.shape == (6, 23)
   assert np.all(np.isfinite(finals.qpos))
   finals.success[:] = 1  # the bank path under test, not the policy's skill

@@ -71,11 +71,8 @@ class Actor:
 
       self.net = build_actor(policy.ckpt, env)
       return
-    try:
-      from apricot.student import load_student
-    except ImportError:
-      raise ApricotError(f"{policy.path} is a student checkpoint, and this apricot cannot build students; "
-                         f"evaluate the teacher checkpoint") from None
+    from apricot.student import load_student
+
     self.net = load_student(policy.ckpt, env.device)
 
   def act(self, obs) -> torch.Tensor:
@@ -86,57 +83,6 @@ class Actor:
 
 
 # -- one episode per world, then the chain ---------------------------------------------------
-
-_FINALS = ("qpos", "qvel", "ctrl", "contacts", "friction", "success")
-
-
-@dataclasses.dataclass
-class Episode:
-  """Per world, at the end of its first episode."""
-
-  qpos: np.ndarray
-  qvel: np.ndarray
-  ctrl: np.ndarray
-  contacts: np.ndarray
-  friction: np.ndarray
-  success: np.ndarray
-  terminated: np.ndarray
-  cause: np.ndarray
-  broken: np.ndarray
-
-
-def first_episode(env, actor: Actor, on_step=None) -> Episode:
-  """Step until every world's first episode has ended; keep what it ended in, with the
-  termination flags of that step. on_step(env, ended_now) after each step; True stops early
-  (worlds not ended then are reported as they are now, not terminated, not succeeded)."""
-  n, dev = env.num_envs, env.device
-  seen = torch.zeros(n, dtype=torch.bool, device=dev)
-  keep = {k: torch.zeros_like(getattr(env, f"final_{k}")) for k in _FINALS}
-  flags = {k: torch.zeros(n, dtype=torch.int32, device=dev) for k in ("terminated", "cause", "broken")}
-  obs = env.get_observations()
-  with torch.inference_mode():
-    for step in range(1, env.max_episode_length + 1):
-      obs, _, dones, _ = env.step(actor.act(obs))
-      new = dones.bool() & ~seen
-      for k, v in keep.items():
-        src = getattr(env, f"final_{k}")
-        v.copy_(torch.where(new.view(-1, *([1] * (src.dim() - 1))), src, v))
-      for k, v in flags.items():
-        v.copy_(torch.where(new, getattr(env, k).to(torch.int32), v))
-      seen |= new
-      if on_step is not None and on_step(env, new):
-        live = ~seen
-        keep["qpos"][live], keep["contacts"][live] = env.sim.qpos[live], env.sim.contacts[live]
-        keep["success"][live] = 0
-        break
-      if step % 10 == 0 and bool(seen.all()):
-        break
-  out = {k: v.cpu().numpy() for k, v in keep.items()}
-  out.update({k: v.cpu().numpy() for k, v in flags.items()})
-  out["success"] = (out["success"] != 0) & (out["broken"] == 0)
-  out["terminated"], out["broken"] = out["terminated"] != 0, out["broken"] != 0
-  return Episode(**out)
-
 
 @dataclasses.dataclass
 class ChainRun:
@@ -176,6 +122,7 @@ _STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken")
 def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step=None, log=None) -> ChainRun:
   """Run the policies in sequence over the worlds of `bank` (world w = row w); see the module
   docstring. on_step(env, world_ids, ended_now) after every step; True stops the run."""
+  from apricot import rollout
   from apricot.env import ApricotEnv
 
   n, k = len(bank), len(policies)
@@ -195,7 +142,7 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
         nonlocal stopped
         stopped = bool(on_step(env, ids, new))
         return stopped
-    ep = first_episode(env, actor, hook)
+    ep = rollout.first_episode(env, actor.act, hook)
     stage["started"][i, ids] = True
     for f in ("success", "terminated", "cause", "broken"):
       stage[f][i, ids] = getattr(ep, f)

@@ -39,9 +39,12 @@ def build_actor(ckpt: dict, env: ApricotEnv) -> torch.nn.Module:
   return actor.to(env.device).eval()
 
 
+_FINALS = ("qpos", "qvel", "ctrl", "contacts", "friction", "success")
+
+
 @dataclasses.dataclass
-class EpisodeFinals:
-  """Per world: the state at the end of its first episode, and whether it succeeded."""
+class Episode:
+  """Per world, at the end of its first episode (the state it ended in and why it ended)."""
 
   qpos: np.ndarray
   qvel: np.ndarray
@@ -49,36 +52,49 @@ class EpisodeFinals:
   contacts: np.ndarray
   friction: np.ndarray
   success: np.ndarray
+  terminated: np.ndarray
+  cause: np.ndarray
+  broken: np.ndarray
   shape_id: np.ndarray
   steps: int
 
 
-def first_episode_finals(env: ApricotEnv, act) -> EpisodeFinals:
-  """Step every world until its first episode ends; keep the state it ended in."""
+def first_episode(env: ApricotEnv, act, on_step=None) -> Episode:
+  """Step until every world's first episode has ended; keep what it ended in, with the
+  termination flags of that step. on_step(env, ended_now) after each step; True stops early
+  (worlds not ended then are reported as they are now, not terminated, not succeeded)."""
   n, dev = env.num_envs, env.device
   seen = torch.zeros(n, dtype=torch.bool, device=dev)
-  keep = {k: torch.zeros_like(getattr(env, f"final_{k}")) for k in ("qpos", "qvel", "ctrl", "contacts", "friction",
-                                                                    "success")}
+  keep = {k: torch.zeros_like(getattr(env, f"final_{k}")) for k in _FINALS}
+  flags = {k: torch.zeros(n, dtype=torch.int32, device=dev) for k in ("terminated", "cause", "broken")}
   obs = env.get_observations()
-  steps = 0
+  step = 0
   with torch.inference_mode():
-    while steps < env.max_episode_length + 1:
+    for step in range(1, env.max_episode_length + 1):
       obs, _, dones, _ = env.step(act(obs))
-      steps += 1
       new = dones.bool() & ~seen
       for k, v in keep.items():
         src = getattr(env, f"final_{k}")
-        mask = new.view(-1, *([1] * (src.dim() - 1)))
-        v.copy_(torch.where(mask, src, v))
+        v.copy_(torch.where(new.view(-1, *([1] * (src.dim() - 1))), src, v))
+      for k, v in flags.items():
+        v.copy_(torch.where(new, getattr(env, k).to(torch.int32), v))
       seen |= new
-      if steps >= env.max_episode_length and bool(seen.all()):
+      if on_step is not None and on_step(env, new):
+        live = ~seen
+        keep["qpos"][live], keep["contacts"][live] = env.sim.qpos[live], env.sim.contacts[live]
+        keep["success"][live] = 0
+        break
+      if step % 10 == 0 and bool(seen.all()):
         break
   out = {k: v.cpu().numpy() for k, v in keep.items()}
-  return EpisodeFinals(**out, shape_id=env.sim.world_shapes.copy(), steps=steps)
+  out.update({k: v.cpu().numpy() for k, v in flags.items()})
+  out["success"] = (out["success"] != 0) & (out["broken"] == 0)
+  out["terminated"], out["broken"] = out["terminated"] != 0, out["broken"] != 0
+  return Episode(**out, shape_id=env.sim.world_shapes.copy(), steps=step)
 
 
 def chain_bank(checkpoint: str | Path, next_task: str, bank: Bank, num_envs: int, device: str | None,
-               seed: int = 0) -> tuple[Bank, EpisodeFinals]:
+               seed: int = 0) -> tuple[Bank, Episode]:
   """Roll out the checkpoint's policy from `bank`; its successful final states start `next_task`."""
   ckpt = load_checkpoint(checkpoint)
   nxt = get_task(next_task)
@@ -91,11 +107,11 @@ def chain_bank(checkpoint: str | Path, next_task: str, bank: Bank, num_envs: int
     raise ApricotError("chaining from a student checkpoint is not supported yet; use the teacher checkpoint")
   env = ApricotEnv(env_config_from(ckpt, num_envs=num_envs, device=device, seed=seed), bank)
   actor = build_actor(ckpt, env)
-  finals = first_episode_finals(env, actor)
+  finals = first_episode(env, actor)
   return finals_to_bank(finals, f"{ckpt['task']}@{Path(checkpoint).name}:iteration{ckpt['iteration']}"), finals
 
 
-def finals_to_bank(finals: EpisodeFinals, source: str) -> Bank:
+def finals_to_bank(finals: Episode, source: str) -> Bank:
   """The successful final states as a bank (what the next primitive starts from)."""
   ok = finals.success.astype(bool)
   return Bank(qpos=finals.qpos[ok], qvel=finals.qvel[ok], ctrl=finals.ctrl[ok], shape_id=finals.shape_id[ok],
