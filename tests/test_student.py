@@ -178,13 +178,13 @@ def test_env_follows_the_teacher_and_faults_stop_the_run(distilled, teacher_file
   try:
     for _ in range(2):
       faults[1] = runner.env.num_envs * runner.cfg.num_steps_per_env
-      runner.check_faults()
+      runner.faults.check()
     faults[1] = runner.env.num_envs * runner.cfg.num_steps_per_env
     with pytest.raises(PersistentOverflow, match="nconmax"):
-      runner.check_faults()
+      runner.faults.check()
   finally:
     faults.zero_()
-    runner.overflow_streak = 0
+    runner.faults.streak = 0
 
 
 def test_student_checkpoint_resumes(distilled, teacher_file, bank_file, tmp_path, capsys):

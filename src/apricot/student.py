@@ -42,7 +42,7 @@ from apricot.env import ApricotEnv, EnvConfig
 from apricot.errors import ApricotError
 from apricot.models import TeacherActor
 from apricot.task import get_task
-from apricot.train import (CHECKPOINT_FORMAT, CHECKPOINT_VERSION, ApricotRunner, PersistentOverflow, load_checkpoint,
+from apricot.train import (CHECKPOINT_FORMAT, CHECKPOINT_VERSION, FaultMonitor, PersistentOverflow, load_checkpoint,
                            obtain_bank, save_checkpoint, versions)
 
 
@@ -235,7 +235,7 @@ class StudentRunner:
     self.current_learning_iteration = 0
     self.completed: int | None = None
     self.teacher_success: float | None = None
-    self.overflow_streak = 0
+    self.faults = FaultMonitor(env, cfg.num_steps_per_env)
 
   def rollout(self) -> None:
     obs = self.env.get_observations()
@@ -313,24 +313,9 @@ class StudentRunner:
       self.completed = it
       if self.cfg.save_interval and it % self.cfg.save_interval == 0:
         self.save(os.path.join(self.log_dir, f"model_{it}.pt"))
-      self.check_faults()
+      self.faults.check()
       if deadline is not None and time.time() > deadline:
         break
-
-  def check_faults(self) -> None:
-    """The teacher's fault policy (ApricotRunner.check_faults), once per iteration: report worlds
-    reset for a NaN or a full buffer; stop when buffers overflow in many worlds, iteration after
-    iteration."""
-    stats = self.env._episode
-    nan, over = (int(v) for v in stats.faults.tolist())
-    stats.faults.zero_()
-    if nan or over:
-      print(f"faults this iteration: {nan} worlds reset for a NaN/blown-up state, {over} for a buffer overflow",
-            flush=True)
-    samples = self.env.num_envs * self.cfg.num_steps_per_env
-    self.overflow_streak = self.overflow_streak + 1 if over > ApricotRunner.overflow_fraction * samples else 0
-    if self.overflow_streak >= ApricotRunner.overflow_patience:
-      raise PersistentOverflow(self.env.overflow_report())
 
   def checkpoint(self) -> dict:
     env = self.env

@@ -72,6 +72,31 @@ class PersistentOverflow(StopTraining):
   """Contact/constraint buffers overflow in many worlds, iteration after iteration."""
 
 
+class FaultMonitor:
+  """The fault policy of every runner, once per iteration (one host read): report the worlds
+  reset for a NaN/blown-up state or a full buffer; stop when buffers overflow in many worlds,
+  iteration after iteration (the message names nconmax/njmax and the observed peaks)."""
+
+  patience = 3
+  """Iterations in a row with overflowing worlds above `fraction` before the run stops."""
+  fraction = 0.01
+  """Of the iteration's world-steps."""
+
+  def __init__(self, env: ApricotEnv, steps_per_iteration: int):
+    self.env, self.samples, self.streak = env, env.num_envs * steps_per_iteration, 0
+
+  def check(self) -> None:
+    stats = self.env._episode
+    nan, over = (int(v) for v in stats.faults.tolist())
+    stats.faults.zero_()
+    if nan or over:
+      print(f"faults this iteration: {nan} worlds reset for a NaN/blown-up state, {over} for a buffer overflow",
+            flush=True)
+    self.streak = self.streak + 1 if over > self.fraction * self.samples else 0
+    if self.streak >= self.patience:
+      raise PersistentOverflow(self.env.overflow_report())
+
+
 class ApricotRunner(OnPolicyRunner):
   """rsl-rl's runner with apricot checkpoints (atomic, weights-only, carrying the task) and
   an optional wall-clock budget checked after every iteration."""
@@ -81,8 +106,8 @@ class ApricotRunner(OnPolicyRunner):
     self.task, self.meta, self.deadline = task, meta, deadline
     self.completed: int | None = None
     """The last iteration whose update finished in this process."""
-    self.overflow_streak = 0
     super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+    self.faults = FaultMonitor(env, self.cfg["num_steps_per_env"])
     log_iteration = self.logger.log
 
     def log_and_check(**kwargs):
@@ -94,22 +119,8 @@ class ApricotRunner(OnPolicyRunner):
 
     self.logger.log = log_and_check
 
-  overflow_patience: int = 3
-  """Iterations in a row with overflowing worlds above overflow_fraction before the run stops."""
-  overflow_fraction: float = 0.01
-
   def check_faults(self) -> None:
-    """Once per iteration (one host read): report reset worlds; stop on persistent overflow."""
-    stats = self.env._episode
-    nan, over = (int(v) for v in stats.faults.tolist())
-    stats.faults.zero_()
-    if nan or over:
-      print(f"faults this iteration: {nan} worlds reset for a NaN/blown-up state, {over} for a buffer overflow",
-            flush=True)
-    samples = self.env.num_envs * self.cfg["num_steps_per_env"]
-    self.overflow_streak = self.overflow_streak + 1 if over > self.overflow_fraction * samples else 0
-    if self.overflow_streak >= self.overflow_patience:
-      raise PersistentOverflow(self.env.overflow_report())
+    self.faults.check()
 
   def _configure_multi_gpu(self) -> None:
     """rsl-rl's torch.distributed set-up (torchrun's RANK / LOCAL_RANK / WORLD_SIZE), with the
