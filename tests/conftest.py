@@ -28,6 +28,16 @@ def bank_report():
 
 
 @pytest.fixture(scope="session")
+def bank_file(bank_report, tmp_path_factory):
+  """The shared small bank as a file, for commands that read one."""
+  from apricot.bank import save_bank
+
+  path = tmp_path_factory.mktemp("bank") / "bank.npz"
+  save_bank(path, bank_report.bank)
+  return path
+
+
+@pytest.fixture(scope="session")
 def sim():
   """8 worlds: two of each of four distinct shapes, the simulator most tests step."""
   from apricot.sim import Sim, SimConfig

@@ -13,12 +13,10 @@ import sys
 import mujoco
 import numpy as np
 import pytest
-import torch
 import warp as wp
 
 from apricot import evaluate as ev
 from apricot import halfturn as ht
-from apricot.bank import save_bank
 from apricot.cli import main
 from apricot.kernels.contact_state import clockwise_order_ok
 from apricot.shapes import ALL_SHAPES, SHAPE_SETS
@@ -27,13 +25,6 @@ from apricot.train import TrainArgs, load_checkpoint, save_checkpoint, train
 
 
 # -- fixtures: a 1-iteration primitive_a teacher, the same weights as B, C and D, a student ----
-
-@pytest.fixture(scope="module")
-def bank_file(tmp_path_factory, bank_report):
-  path = tmp_path_factory.mktemp("evbank") / "bank.npz"
-  save_bank(path, bank_report.bank)
-  return path
-
 
 @pytest.fixture(scope="module")
 def ckpts(tmp_path_factory, bank_file):

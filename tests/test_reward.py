@@ -249,7 +249,7 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row):
   tips = grasp_layout(s.a, s.tip_radius)  # the final (clockwise) layout; F starts mirrored
   s0 = -np.sign(tips[0, f, 0])
   tips[:, f, 0] *= -1
-  y_f, z0 = tips[:, f, 1].copy(), tips[:, f, 2].copy()
+  z0 = tips[:, f, 2].copy()
   theta = np.array([0.1, 0.15, 0.2, 0.25])
   theta_moving = theta.copy()
   theta_moving[f] = 0.4

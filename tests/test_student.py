@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 import torch
 
-from apricot.bank import save_bank
 from apricot.cli import main
 from apricot.env import ApricotEnv
 from apricot.models import TeacherActor
@@ -30,13 +29,6 @@ def one_torch_thread():
   torch.set_num_threads(1)
   yield
   torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def bank_file(bank_report, tmp_path_factory):
-  path = tmp_path_factory.mktemp("bank") / "bank.npz"
-  save_bank(path, bank_report.bank)
-  return path
 
 
 @pytest.fixture(scope="module")

@@ -17,13 +17,6 @@ from apricot.train import TrainArgs, load_checkpoint, train
 
 
 @pytest.fixture(scope="module")
-def bank_file(tmp_path_factory, bank_report):
-  path = tmp_path_factory.mktemp("bank") / "bank.npz"
-  save_bank(path, bank_report.bank)
-  return path
-
-
-@pytest.fixture(scope="module")
 def teacher(tmp_path_factory, bank_file):
   log_dir = tmp_path_factory.mktemp("teacher")
   path = train(TrainArgs(task="primitive_c", num_envs=16, device="cpu", max_iterations=2, log_dir=str(log_dir),

@@ -136,13 +136,12 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
       log(f"{policy.task}: {len(ids)} worlds, one episode each ...")
     env = ApricotEnv(policy.env_config(len(ids), device, seed), current, start_rows=np.arange(len(ids)))
     actor = Actor(policy, env)
-    hook = None
-    if on_step is not None:
-      def hook(env, new, ids=ids):
-        nonlocal stopped
-        stopped = bool(on_step(env, ids, new))
-        return stopped
-    ep = rollout.first_episode(env, actor.act, hook)
+    def hook(env, new, ids=ids):
+      nonlocal stopped
+      stopped = bool(on_step(env, ids, new))
+      return stopped
+
+    ep = rollout.first_episode(env, actor.act, hook if on_step is not None else None)
     stage["started"][i, ids] = True
     for f in ("success", "terminated", "cause", "broken"):
       stage[f][i, ids] = getattr(ep, f)

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from apricot.errors import ApricotError
-from apricot.scene import OBJECT_GEOM, SceneConfig, build_spec, default_hand_xml
+from apricot.scene import SceneConfig, build_spec, default_hand_xml
 from apricot.shapes import ALL_SHAPES, SHAPE_SETS
 
 GRASP_FILE = default_hand_xml().with_name("grasp.json")
