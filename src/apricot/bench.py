@@ -270,7 +270,7 @@ def bank_for(cfg: BenchConfig, task, log=print):
   from apricot.errors import ApricotError
 
   if cfg.bank is not None:
-    bank = load_bank(cfg.bank, nq=23, nv=22, nu=13)
+    bank = load_bank(cfg.bank)
     return bank, {"source": str(cfg.bank), "states": len(bank), "note": None}
   worlds = min(max(max(cfg.sizes), BANK_WORLDS[0]), BANK_WORLDS[1])
   log(f"generating an initial-state bank: {worlds} grasps settled and held ...")

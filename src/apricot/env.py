@@ -89,9 +89,10 @@ class ApricotEnv:
     self.sim = sim = Sim(SimConfig(num_envs=cfg.num_envs, device=cfg.device, seed=cfg.seed,
                                    friction_range=cfg.friction_range, nconmax=cfg.nconmax, njmax=cfg.njmax),
                          world_shapes=world_shapes, world_friction=friction)
-    if bank.qpos.shape[1] != sim.mjm.nq or bank.ctrl.shape[1] != sim.mjm.nu:
-      raise ApricotError(f"bank states have nq={bank.qpos.shape[1]}, nu={bank.ctrl.shape[1]}; "
-                         f"the model has nq={sim.mjm.nq}, nu={sim.mjm.nu}")
+    sizes = (bank.qpos.shape[1], bank.qvel.shape[1], bank.ctrl.shape[1])
+    if sizes != (sim.mjm.nq, sim.mjm.nv, sim.mjm.nu):
+      raise ApricotError(f"bank states have (nq, nv, nu) = {sizes}; the model has "
+                         f"{(sim.mjm.nq, sim.mjm.nv, sim.mjm.nu)}")
     self.num_envs = n = cfg.num_envs
     self.num_actions = sim.mjm.nu
     self.max_episode_length = cfg.episode_length

@@ -207,7 +207,7 @@ def grasp_states(shape_set: str, per_shape: int, device, seed: int, batch: int, 
 
 
 def bank_worlds(path: str, num_envs: int, seed: int, log=None) -> Bank:
-  bank = load_bank(path, nq=23, nv=22, nu=13)
+  bank = load_bank(path)
   rows = np.random.default_rng(seed).permutation(len(bank))[:num_envs]
   if len(rows) < num_envs and log:
     log(f"note: {path} holds {len(bank)} states: evaluating {len(rows)} worlds")

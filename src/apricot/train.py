@@ -193,7 +193,7 @@ def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | N
   """The task's initial states: a given bank file, or (for tasks that start from the grasp)
   a bank generated now."""
   if path is not None:
-    return load_bank(path, nq=23, nv=22, nu=13)
+    return load_bank(path)  # sizes are checked against the model by ApricotEnv
   if task.initial_states != "sim":
     raise ApricotError(f"{task.name} starts from {task.initial_states}'s final states: make them with "
                        f"`apricot states --from-checkpoint {task.initial_states.upper()}.pt --task {task.name} "
@@ -269,6 +269,9 @@ def train(args: TrainArgs, log=print) -> Path | None:
   if world > 1:
     agree = runner.ranks_agree()
     log(f"all {world} ranks hold the same policy weights: {agree}")
+    # leave the group together: a rank exiting with live gloo/NCCL threads aborts the process
+    torch.distributed.barrier()
+    torch.distributed.destroy_process_group()
     if rank != 0:
       return None
   final = log_dir / "model_final.pt"

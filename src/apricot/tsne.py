@@ -82,7 +82,7 @@ def start_bank(policy, path, num_envs: int, device, seed: int):
     if task.initial_states != "sim":
       raise ApricotError(f"{task.name} starts from {task.initial_states}'s final states: pass them as --bank FILE")
     return grasp_states(TSNE_SHAPE_SET, math.ceil(num_envs / len(ids)), device, seed, num_envs)
-  bank = load_bank(path, nq=23, nv=22, nu=13)
+  bank = load_bank(path)
   rows = np.flatnonzero(np.isin(bank.shape_id, ids))
   if len(rows) == 0:
     raise ApricotError(f"{path} holds no state of the {TSNE_SHAPE_SET} shapes")
