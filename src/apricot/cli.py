@@ -119,10 +119,20 @@ def _chain_states(args) -> None:
 
 
 def _cmd_scene(args) -> None:
+  from apricot.bank import load_bank
   from apricot.scene import write_scene_xml
 
-  write_scene_xml(args.out)
-  print(f"wrote {args.out}")
+  if args.bank is None:
+    write_scene_xml(args.out)
+    print(f"wrote {args.out} (no keyframe: pass --bank FILE to start from a held grasp)")
+    return
+  bank = load_bank(args.bank)
+  rows = np.flatnonzero(bank.shape_id == 0)  # the scene's object geom shows shape 0
+  if len(rows) == 0:
+    raise UsageError(f"{args.bank} holds no state of shape 0 (the scene's default object)")
+  r = int(rows[0])
+  write_scene_xml(args.out, keyframe=(bank.qpos[r].astype(np.float64), bank.ctrl[r].astype(np.float64)))
+  print(f"wrote {args.out} (keyframe 'grasp': bank state {r}, a held grasp of shape 0)")
 
 
 def _cmd_grasp_search(args) -> None:
@@ -237,6 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
 
   p = sub.add_parser("scene", help="write the whole scene (hand + every object mesh) as one MJCF")
   p.add_argument("--out", type=output_path, required=True)
+  p.add_argument("--bank", default=None, help="start the keyframe from this bank's first held grasp of shape 0")
   p.set_defaults(run=_cmd_scene)
 
   p = sub.add_parser("grasp-search", help="re-derive the initial grasp by a batched CEM search")
