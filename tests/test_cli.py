@@ -90,8 +90,9 @@ def test_scene_writes_an_mjcf_with_a_held_grasp_keyframe(tmp_path, bank_file, ba
   m = mujoco.MjModel.from_xml_path(str(out))
   assert m.nkey == 1 and m.nmesh == 33 and m.nu == 13
   row = int(np.flatnonzero(bank_report.bank.shape_id == 0)[0])
-  np.testing.assert_allclose(m.key_qpos[0], bank_report.bank.qpos[row], atol=1e-6)
-  np.testing.assert_allclose(m.key_ctrl[0], bank_report.bank.ctrl[row], atol=1e-6)
+  # MJCF stores 6 significant digits
+  np.testing.assert_allclose(m.key_qpos[0], bank_report.bank.qpos[row], rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(m.key_ctrl[0], bank_report.bank.ctrl[row], rtol=1e-5, atol=1e-6)
   plain = tmp_path / "plain.xml"
   assert main(["scene", "--out", str(plain)]) == 0
   assert mujoco.MjModel.from_xml_path(str(plain)).nkey == 0
