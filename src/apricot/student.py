@@ -42,8 +42,8 @@ from apricot.env import ApricotEnv, EnvConfig
 from apricot.errors import ApricotError
 from apricot.models import TeacherActor
 from apricot.task import get_task
-from apricot.train import (CHECKPOINT_FORMAT, CHECKPOINT_VERSION, FaultMonitor, PersistentOverflow, load_checkpoint,
-                           obtain_bank, save_checkpoint, versions)
+from apricot.train import (FaultMonitor, PersistentOverflow, load_checkpoint, obtain_bank, restore_run_state,
+                           run_state, save_checkpoint)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -321,9 +321,7 @@ class StudentRunner:
     env = self.env
     dims = {"frame": env.frame_dim, "history": self.cfg.history, "teacher_frames": self.policy.teacher_frames,
             "privileged": int(env.privileged.shape[1]), "actions": env.num_actions}
-    return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "stage": "student",
-            "task": self.meta["task"], "iteration": self.current_learning_iteration, "config": json.dumps(self.meta),
-            "versions": versions(), "rng_torch": torch.get_rng_state(), "env_counter": int(env._counter.numpy()[0]),
+    return {**run_state("student", self.meta["task"], self.current_learning_iteration, self.meta, env),
             "dims": dims, "teacher_config": self.meta["teacher_config"],
             "teacher_iteration": self.meta["teacher_iteration"],
             "teacher_actor_state_dict": self.teacher.state_dict(),
@@ -336,9 +334,7 @@ class StudentRunner:
   def load(self, ckpt: dict) -> None:
     self.policy.encoder.load_state_dict(ckpt["encoder_state_dict"], strict=True)
     self.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
-    self.current_learning_iteration = int(ckpt["iteration"]) + 1
-    torch.set_rng_state(ckpt["rng_torch"])
-    self.env._counter.assign(np.array([ckpt["env_counter"]], dtype=np.int32))
+    self.current_learning_iteration = restore_run_state(ckpt, self.env)
 
 
 # -- entry point ------------------------------------------------------------------------------

@@ -64,6 +64,20 @@ def save_checkpoint(path: str | Path, ckpt: dict) -> None:
   atomic_write(path, lambda tmp: torch.save(ckpt, tmp))
 
 
+def run_state(stage: str, task: str, iteration: int, meta: dict, env: ApricotEnv) -> dict:
+  """The checkpoint fields every runner writes: format, what made it, and the RNG streams."""
+  return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "stage": stage, "task": task,
+          "iteration": iteration, "config": json.dumps(meta), "versions": versions(),
+          "rng_torch": torch.get_rng_state(), "env_counter": int(env._counter.numpy()[0])}
+
+
+def restore_run_state(ckpt: dict, env: ApricotEnv) -> int:
+  """Put the RNG streams back; returns the iteration to continue from."""
+  torch.set_rng_state(ckpt["rng_torch"])
+  env._counter.assign(np.array([ckpt["env_counter"]], dtype=np.int32))
+  return int(ckpt["iteration"]) + 1
+
+
 class StopTraining(Exception):
   """Raised after a finished iteration when the wall-clock budget is spent."""
 
@@ -153,11 +167,8 @@ class ApricotRunner(OnPolicyRunner):
     return bool(same.item())
 
   def checkpoint(self) -> dict:
-    saved = self.alg.save()
-    return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "stage": "teacher",
-            "task": self.task.name, "iteration": self.current_learning_iteration, "config": json.dumps(self.meta),
-            "versions": versions(), "rng_torch": torch.get_rng_state(),
-            "env_counter": int(self.env._counter.numpy()[0]), **saved}
+    return {**run_state("teacher", self.task.name, self.current_learning_iteration, self.meta, self.env),
+            **self.alg.save()}
 
   def save(self, path: str, infos: dict | None = None) -> None:
     save_checkpoint(path, self.checkpoint())
@@ -168,9 +179,7 @@ class ApricotRunner(OnPolicyRunner):
     if ckpt.get("task") != self.task.name:
       raise ApricotError(f"checkpoint is of task {ckpt.get('task')!r}, not {self.task.name!r}")
     self.alg.load(ckpt, None, strict=True)
-    self.current_learning_iteration = int(ckpt["iteration"]) + 1
-    torch.set_rng_state(ckpt["rng_torch"])
-    self.env._counter.assign(np.array([ckpt["env_counter"]], dtype=np.int32))
+    self.current_learning_iteration = restore_run_state(ckpt, self.env)
 
 
 @dataclasses.dataclass
