@@ -1,0 +1,42 @@
+#!/bin/bash
+# The primitive_a pipeline on one GPU, in phases that each fit a 10-minute slot:
+#   bench    apricot bench (1,024 .. 32,768 worlds) → OUT/bench.{json,png,log}
+#   teacher  train (or resume) the primitive_a teacher at NUM_ENVS worlds for MINUTES
+#   student  distil the student from RUN/teacher/model_final.pt for MINUTES
+#   evaluate evaluate teacher and student, chain a primitive_b bank, t-SNE of ẑ
+# Usage: benchmarks/primitive_a_proof.sh PHASE OUT [RUN] [MINUTES]
+# Environment: DEVICE (cuda), NUM_ENVS (32768), BANK (a primitive_a bank .npz, else generated),
+# BENCH_ENVS (1024,4096,16384,32768), EVAL_ENVS (4096), TSNE_ITERS (100).
+set -euo pipefail
+phase=$1; out=$2; run=${3:-runs/primitive_a_proof}; minutes=${4:-8}
+here=$(cd "$(dirname "$0")" && pwd)
+device=${DEVICE:-cuda}; envs=${NUM_ENVS:-32768}; eval_envs=${EVAL_ENVS:-4096}
+bank=(); [ -n "${BANK:-}" ] && bank=(--bank "$BANK")
+mkdir -p "$out" "$run"
+case $phase in
+  bench)
+    python3 "$here/bench.py" --task primitive_a --device "$device" --num-envs "${BENCH_ENVS:-1024,4096,16384,32768}" \
+      "${bank[@]}" --json "$out/bench.json" --plot "$out/bench.png" 2>&1 | tee "$out/bench.log" ;;
+  teacher)
+    resume=(); [ -f "$run/teacher/model_final.pt" ] && resume=(--resume "$run/teacher/model_final.pt")
+    apricot train --task primitive_a --device "$device" --num-envs "$envs" --max-iterations 100000 \
+      --max-minutes "$minutes" --log-dir "$run/teacher" "${resume[@]}" "${bank[@]}" 2>&1 | tee -a "$out/teacher.log"
+    cp "$run/teacher/model_final.pt" "$out/teacher.pt" ;;
+  student)
+    resume=(); [ -f "$run/student/model_final.pt" ] && resume=(--resume "$run/student/model_final.pt")
+    apricot train --task primitive_a --stage student --teacher "$run/teacher/model_final.pt" --device "$device" \
+      --num-envs "$envs" --max-iterations 100000 --max-minutes "$minutes" --log-dir "$run/student" \
+      "${resume[@]}" "${bank[@]}" 2>&1 | tee -a "$out/student.log"
+    cp "$run/student/model_final.pt" "$out/student.pt" ;;
+  evaluate)
+    for who in teacher student; do
+      [ -f "$run/$who/model_final.pt" ] || continue
+      apricot eval --checkpoint "$run/$who/model_final.pt" --device "$device" --num-envs "$eval_envs" \
+        "${bank[@]}" --json "$out/eval_$who.json" 2>&1 | tee -a "$out/evaluate.log"
+    done
+    apricot states --from-checkpoint "$run/teacher/model_final.pt" --task primitive_b --device "$device" \
+      --num-envs "$eval_envs" "${bank[@]}" --out "$run/bank_b.npz" 2>&1 | tee -a "$out/evaluate.log" || echo "(no primitive_b bank: see above)"
+    [ -f "$run/student/model_final.pt" ] && apricot tsne --checkpoint "$run/student/model_final.pt" --device "$device" \
+      --iterations "${TSNE_ITERS:-100}" --num-envs 180 --out "$out/tsne_student.png" 2>&1 | tee -a "$out/evaluate.log" ;;
+  *) echo "unknown phase '$phase' (bench, teacher, student, evaluate)" >&2; exit 2 ;;
+esac
