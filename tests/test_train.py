@@ -135,3 +135,15 @@ def test_resume_rejects_other_tasks_and_corrupt_files(teacher, bank_file, tmp_pa
                         "--log-dir", str(tmp_path / "y")], capture_output=True, text=True)
   assert out.returncode == 2 and "cannot be read safely" in out.stderr
   assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_time_budget_stops_after_one_iteration_and_saves(bank_file, tmp_path, capsys):
+  lines = []
+  out = train(TrainArgs(task="primitive_c", num_envs=16, device="cpu", max_iterations=50, log_dir=str(tmp_path),
+                        bank=str(bank_file), max_minutes=1e-4), log=lines.append)
+  assert load_checkpoint(out)["iteration"] == 0
+  assert any("time budget of 0.0001 min spent after iteration 0" in line for line in lines), lines
+  assert "time budget:" not in capsys.readouterr().out  # the deadline had passed: no countdown line
+  train(TrainArgs(task="primitive_c", num_envs=16, device="cpu", max_iterations=2, log_dir=str(tmp_path / "b"),
+                  bank=str(bank_file), max_minutes=30.0), log=lambda s: None)
+  assert "left; stops after the iteration that passes it" in capsys.readouterr().out

@@ -42,7 +42,7 @@ from apricot.env import ApricotEnv, EnvConfig
 from apricot.errors import ApricotError
 from apricot.models import TeacherActor
 from apricot.task import get_task
-from apricot.train import (FaultMonitor, PersistentOverflow, load_checkpoint, obtain_bank, restore_run_state,
+from apricot.train import (FaultMonitor, budget_line, PersistentOverflow, load_checkpoint, obtain_bank, restore_run_state,
                            run_state, save_checkpoint)
 
 
@@ -314,8 +314,10 @@ class StudentRunner:
       if self.cfg.save_interval and it % self.cfg.save_interval == 0:
         self.save(os.path.join(self.log_dir, f"model_{it}.pt"))
       self.faults.check()
-      if deadline is not None and time.time() > deadline:
-        break
+      if deadline is not None:
+        if time.time() > deadline:
+          break
+        print(budget_line(deadline), flush=True)
 
   def checkpoint(self) -> dict:
     env = self.env

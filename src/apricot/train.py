@@ -111,6 +111,12 @@ class FaultMonitor:
       raise PersistentOverflow(self.env.overflow_report())
 
 
+def budget_line(deadline: float) -> str:
+  """The wall-clock budget's own ETA (rsl-rl's ETA counts to --max-iterations)."""
+  left = max(0, int(deadline - time.time()))
+  return f"time budget: {left // 60}:{left % 60:02d} left; stops after the iteration that passes it"
+
+
 class ApricotRunner(OnPolicyRunner):
   """rsl-rl's runner with apricot checkpoints (atomic, weights-only, carrying the task) and
   an optional wall-clock budget checked after every iteration."""
@@ -128,8 +134,11 @@ class ApricotRunner(OnPolicyRunner):
       self.completed = kwargs["it"]
       log_iteration(**kwargs)
       self.check_faults()
-      if self.deadline is not None and time.time() > self.deadline:
-        raise StopTraining()
+      if self.deadline is not None:
+        if time.time() > self.deadline:
+          raise StopTraining()
+        if self.gpu_global_rank == 0:
+          print(budget_line(self.deadline), flush=True)
 
     self.logger.log = log_and_check
 
