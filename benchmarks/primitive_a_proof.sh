@@ -21,13 +21,15 @@ case $phase in
     resume=(); [ -f "$run/teacher/model_final.pt" ] && resume=(--resume "$run/teacher/model_final.pt")
     apricot train --task primitive_a --device "$device" --num-envs "$envs" --max-iterations 100000 \
       --max-minutes "$minutes" --log-dir "$run/teacher" "${resume[@]}" "${bank[@]}" 2>&1 | tee -a "$out/teacher.log"
-    cp "$run/teacher/model_final.pt" "$out/teacher.pt" ;;
+    cp "$run/teacher/model_final.pt" "$out/teacher.pt"
+    tar czf "$out/teacher_events.tgz" -C "$run/teacher" $(cd "$run/teacher" && ls events.out.tfevents.*) ;;
   student)
     resume=(); [ -f "$run/student/model_final.pt" ] && resume=(--resume "$run/student/model_final.pt")
     apricot train --task primitive_a --stage student --teacher "$run/teacher/model_final.pt" --device "$device" \
       --num-envs "$envs" --max-iterations 100000 --max-minutes "$minutes" --log-dir "$run/student" \
       "${resume[@]}" "${bank[@]}" 2>&1 | tee -a "$out/student.log"
-    cp "$run/student/model_final.pt" "$out/student.pt" ;;
+    cp "$run/student/model_final.pt" "$out/student.pt"
+    tar czf "$out/student_events.tgz" -C "$run/student" $(cd "$run/student" && ls events.out.tfevents.*) ;;
   evaluate)
     for who in teacher student; do
       [ -f "$run/$who/model_final.pt" ] || continue
