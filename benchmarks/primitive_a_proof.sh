@@ -6,7 +6,8 @@
 #   evaluate evaluate teacher and student, chain a primitive_b bank, t-SNE of ẑ
 # Usage: benchmarks/primitive_a_proof.sh PHASE OUT [RUN] [MINUTES]
 # Environment: DEVICE (cuda), NUM_ENVS (32768), BANK (a primitive_a bank .npz, else generated),
-# BENCH_ENVS (1024,4096,16384,32768), EVAL_ENVS (4096), TSNE_ITERS (100).
+# BENCH_ENVS (1024,4096,16384,32768), EVAL_ENVS (4096), TSNE_ITERS (100), GRID (set: also the robustness
+# grid of the teacher, PER_SHAPE (1000) states per shape).
 set -euo pipefail
 phase=$1; out=$2; run=${3:-runs/primitive_a_proof}; minutes=${4:-8}
 here=$(cd "$(dirname "$0")" && pwd)
@@ -39,6 +40,10 @@ case $phase in
     apricot states --from-checkpoint "$run/teacher/model_final.pt" --task primitive_b --device "$device" \
       --num-envs "$eval_envs" "${bank[@]}" --out "$run/bank_b.npz" 2>&1 | tee -a "$out/evaluate.log" || echo "(no primitive_b bank: see above)"
     [ -f "$run/student/model_final.pt" ] && apricot tsne --checkpoint "$run/student/model_final.pt" --device "$device" \
-      --iterations "${TSNE_ITERS:-100}" --num-envs 180 --out "$out/tsne_student.png" 2>&1 | tee -a "$out/evaluate.log" ;;
+      --iterations "${TSNE_ITERS:-100}" --out "$out/tsne_student.png" 2>&1 | tee -a "$out/evaluate.log"
+    if [ -n "${GRID:-}" ]; then
+      apricot eval --grid --checkpoint "$run/teacher/model_final.pt" --device "$device" --per-shape "${PER_SHAPE:-1000}" \
+        --csv "$out/grid_teacher.csv" --png "$out/grid_teacher.png" 2>&1 | tee -a "$out/evaluate.log"
+    fi ;;
   *) echo "unknown phase '$phase' (bench, teacher, student, evaluate)" >&2; exit 2 ;;
 esac
