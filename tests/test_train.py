@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -65,16 +66,19 @@ def test_train_writes_a_checkpoint_that_resumes(teacher, bank_file, tmp_path):
 
 def test_cli_train_runs_and_resumes(tmp_path, bank_file):
   cmd = [sys.executable, "-m", "apricot.cli", "train", "--task", "primitive_c", "--num-envs", "16",
-         "--max-iterations", "2", "--device", "cpu", "--log-dir", str(tmp_path / "a"), "--bank", str(bank_file)]
+         "--max-iterations", "2", "--device", "cpu", "--log-dir", str(tmp_path / "a"), "--bank", str(bank_file),
+         "--set", "num_steps_per_env=8"]
   out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
   assert out.returncode == 0, out.stderr[-2000:]
   first = tmp_path / "a" / "model_final.pt"
-  assert load_checkpoint(first)["iteration"] == 1
+  ckpt = load_checkpoint(first)
+  assert ckpt["iteration"] == 1 and json.loads(ckpt["config"])["train"]["num_steps_per_env"] == 8
   cmd2 = cmd[:9] + ["3"] + cmd[10:12] + ["--log-dir", str(tmp_path / "b"), "--bank", str(bank_file),
                                          "--resume", str(first)]
   out = subprocess.run(cmd2, capture_output=True, text=True, timeout=900)
   assert out.returncode == 0, out.stderr[-2000:]
   assert "resumed" in out.stdout and "Learning iteration 2/3" in out.stdout
+  assert "the checkpoint was trained with --set ['num_steps_per_env=8']; this run uses --set []" in out.stdout
   assert load_checkpoint(tmp_path / "b" / "model_final.pt")["iteration"] == 2
 
 
@@ -114,6 +118,11 @@ def test_chain_refuses_the_wrong_order(teacher, tmp_path, bank_file):
   (["--task", "primitive_a", "--max-iterations", "-1"], "positive integer"),
   (["--task", "primitive_b", "--num-envs", "4"], "primitive_b starts from primitive_a"),
   (["--task", "primitive_a", "--num-envs", "4", "--bank", "/nonexistent/bank.npz"], "bank file not found"),
+  (["--task", "primitive_a", "--set", "algorithm.lerning_rate=1e-3"], "unknown key 'lerning_rate' in algorithm"),
+  (["--task", "primitive_a", "--set", "reward.c_term=high"], "expected a float (now 0.1), got 'high'"),
+  (["--task", "primitive_a", "--set", "num_steps_per_env"], "--set expects KEY=VALUE"),
+  (["--task", "primitive_a", "--stage", "student", "--teacher", "t.pt", "--set", "history=2.5"],
+   "expected a int (now 30), got 2.5"),
 ])
 def test_train_bad_input(args, message, tmp_path):
   out = subprocess.run([sys.executable, "-m", "apricot.cli", "train", "--device", "cpu", "--log-dir",

@@ -162,6 +162,19 @@ def _cmd_train(args) -> None:
   if args.stage == "teacher" and args.teacher is not None:
     raise UsageError("--teacher is only for --stage student")
   resolve_device(args.device)  # fail fast on --device cuda without a GPU
+  overrides = tuple(args.set or ())
+  if args.stage == "student":
+    from apricot.overrides import apply_to_dataclass
+    from apricot.student import StudentConfig
+
+    if overrides and args.resume:
+      raise UsageError("--set with --stage student --resume: a resumed student keeps its checkpoint's hyperparameters")
+    student_cfg = apply_to_dataclass(StudentConfig(), overrides, "the student config")
+  else:
+    from apricot.overrides import apply_to_task
+    from apricot.task import get_task
+
+    apply_to_task(get_task(args.task), overrides)  # fail fast on a bad key or value
   num_envs = args.num_envs or (4096 if resolve_device(args.device).startswith("cuda") else 64)
   if args.gpus > 1 and "WORLD_SIZE" not in os.environ:
     return _launch_ranks(args)
@@ -171,12 +184,12 @@ def _cmd_train(args) -> None:
     train_student(StudentArgs(task=args.task, teacher=args.teacher, num_envs=num_envs, device=args.device,
                               max_iterations=args.max_iterations, seed=args.seed, log_dir=args.log_dir,
                               resume=args.resume, bank=args.bank, max_minutes=args.max_minutes,
-                              nconmax=args.nconmax, njmax=args.njmax),
+                              nconmax=args.nconmax, njmax=args.njmax, config=student_cfg),
                   log=lambda s: print(s, flush=True))
     return
   train(TrainArgs(task=args.task, num_envs=num_envs, device=args.device, max_iterations=args.max_iterations,
                   seed=args.seed, log_dir=args.log_dir, resume=args.resume, bank=args.bank,
-                  max_minutes=args.max_minutes, nconmax=args.nconmax, njmax=args.njmax),
+                  max_minutes=args.max_minutes, nconmax=args.nconmax, njmax=args.njmax, overrides=overrides),
         log=lambda s: print(s, flush=True))
 
 
@@ -242,6 +255,11 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--stage", choices=("teacher", "student"), default="teacher",
                  help="teacher: PPO with privileged h_t; student: distil --teacher's latent into φ")
   p.add_argument("--teacher", default=None, help="teacher checkpoint to distil (--stage student)")
+  p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                 help="change a hyperparameter (repeatable). Teacher: a path into the task's PPO config "
+                      "(algorithm.learning_rate=3e-4, num_steps_per_env=32, actor.distribution_cfg.init_std=0.3), "
+                      "reward.FIELD (reward.c_term=0.2) or episode_length=150; student: a StudentConfig field "
+                      "(learning_rate=1e-3). Unknown keys and wrong types are refused")
   _add_device(p)
   p.set_defaults(run=_cmd_train)
 

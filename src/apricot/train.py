@@ -20,6 +20,7 @@ from rsl_rl.runners import OnPolicyRunner
 from apricot.bank import Bank, BankConfig, atomic_write, format_report, generate_bank, load_bank
 from apricot.env import ApricotEnv, EnvConfig
 from apricot.errors import ApricotError
+from apricot.overrides import apply_to_task
 from apricot.task import TaskSpec, get_task
 
 CHECKPOINT_FORMAT = "apricot-checkpoint"
@@ -205,6 +206,8 @@ class TrainArgs:
   """Stop (and save) after the iteration that passes this wall-clock budget."""
   nconmax: int = EnvConfig.nconmax
   njmax: int = EnvConfig.njmax
+  overrides: tuple[str, ...] = ()
+  """`--set KEY=VALUE` hyperparameter changes (see apricot.overrides)."""
 
 
 def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | None, seed: int, log=print) -> Bank:
@@ -238,7 +241,7 @@ def train(args: TrainArgs, log=print) -> Path | None:
   """Train a teacher. Under torchrun every rank runs this with its own worlds (num_envs per
   rank, seed + rank, its own GPU); gradients and normaliser statistics are all-reduced by
   rsl-rl; rank 0 alone logs and writes checkpoints."""
-  task = get_task(args.task)
+  task = apply_to_task(get_task(args.task), args.overrides)
   rank, local_rank, world = distributed_rank()
   if world > 1:
     if args.device is not None and args.device.startswith("cuda"):
@@ -253,6 +256,10 @@ def train(args: TrainArgs, log=print) -> Path | None:
   resume = load_checkpoint(args.resume) if args.resume else None
   if resume is not None and resume.get("task") != task.name:
     raise ApricotError(f"--resume checkpoint is of task {resume.get('task')!r}, not {task.name!r}")
+  if resume is not None:
+    before = tuple(json.loads(resume.get("config", "{}")).get("args", {}).get("overrides", ()))
+    if before != tuple(args.overrides):
+      log(f"note: the checkpoint was trained with --set {list(before)}; this run uses --set {list(args.overrides)}")
   bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
   env_cfg = task_env_config(task, num_envs=args.num_envs, device=args.device, seed=args.seed,
                             nconmax=args.nconmax, njmax=args.njmax)
