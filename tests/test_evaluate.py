@@ -246,6 +246,34 @@ def test_single_checkpoint_under_both_metrics(ckpts, bank_file, tmp_path):
   assert c["chain"]["survived"] == 6 - sum(f is not None for f in failed)
 
 
+def test_compare_runs_every_method_from_the_same_states(ckpts, student, tmp_path, capsys):
+  """APriCoT's chain, a baseline and a student in one table (the baseline: A's weights under
+  baseline_a's task and env, with a short episode to keep the test quick)."""
+  ck = load_checkpoint(ckpts["A"])
+  meta, task = json.loads(ck["config"]), get_task("baseline_a")
+  meta["task"] = task.name
+  meta["env"].update(reward=task.reward, reward_kind=task.reward_kind, episode_length=30)
+  base = tmp_path / "baseline_a.pt"
+  save_checkpoint(base, {**ck, "task": task.name, "config": json.dumps(meta)})
+  out_csv, out_json = tmp_path / "t.csv", tmp_path / "t.json"
+  assert main(["compare", "--method", f"apricot={_chain(ckpts)}", "--method", f"andrychowicz={base}",
+               "--method", f"student_a={student}", "--num-envs", "6", "--device", "cpu", "--csv", str(out_csv),
+               "--json", str(out_json)]) == 0
+  text = capsys.readouterr().out
+  assert "chain success = yaw 180° ± 15°" in text and "andrychowicz" in text
+  rows = list(csv.DictReader(out_csv.open()))
+  assert [r["method"] for r in rows] == ["apricot", "andrychowicz", "student_a"]
+  assert rows[0]["policies"] == "primitive_a→primitive_b→primitive_c→primitive_d (teacher)"
+  assert rows[2]["policies"] == "primitive_a (student)"
+  r = json.loads(out_json.read_text())
+  shapes = [rep["per_world"]["shape"] for rep in r["reports"].values()]
+  assert all(s == shapes[0] for s in shapes) and len(shapes[0]) == 6
+  for row, rep in zip(r["table"], r["reports"].values()):
+    assert row["successes"] == rep["chain"]["successes"] == 0 and row["worlds"] == 6
+    assert row["dropped"] == sum(p["causes"]["dropped"] for p in rep["primitives"])
+  assert r["reports"]["andrychowicz"]["tasks"] == ["baseline_a"]
+
+
 def test_student_checkpoint_evaluates(student, bank_file, tmp_path):
   out = tmp_path / "s.json"
   assert main(["eval", "--checkpoint", str(student), "--bank", str(bank_file), "--num-envs", "4", "--device", "cpu",
@@ -355,6 +383,12 @@ BAD = [
   (["eval", "--grid", "--checkpoint", "{A}", "--csv", "{tmp}/g.csv", "--png", "{tmp}/nowhere/g.png"],
    "output folder does not exist"),
   (["eval", "--checkpoint", "{A}", "--num-envs", "0"], "positive integer"),
+  (["compare", "--method", "{A}"], "--method expects NAME=CKPT[,CKPT...]"),
+  (["compare", "--method", "x={A}", "--method", "x={B}"], "--method name 'x' is given twice"),
+  (["compare", "--method", "x={A},{C}"], "chain order: primitive_c (C.pt) starts from primitive_b's final states"),
+  (["compare", "--method", "x={A}", "--shapes", "round"], "unknown shape set 'round'"),
+  (["compare", "--method", "x={A}", "--csv", "{tmp}/nowhere/t.csv"], "output folder does not exist"),
+  (["compare", "--method", "x={tmp}/missing.pt"], "missing.pt"),
   (["tsne", "--checkpoint", "{B}", "--out", "{tmp}/t.png"], "primitive_b starts from primitive_a's final states"),
   (["tsne", "--checkpoint", "{A}", "--out", "{tmp}/nowhere/t.png"], "output folder does not exist"),
   (["play", "--checkpoint", "{A}", "--usd", "{tmp}/r.mp4"], "--usd must end in .usd, .usda, .usdc"),

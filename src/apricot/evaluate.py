@@ -476,7 +476,8 @@ def register(subparsers) -> None:
   _add_device(p)
   p.set_defaults(run=_cmd_eval)
 
-  from apricot import tsne, usd_export
+  from apricot import compare, tsne, usd_export
 
+  compare.register(subparsers)
   tsne.register(subparsers)
   usd_export.register(subparsers)

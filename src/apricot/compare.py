@@ -1,0 +1,132 @@
+"""`apricot compare`: methods (APriCoT's chain A→B→C→D, the single-policy baselines, students)
+judged by the same half-turn test from the same initial states and the same seed, in one
+table (SPEC §9). Each method is evaluated by `apricot.evaluate`'s chain code."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+
+from apricot.errors import ApricotError
+from apricot.evaluate import (FAILURES, PolicyFile, check_chain, eval_setup, load_policy, run_chain, save_text,
+                              summarize)
+from apricot.halfturn import HalfTurnConfig
+
+COLUMNS = ("method", "policies", "worlds", "successes", "rate", "survived", "yaw_error_deg",
+           "yaw_error_survivors_deg", *FAILURES)
+
+
+@dataclasses.dataclass
+class Method:
+  name: str
+  policies: list[PolicyFile]
+
+
+def parse_method(text: str) -> tuple[str, list[str]]:
+  """'apricot=A.pt,B.pt,C.pt,D.pt' → ('apricot', [...])."""
+  name, sep, paths = text.partition("=")
+  files = [p.strip() for p in paths.split(",")]
+  if not sep or not name.strip() or not all(files):
+    raise ApricotError(f"--method expects NAME=CKPT[,CKPT...], got {text!r}")
+  return name.strip(), files
+
+
+def load_methods(texts: list[str], has_bank: bool) -> list[Method]:
+  """Every checkpoint loaded and every chain's order checked before anything runs."""
+  methods, seen = [], set()
+  for text in texts:
+    name, files = parse_method(text)
+    if name in seen:
+      raise ApricotError(f"--method name {name!r} is given twice")
+    seen.add(name)
+    policies = [load_policy(f) for f in files]
+    check_chain(policies, has_bank)
+    methods.append(Method(name, policies))
+  return methods
+
+
+def method_row(name: str, report: dict) -> dict:
+  """One table row from an `evaluate.summarize` chain report; failures summed over primitives."""
+  chain = report["chain"]
+  fails = {f: sum(p["causes"][f] for p in report["primitives"]) for f in FAILURES}
+  tasks = "→".join(p["task"] for p in report["primitives"])
+  stages = sorted({p["policy"] for p in report["primitives"]})
+  return {"method": name, "policies": f"{tasks} ({'/'.join(stages)})", "worlds": report["worlds"],
+          "successes": chain["successes"], "rate": chain["rate"], "survived": chain["survived"],
+          "yaw_error_deg": chain["mean_final_yaw_error_deg"],
+          "yaw_error_survivors_deg": chain["mean_final_yaw_error_survivors_deg"], **fails}
+
+
+def format_table(rows: list[dict], cfg: HalfTurnConfig) -> str:
+  def cell(row, col):
+    v = row[col]
+    if v is None:
+      return "n/a"
+    if col == "rate":
+      return f"{100 * v:.1f}%"
+    return f"{v:.1f}" if isinstance(v, float) else str(v)
+
+  head = (f"chain success = yaw {cfg.target_yaw_deg:g}° ± {cfg.yaw_tolerance_deg:g}°, the initial grasp at the end, "
+          "no termination; failure counts summed over a method's primitives")
+  widths = {c: max(len(c), *(len(cell(r, c)) for r in rows)) for c in COLUMNS}
+  lines = [head, "  ".join(c.ljust(widths[c]) if i < 2 else c.rjust(widths[c]) for i, c in enumerate(COLUMNS))]
+  for r in rows:
+    lines.append("  ".join(cell(r, c).ljust(widths[c]) if i < 2 else cell(r, c).rjust(widths[c])
+                           for i, c in enumerate(COLUMNS)))
+  return "\n".join(lines)
+
+
+def table_csv(rows: list[dict]) -> str:
+  buf = io.StringIO()
+  w = csv.writer(buf, lineterminator="\n")
+  w.writerow(COLUMNS)
+  for r in rows:
+    w.writerow(["" if r[c] is None else (f"{r[c]:.4f}" if isinstance(r[c], float) else r[c]) for c in COLUMNS])
+  return buf.getvalue()
+
+
+def _cmd_compare(args) -> None:
+  methods = load_methods(args.method, args.bank is not None)
+  cfg = HalfTurnConfig(yaw_tolerance_deg=args.yaw_tolerance)
+  bank, source = eval_setup(args, methods[0].policies)
+  print(f"apricot compare: {len(methods)} methods from the same {len(bank)} initial states ({source}), "
+        f"seed {args.seed}", flush=True)
+  rows, reports = [], {}
+  for m in methods:
+    print(f"== {m.name}: {' → '.join(p.task for p in m.policies)}", flush=True)
+    run = run_chain(m.policies, bank, args.device, args.seed, log=lambda s: print(s, flush=True))
+    reports[m.name] = summarize(run, "chain", cfg, m.policies)
+    rows.append(method_row(m.name, reports[m.name]))
+  print(format_table(rows, cfg))
+  if args.csv:
+    save_text(args.csv, table_csv(rows))
+    print(f"wrote {args.csv}")
+  if args.json:
+    save_text(args.json, json.dumps({"source": source, "seed": args.seed, "worlds": len(bank), "table": rows,
+                                     "reports": reports}, indent=1))
+    print(f"wrote {args.json}")
+
+
+def register(subparsers) -> None:
+  from apricot.cli import _add_device, non_negative_int, output_path, positive_float, positive_int
+
+  p = subparsers.add_parser(
+    "compare", help="APriCoT's chain and the baselines under the same half-turn test, one table",
+    description="Evaluate every --method from the same initial states with the same seed and print one table "
+                "(chain success, survivors, final yaw error, failure causes). A method is NAME=CKPT for a "
+                "single policy (a baseline) or NAME=A.pt,B.pt,C.pt,D.pt for a chain.")
+  p.add_argument("--method", action="append", required=True, metavar="NAME=CKPT[,CKPT...]",
+                 help="a method to compare (repeatable), e.g. apricot=A.pt,B.pt,C.pt,D.pt or hora=baseline_b.pt")
+  p.add_argument("--num-envs", type=positive_int, default=None,
+                 help="initial states (worlds); default 4096 on a GPU, 64 on the CPU")
+  p.add_argument("--shapes", default="train", help="shape set of the generated initial states: train or grid")
+  p.add_argument("--bank", default=None, help="initial states (.npz) instead of generated ones")
+  p.add_argument("--yaw-tolerance", type=positive_float, default=HalfTurnConfig.yaw_tolerance_deg,
+                 help="degrees around 180° that count as a half turn (default 15)")
+  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--csv", type=output_path, default=None, help="write the table as CSV")
+  p.add_argument("--json", type=output_path, default=None, help="write the table and every method's report")
+  _add_device(p)
+  p.set_defaults(run=_cmd_compare)
