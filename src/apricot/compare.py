@@ -10,8 +10,8 @@ import io
 import json
 
 from apricot.errors import ApricotError
-from apricot.evaluate import (FAILURES, PolicyFile, check_chain, eval_setup, load_policy, run_chain, save_text,
-                              summarize)
+from apricot.evaluate import (FAILURES, PolicyFile, add_start_args, check_chain, eval_setup, load_policy, run_chain,
+                              save_text, summarize)
 from apricot.halfturn import HalfTurnConfig
 
 COLUMNS = ("method", "policies", "worlds", "successes", "rate", "survived", "yaw_error_deg",
@@ -110,7 +110,7 @@ def _cmd_compare(args) -> None:
 
 
 def register(subparsers) -> None:
-  from apricot.cli import _add_device, non_negative_int, output_path, positive_float, positive_int
+  from apricot.cli import _add_device, output_path
 
   p = subparsers.add_parser(
     "compare", help="APriCoT's chain and the baselines under the same half-turn test, one table",
@@ -119,13 +119,7 @@ def register(subparsers) -> None:
                 "single policy (a baseline) or NAME=A.pt,B.pt,C.pt,D.pt for a chain.")
   p.add_argument("--method", action="append", required=True, metavar="NAME=CKPT[,CKPT...]",
                  help="a method to compare (repeatable), e.g. apricot=A.pt,B.pt,C.pt,D.pt or hora=baseline_b.pt")
-  p.add_argument("--num-envs", type=positive_int, default=None,
-                 help="initial states (worlds); default 4096 on a GPU, 64 on the CPU")
-  p.add_argument("--shapes", default="train", help="shape set of the generated initial states: train or grid")
-  p.add_argument("--bank", default=None, help="initial states (.npz) instead of generated ones")
-  p.add_argument("--yaw-tolerance", type=positive_float, default=HalfTurnConfig.yaw_tolerance_deg,
-                 help="degrees around 180° that count as a half turn (default 15)")
-  p.add_argument("--seed", type=non_negative_int, default=0)
+  add_start_args(p, "initial states (worlds); default 4096 on a GPU, 64 on the CPU")
   p.add_argument("--csv", type=output_path, default=None, help="write the table as CSV")
   p.add_argument("--json", type=output_path, default=None, help="write the table and every method's report")
   _add_device(p)

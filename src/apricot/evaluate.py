@@ -447,8 +447,20 @@ def _cmd_grid(args, policies: list[PolicyFile], metric: str) -> None:
     print(f"wrote {args.json}")
 
 
+def add_start_args(p, num_envs_help: str) -> None:
+  """The options `eval_setup` reads (initial states, seed) and the half-turn tolerance."""
+  from apricot.cli import non_negative_int, positive_float, positive_int
+
+  p.add_argument("--num-envs", type=positive_int, default=None, help=num_envs_help)
+  p.add_argument("--shapes", default="train", help="shape set of the generated initial states: train or grid")
+  p.add_argument("--bank", default=None, help="initial states of the first policy (.npz) instead of generated ones")
+  p.add_argument("--yaw-tolerance", type=positive_float, default=HalfTurnConfig.yaw_tolerance_deg,
+                 help="degrees around 180° that count as a half turn (default 15)")
+  p.add_argument("--seed", type=non_negative_int, default=0)
+
+
 def register(subparsers) -> None:
-  from apricot.cli import _add_device, non_negative_int, output_path, positive_float, positive_int
+  from apricot.cli import _add_device, output_path, positive_int
 
   p = subparsers.add_parser(
     "eval", help="evaluate a policy or a chain A→B→C→D (success, grid, baselines)",
@@ -461,17 +473,11 @@ def register(subparsers) -> None:
   p.add_argument("--checkpoint", default=None, help="one policy checkpoint (a primitive or a baseline)")
   p.add_argument("--metric", choices=("primitive", "chain"), default=None,
                  help="primitive: the policy's own success; chain: the half-turn test (default for --chain)")
-  p.add_argument("--num-envs", type=positive_int, default=None,
-                 help="worlds (with --grid: worlds per batch); default 4096 on a GPU, 64 on the CPU")
-  p.add_argument("--shapes", default="train", help="shape set of the generated initial states: train or grid")
-  p.add_argument("--bank", default=None, help="initial states of the first policy (.npz) instead of generated ones")
+  add_start_args(p, "worlds (with --grid: worlds per batch); default 4096 on a GPU, 64 on the CPU")
   p.add_argument("--grid", action="store_true", help="robustness grid over the 30 grid shapes → CSV + PNG")
   p.add_argument("--per-shape", type=positive_int, default=1000, help="initial states per grid shape")
   p.add_argument("--csv", type=output_path, default=None, help="with --grid: the success table")
   p.add_argument("--png", type=output_path, default=None, help="with --grid: the heat map")
-  p.add_argument("--yaw-tolerance", type=positive_float, default=HalfTurnConfig.yaw_tolerance_deg,
-                 help="degrees around 180° that count as a half turn (default 15)")
-  p.add_argument("--seed", type=non_negative_int, default=0)
   p.add_argument("--json", type=output_path, default=None, help="write the full report as JSON")
   _add_device(p)
   p.set_defaults(run=_cmd_eval)
