@@ -5,7 +5,6 @@ that a typo fails before any work starts."""
 from __future__ import annotations
 
 import ast
-import copy
 import dataclasses
 
 from apricot.errors import ApricotError
@@ -82,9 +81,8 @@ def apply_to_task(task: TaskSpec, pairs) -> TaskSpec:
 
 def apply_to_dataclass(cfg, pairs, what: str):
   """A frozen config dataclass with fields replaced ('learning_rate=1e-3')."""
-  fields = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
-  changed = copy.deepcopy(fields)
+  fields = dataclasses.asdict(cfg)
   for text in pairs:
     key, value = parse(text)
-    set_in(changed, key, value, what)
-  return dataclasses.replace(cfg, **{k: v for k, v in changed.items() if v != fields[k]})
+    set_in(fields, key, value, what)
+  return dataclasses.replace(cfg, **fields)

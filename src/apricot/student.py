@@ -42,8 +42,8 @@ from apricot.env import ApricotEnv, EnvConfig
 from apricot.errors import ApricotError
 from apricot.models import TeacherActor
 from apricot.task import get_task
-from apricot.train import (FaultMonitor, budget_line, PersistentOverflow, load_checkpoint, obtain_bank, restore_run_state,
-                           run_state, save_checkpoint)
+from apricot.train import (FaultMonitor, PersistentOverflow, budget_line, load_checkpoint, obtain_bank,
+                           restore_run_state, run_state, save_checkpoint)
 
 
 @dataclasses.dataclass(frozen=True)
