@@ -35,17 +35,19 @@ def bench_run(tmp_path_factory, bank_report):
   stdout = io.StringIO()
   with contextlib.redirect_stdout(stdout):
     rc = main(["bench", "--device", "cpu", "--num-envs", "8,4", "--steps", "3", "--repeats", "2",
-               "--train-iterations", "1", "--bank", str(bank), "--json", str(out["json"]), "--plot", str(out["png"])])
+               "--train-iterations", "1", "--bank", str(bank), "--json", str(out["json"]), "--plot", str(out["png"]),
+               "--set", "algorithm.num_learning_epochs=2"])
   return rc, stdout.getvalue(), out
 
 
 def test_prints_every_column_for_every_size(bench_run):
   rc, text, _ = bench_run
   assert rc == 0, text
-  for column in (*bench.THROUGHPUT_COLUMNS, *bench.BREAKDOWN_COLUMNS):
+  for column in (*bench.THROUGHPUT_COLUMNS, *bench.BREAKDOWN_COLUMNS, *bench.ITERATION_COLUMNS):
     assert column in text, column
+  assert "task changed by --set algorithm.num_learning_epochs=2" in text
   lines = text.splitlines()
-  for columns in (bench.THROUGHPUT_COLUMNS, bench.BREAKDOWN_COLUMNS):
+  for columns in (bench.THROUGHPUT_COLUMNS, bench.BREAKDOWN_COLUMNS, bench.ITERATION_COLUMNS):
     head = next(i for i, ln in enumerate(lines) if ln.split() == " ".join(columns).split())
     rows = [ln.split() for ln in lines[head + 1:head + 3]]
     assert [r[0] for r in rows] == ["4", "8"]  # increasing order
@@ -60,6 +62,7 @@ def test_json_holds_positive_finite_figures(bench_run):
   report = json.loads(out["json"].read_text())
   assert report["format"] == bench.FORMAT and report["complete"] is True
   assert report["task"] == "primitive_c" and report["device"] == "cpu" and report["actions"] == "zeros"
+  assert report["overrides"] == ["algorithm.num_learning_epochs=2"]
   assert report["bank"]["source"] == str(out["bank"]) and report["bank"]["states"] > 0
   assert [r["worlds"] for r in report["results"]] == [4, 8]
   for r in report["results"]:
@@ -72,6 +75,8 @@ def test_json_holds_positive_finite_figures(bench_run):
     assert r["env_control_steps_per_s"] == pytest.approx(1e3 * n / r["env_step_ms"])
     assert r["env_raw_ratio"] == pytest.approx(r["raw_ms"] / r["env_step_ms"])
     assert r["train_samples_per_iteration"] == 24 * n and len(r["train_iteration_s"]) == 1
+    collect, update = r["train_collect_s"][0], r["train_update_s"][0]  # rsl-rl's split, inside the iteration
+    assert 0 < collect and 0 < update and collect + update <= r["train_iteration_s"][0] + 1e-3
     for name, ms in r["repeat_ms"].items():  # the medians reported are of these
       assert len(ms) == 2 and r[f"{name}_ms"] == pytest.approx(statistics.median(ms)), name
     assert r["train_env_ratio"] == pytest.approx(r["train_samples_per_s"] / r["env_control_steps_per_s"])
@@ -132,6 +137,8 @@ def _run(*args):
   (["--plot", "{tmp}/curve.jpg"], "ending in .png"),
   (["--bank", "{tmp}/nope.npz"], "bank file not found"),
   (["--device", "tpu"], "unknown device"),
+  (["--set", "algorithm.num_epochs=2"], "unknown key 'num_epochs'"),
+  (["--set", "algorithm.num_learning_epochs=two"], "expected a int"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
   args = [a.replace("{tmp}", str(tmp_path)) for a in args]

@@ -46,6 +46,7 @@ THROUGHPUT_COLUMNS = ("worlds", "raw control-steps/s", "env control-steps/s", "e
                       "policy samples/s", "train samples/s", "train/env", "memory GiB")
 BREAKDOWN_COLUMNS = ("worlds", "raw", "env.step", "env graph", "physics", "task kernels", "episode+reset+obs",
                      "policy", "contacts/world raw|env")
+ITERATION_COLUMNS = ("worlds", "samples", "iteration", "collection", "update")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +62,8 @@ class BenchConfig:
   """Timed PPO iterations, after one untimed warm-up iteration."""
   bank: str | None = None
   seed: int = 0
+  overrides: tuple[str, ...] = ()
+  """`--set KEY=VALUE` changes to the task (PPO config, reward, episode length), as for train."""
 
   def resolved(self, device: str) -> "BenchConfig":
     """Defaults filled in for the device kind: the CPU ones finish in about a minute."""
@@ -182,10 +185,15 @@ def time_policy(policy, env, steps: int, repeats: int) -> list[float]:
     return [_seconds(env.sim.device, fn, steps) / steps for _ in range(repeats)]
 
 
-def time_training(runner, device: str, iterations: int) -> list[float]:
-  """Seconds of each PPO iteration (collection + update), after one untimed warm-up."""
+def time_training(runner, device: str, iterations: int) -> tuple[list[float], list[tuple[float, float]]]:
+  """Seconds of each PPO iteration (collection + update), after one untimed warm-up, and
+  rsl-rl's own split of each into collection and update seconds."""
   runner.learn(num_learning_iterations=1)
-  return [_seconds(device, lambda: runner.learn(num_learning_iterations=1), 1) for _ in range(iterations)]
+  total, split = [], []
+  for _ in range(iterations):
+    total.append(_seconds(device, lambda: runner.learn(num_learning_iterations=1), 1))
+    split.append(runner.iteration_split)
+  return total, split
 
 
 def make_runner(env, task, seed: int):
@@ -249,7 +257,7 @@ def bench_size(n: int, cfg: BenchConfig, task, bank, log=print) -> dict:
   log(f"  {n} worlds: policy inference and {_count(cfg.train_iterations, 'PPO iteration')} ...")
   per_repeat["policy"] = time_policy(runner.get_inference_policy(str(env.device)), env, cfg.steps, cfg.repeats)
   sec = {name: statistics.median(s) for name, s in per_repeat.items()}
-  iteration_s = time_training(runner, cfg.device, cfg.train_iterations)
+  iteration_s, split = time_training(runner, cfg.device, cfg.train_iterations)
   samples = runner.cfg["num_steps_per_env"] * n
   dec = env.sim.cfg.decimation
   raw, env_rate, train = n / sec["raw"], n / sec["env_step"], samples / statistics.median(iteration_s)
@@ -259,6 +267,7 @@ def bench_size(n: int, cfg: BenchConfig, task, bank, log=print) -> dict:
           "env_graph_control_steps_per_s": n / sec["env_graph"], "env_raw_ratio": env_rate / raw,
           "policy_samples_per_s": n / sec["policy"], "train_samples_per_s": train, "train_env_ratio": train / env_rate,
           "train_samples_per_iteration": samples, "train_iteration_s": iteration_s,
+          "train_collect_s": [c for c, _ in split], "train_update_s": [u for _, u in split],
           "repeat_ms": {name: [1e3 * x for x in s] for name, s in per_repeat.items()},
           "contacts_per_world_raw": contacts["raw"], "contacts_per_world_env": contacts["env_step"],
           "memory": memory_in_use(cfg.device)}
@@ -298,7 +307,9 @@ def run(cfg: BenchConfig, json_out: Path | None = None, log=print) -> dict:
   from apricot.task import get_task
   from apricot.train import versions
 
-  task = get_task(cfg.task)
+  from apricot.overrides import apply_to_task
+
+  task = apply_to_task(get_task(cfg.task), cfg.overrides)
   cfg = cfg.resolved(resolve_device(cfg.device))
   bank, bank_info = bank_for(cfg, task, log)
   if bank_info["note"]:
@@ -306,7 +317,7 @@ def run(cfg: BenchConfig, json_out: Path | None = None, log=print) -> dict:
   report = {"format": FORMAT, "version": VERSION, "date": time.strftime("%Y-%m-%d %H:%M:%S"), "task": task.name,
             "device": cfg.device, "device_name": device_name(cfg.device), "versions": versions(),
             "steps": cfg.steps, "repeats": cfg.repeats, "train_iterations": cfg.train_iterations,
-            "actions": "zeros", "bank": bank_info, "complete": False, "results": []}
+            "actions": "zeros", "overrides": list(cfg.overrides), "bank": bank_info, "complete": False, "results": []}
   for n in cfg.sizes:
     report["results"].append(bench_size(n, cfg, task, bank, log))
     report["complete"] = n == cfg.sizes[-1]
@@ -341,6 +352,13 @@ def _table(columns, rows) -> str:
   return "\n".join(lines)
 
 
+def _iteration_row(r: dict) -> list[str]:
+  med = statistics.median
+  collect, update = r.get("train_collect_s"), r.get("train_update_s")
+  split = [f"{med(collect):.3g}", f"{med(update):.3g}"] if collect else ["n/a", "n/a"]
+  return [str(r["worlds"]), str(r["train_samples_per_iteration"]), f"{med(r['train_iteration_s']):.3g}", *split]
+
+
 def format_report(report: dict) -> str:
   """The throughput table, then the per-step breakdown in ms."""
   rs = report["results"]
@@ -355,7 +373,11 @@ def format_report(report: dict) -> str:
           f"{_count(report['train_iterations'], 'PPO iteration')}")
   lines = [head, "", _table(THROUGHPUT_COLUMNS, thr), "",
            "ms per control step of all worlds (each part captured in its own graph and timed separately; "
-           "raw = mujoco_warp.step only)", _table(BREAKDOWN_COLUMNS, ms)]
+           "raw = mujoco_warp.step only)", _table(BREAKDOWN_COLUMNS, ms), "",
+           "one PPO iteration, median s (rsl-rl's split: collection, then returns + update)",
+           _table(ITERATION_COLUMNS, [_iteration_row(r) for r in rs])]
+  if report.get("overrides"):
+    lines += ["", f"task changed by --set {' '.join(report['overrides'])}"]
   if report["bank"]["note"]:
     lines += ["", f"note: {report['bank']['note']}"]
   return "\n".join(lines)
@@ -420,13 +442,17 @@ def _cmd_bench(args) -> None:
   from apricot.sim import resolve_device
   from apricot.task import get_task
 
-  get_task(args.task)  # every input checked before anything is simulated
+  from apricot.overrides import apply_to_task
+
+  overrides = tuple(args.set or ())
+  apply_to_task(get_task(args.task), overrides)  # every input checked before anything is simulated
   if args.bank is not None and not Path(args.bank).is_file():
     from apricot.bank import BankError
 
     raise BankError(f"bank file not found: {args.bank}")
   cfg = BenchConfig(task=args.task, sizes=args.num_envs, device=args.device, steps=args.steps, repeats=args.repeats,
-                    train_iterations=args.train_iterations, bank=args.bank, seed=args.seed)
+                    train_iterations=args.train_iterations, bank=args.bank, seed=args.seed,
+                    overrides=overrides)
   device = resolve_device(args.device)
   print(f"apricot bench: {args.task}, worlds {','.join(map(str, cfg.resolved(device).sizes))} on {device}", flush=True)
   report = run(cfg, args.json, log=lambda s: print(s, flush=True))
@@ -462,5 +488,8 @@ def register(subparsers) -> None:
   p.add_argument("--json", type=output_path, default=None, metavar="OUT.json", help="write every figure as JSON")
   p.add_argument("--plot", type=png_path, default=None, metavar="OUT.png", help="write the scaling curve as a PNG")
   p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                 help="change the task as `apricot train --set` does (e.g. algorithm.num_learning_epochs=2), "
+                      "to measure what a setting costs or saves; recorded in the JSON")
   p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when a GPU is present, else cpu)")
   p.set_defaults(run=_cmd_bench)

@@ -127,12 +127,15 @@ class ApricotRunner(OnPolicyRunner):
     self.task, self.meta, self.deadline = task, meta, deadline
     self.completed: int | None = None
     """The last iteration whose update finished in this process."""
+    self.iteration_split: tuple[float, float] | None = None
+    """rsl-rl's (collection, update) seconds of the last iteration."""
     super().__init__(env, train_cfg, log_dir=log_dir, device=device)
     self.faults = FaultMonitor(env, self.cfg["num_steps_per_env"])
     log_iteration = self.logger.log
 
     def log_and_check(**kwargs):
       self.completed = kwargs["it"]
+      self.iteration_split = (kwargs["collect_time"], kwargs["learn_time"])
       log_iteration(**kwargs)
       self.check_faults()
       if self.deadline is not None:
