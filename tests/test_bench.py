@@ -62,7 +62,7 @@ def test_json_holds_positive_finite_figures(bench_run):
   report = json.loads(out["json"].read_text())
   assert report["format"] == bench.FORMAT and report["complete"] is True
   assert report["task"] == "primitive_c" and report["device"] == "cpu" and report["actions"] == "zeros"
-  assert report["overrides"] == ["algorithm.num_learning_epochs=2"]
+  assert report["overrides"] == ["algorithm.num_learning_epochs=2"] and report["matmul"] == "tf32"
   assert report["bank"]["source"] == str(out["bank"]) and report["bank"]["states"] > 0
   assert [r["worlds"] for r in report["results"]] == [4, 8]
   for r in report["results"]:

@@ -67,12 +67,13 @@ def test_train_writes_a_checkpoint_that_resumes(teacher, bank_file, tmp_path):
 def test_cli_train_runs_and_resumes(tmp_path, bank_file):
   cmd = [sys.executable, "-m", "apricot.cli", "train", "--task", "primitive_c", "--num-envs", "16",
          "--max-iterations", "2", "--device", "cpu", "--log-dir", str(tmp_path / "a"), "--bank", str(bank_file),
-         "--set", "num_steps_per_env=8"]
+         "--set", "num_steps_per_env=8", "--matmul", "fp32"]
   out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
   assert out.returncode == 0, out.stderr[-2000:]
   first = tmp_path / "a" / "model_final.pt"
   ckpt = load_checkpoint(first)
-  assert ckpt["iteration"] == 1 and json.loads(ckpt["config"])["train"]["num_steps_per_env"] == 8
+  config = json.loads(ckpt["config"])
+  assert ckpt["iteration"] == 1 and config["train"]["num_steps_per_env"] == 8 and config["args"]["matmul"] == "fp32"
   cmd2 = cmd[:9] + ["3"] + cmd[10:12] + ["--log-dir", str(tmp_path / "b"), "--bank", str(bank_file),
                                          "--resume", str(first)]
   out = subprocess.run(cmd2, capture_output=True, text=True, timeout=900)
@@ -121,6 +122,7 @@ def test_chain_refuses_the_wrong_order(teacher, tmp_path, bank_file):
   (["--task", "primitive_a", "--set", "algorithm.lerning_rate=1e-3"], "unknown key 'lerning_rate' in algorithm"),
   (["--task", "primitive_a", "--set", "reward.c_term=high"], "expected a float (now 0.1), got 'high'"),
   (["--task", "primitive_a", "--set", "num_steps_per_env"], "--set expects KEY=VALUE"),
+  (["--task", "primitive_a", "--matmul", "bf16"], "invalid choice: 'bf16'"),
   (["--task", "primitive_a", "--stage", "student", "--teacher", "t.pt", "--set", "history=2.5"],
    "expected a int (now 30), got 2.5"),
 ])

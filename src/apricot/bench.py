@@ -64,6 +64,8 @@ class BenchConfig:
   seed: int = 0
   overrides: tuple[str, ...] = ()
   """`--set KEY=VALUE` changes to the task (PPO config, reward, episode length), as for train."""
+  matmul: str = "tf32"
+  """Float32 matmul precision of the policy and PPO update on a GPU, as for train."""
 
   def resolved(self, device: str) -> "BenchConfig":
     """Defaults filled in for the device kind: the CPU ones finish in about a minute."""
@@ -309,15 +311,18 @@ def run(cfg: BenchConfig, json_out: Path | None = None, log=print) -> dict:
 
   from apricot.overrides import apply_to_task
 
+  from apricot.precision import set_matmul
+
   task = apply_to_task(get_task(cfg.task), cfg.overrides)
   cfg = cfg.resolved(resolve_device(cfg.device))
+  set_matmul(cfg.matmul, cfg.device)
   bank, bank_info = bank_for(cfg, task, log)
   if bank_info["note"]:
     log(f"note: {bank_info['note']}")
   report = {"format": FORMAT, "version": VERSION, "date": time.strftime("%Y-%m-%d %H:%M:%S"), "task": task.name,
             "device": cfg.device, "device_name": device_name(cfg.device), "versions": versions(),
             "steps": cfg.steps, "repeats": cfg.repeats, "train_iterations": cfg.train_iterations,
-            "actions": "zeros", "overrides": list(cfg.overrides), "bank": bank_info, "complete": False, "results": []}
+            "actions": "zeros", "overrides": list(cfg.overrides), "matmul": cfg.matmul, "bank": bank_info, "complete": False, "results": []}
   for n in cfg.sizes:
     report["results"].append(bench_size(n, cfg, task, bank, log))
     report["complete"] = n == cfg.sizes[-1]
@@ -370,7 +375,7 @@ def format_report(report: dict) -> str:
          f"{r['contacts_per_world_raw']:.2f}|{r['contacts_per_world_env']:.2f}"] for r in rs]
   head = (f"apricot bench: {report['task']} on {report['device_name']}; {_count(report['steps'], 'control step')} x "
           f"{_count(report['repeats'], 'repeat')} (median), zero actions; train = median of "
-          f"{_count(report['train_iterations'], 'PPO iteration')}")
+          f"{_count(report['train_iterations'], 'PPO iteration')}, matmul {report.get('matmul', 'fp32')}")
   lines = [head, "", _table(THROUGHPUT_COLUMNS, thr), "",
            "ms per control step of all worlds (each part captured in its own graph and timed separately; "
            "raw = mujoco_warp.step only)", _table(BREAKDOWN_COLUMNS, ms), "",
@@ -452,7 +457,7 @@ def _cmd_bench(args) -> None:
     raise BankError(f"bank file not found: {args.bank}")
   cfg = BenchConfig(task=args.task, sizes=args.num_envs, device=args.device, steps=args.steps, repeats=args.repeats,
                     train_iterations=args.train_iterations, bank=args.bank, seed=args.seed,
-                    overrides=overrides)
+                    overrides=overrides, matmul=args.matmul)
   device = resolve_device(args.device)
   print(f"apricot bench: {args.task}, worlds {','.join(map(str, cfg.resolved(device).sizes))} on {device}", flush=True)
   report = run(cfg, args.json, log=lambda s: print(s, flush=True))
@@ -471,7 +476,7 @@ def _defaults(table: dict) -> str:
 
 def register(subparsers) -> None:
   """Add `apricot bench` to the CLI."""
-  from apricot.cli import non_negative_int, output_path, positive_int
+  from apricot.cli import add_matmul_arg, non_negative_int, output_path, positive_int
 
   p = subparsers.add_parser("bench", help="env-step and training throughput against raw MuJoCo-Warp")
   p.add_argument("--task", default="primitive_c", metavar="NAME", help="a task name (default primitive_c)")
@@ -491,5 +496,6 @@ def register(subparsers) -> None:
   p.add_argument("--set", action="append", metavar="KEY=VALUE",
                  help="change the task as `apricot train --set` does (e.g. algorithm.num_learning_epochs=2), "
                       "to measure what a setting costs or saves; recorded in the JSON")
+  add_matmul_arg(p)
   p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when a GPU is present, else cpu)")
   p.set_defaults(run=_cmd_bench)

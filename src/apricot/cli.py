@@ -67,6 +67,14 @@ def output_path(text: str) -> Path:
   return path
 
 
+def add_matmul_arg(p: argparse.ArgumentParser) -> None:
+  from apricot.precision import MATMUL
+
+  p.add_argument("--matmul", choices=MATMUL, default="tf32",
+                 help="float32 matmul precision of the learner on a GPU: tf32 tensor cores (default) or full fp32; "
+                      "no effect on the CPU")
+
+
 def _add_device(p: argparse.ArgumentParser) -> None:
   p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when a GPU is present, else cpu)")
 
@@ -184,12 +192,13 @@ def _cmd_train(args) -> None:
     train_student(StudentArgs(task=args.task, teacher=args.teacher, num_envs=num_envs, device=args.device,
                               max_iterations=args.max_iterations, seed=args.seed, log_dir=args.log_dir,
                               resume=args.resume, bank=args.bank, max_minutes=args.max_minutes,
-                              nconmax=args.nconmax, njmax=args.njmax, config=student_cfg),
+                              nconmax=args.nconmax, njmax=args.njmax, config=student_cfg, matmul=args.matmul),
                   log=lambda s: print(s, flush=True))
     return
   train(TrainArgs(task=args.task, num_envs=num_envs, device=args.device, max_iterations=args.max_iterations,
                   seed=args.seed, log_dir=args.log_dir, resume=args.resume, bank=args.bank,
-                  max_minutes=args.max_minutes, nconmax=args.nconmax, njmax=args.njmax, overrides=overrides),
+                  max_minutes=args.max_minutes, nconmax=args.nconmax, njmax=args.njmax, overrides=overrides,
+                  matmul=args.matmul),
         log=lambda s: print(s, flush=True))
 
 
@@ -260,6 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "(algorithm.learning_rate=3e-4, num_steps_per_env=32, actor.distribution_cfg.init_std=0.3), "
                       "reward.FIELD (reward.c_term=0.2) or episode_length=150; student: a StudentConfig field "
                       "(learning_rate=1e-3). Unknown keys and wrong types are refused")
+  add_matmul_arg(p)
   _add_device(p)
   p.set_defaults(run=_cmd_train)
 

@@ -41,6 +41,7 @@ from torch import nn
 from apricot.env import ApricotEnv, EnvConfig
 from apricot.errors import ApricotError
 from apricot.models import TeacherActor
+from apricot.precision import set_matmul
 from apricot.task import get_task
 from apricot.train import (FaultMonitor, PersistentOverflow, budget_line, load_checkpoint, obtain_bank,
                            restore_run_state, run_state, save_checkpoint)
@@ -204,6 +205,7 @@ def same_start_success(env_cfg: EnvConfig, bank, act) -> float:
   """Success rate of one episode per world from the fixed starts of a fresh env (see the
   module docstring); a blown-up world counts as a failure. act: TensorDict obs → actions."""
   env = ApricotEnv(env_cfg, bank)
+  set_matmul(args.matmul, str(env.device))
   obs = env.get_observations()
   finished = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
   success = torch.zeros_like(finished)
@@ -359,6 +361,8 @@ class StudentArgs:
   """Contacts per world: the teacher's, or this when larger."""
   njmax: int | None = None
   """Constraint rows per world: the teacher's, or this when larger."""
+  matmul: str = "tf32"
+  """Float32 matmul precision of the encoder update on a GPU (see apricot.precision)."""
 
 
 def _check_teacher(ckpt: dict, path, task: str) -> dict:

@@ -21,6 +21,7 @@ from apricot.bank import Bank, BankConfig, atomic_write, format_report, generate
 from apricot.env import ApricotEnv, EnvConfig
 from apricot.errors import ApricotError
 from apricot.overrides import apply_to_task
+from apricot.precision import set_matmul
 from apricot.task import TaskSpec, get_task
 
 CHECKPOINT_FORMAT = "apricot-checkpoint"
@@ -211,6 +212,8 @@ class TrainArgs:
   njmax: int = EnvConfig.njmax
   overrides: tuple[str, ...] = ()
   """`--set KEY=VALUE` hyperparameter changes (see apricot.overrides)."""
+  matmul: str = "tf32"
+  """Float32 matmul precision of the PPO update on a GPU (see apricot.precision)."""
 
 
 def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | None, seed: int, log=print) -> Bank:
@@ -267,6 +270,7 @@ def train(args: TrainArgs, log=print) -> Path | None:
   env_cfg = task_env_config(task, num_envs=args.num_envs, device=args.device, seed=args.seed,
                             nconmax=args.nconmax, njmax=args.njmax)
   env = ApricotEnv(env_cfg, bank)
+  set_matmul(args.matmul, str(env.device))
   cfg = task.ppo_config()
   log_dir = Path(args.log_dir or f"runs/{task.name}/{time.strftime('%Y%m%d-%H%M%S')}")
   log_dir.mkdir(parents=True, exist_ok=True)
