@@ -7,12 +7,14 @@
 # Usage: benchmarks/primitive_a_proof.sh PHASE OUT [RUN] [MINUTES]
 # Environment: DEVICE (cuda), NUM_ENVS (32768), BANK (a primitive_a bank .npz, else generated),
 # BENCH_ENVS (1024,4096,16384,32768), EVAL_ENVS (4096), TSNE_ITERS (100), GRID (set: also the robustness
-# grid of the teacher, PER_SHAPE (1000) states per shape).
+# grid of the teacher, PER_SHAPE (1000) states per shape), TEACHER_SET (space-separated KEY=VALUE changes
+# for the teacher, each passed as --set).
 set -euo pipefail
 phase=$1; out=$2; run=${3:-runs/primitive_a_proof}; minutes=${4:-8}
 here=$(cd "$(dirname "$0")" && pwd)
 device=${DEVICE:-cuda}; envs=${NUM_ENVS:-32768}; eval_envs=${EVAL_ENVS:-4096}
 bank=(); [ -n "${BANK:-}" ] && bank=(--bank "$BANK")
+teacher_set=(); for kv in ${TEACHER_SET:-}; do teacher_set+=(--set "$kv"); done
 mkdir -p "$out" "$run"
 case $phase in
   bench)
@@ -21,7 +23,7 @@ case $phase in
   teacher)
     resume=(); [ -f "$run/teacher/model_final.pt" ] && resume=(--resume "$run/teacher/model_final.pt")
     apricot train --task primitive_a --device "$device" --num-envs "$envs" --max-iterations 100000 \
-      --max-minutes "$minutes" --log-dir "$run/teacher" "${resume[@]}" "${bank[@]}" 2>&1 | tee -a "$out/teacher.log"
+      --max-minutes "$minutes" --log-dir "$run/teacher" "${resume[@]}" "${bank[@]}" "${teacher_set[@]}" 2>&1 | tee -a "$out/teacher.log"
     cp "$run/teacher/model_final.pt" "$out/teacher.pt"
     tar czf "$out/teacher_events.tgz" -C "$run/teacher" $(cd "$run/teacher" && ls events.out.tfevents.*) ;;
   student)
