@@ -3,13 +3,17 @@
     r = w_det r_det + r_X + w_att r_att + w_dir r_dir + w_rot r_rot + w_pos r_pos + r_term
 
 with F the crossing finger and s its reported stage (contact_state_kernel's stage_out):
-  r_det  = -dz_F at s = 0, else 0                     (detach: lift towards the top)
+  r_det  = -max(dz_F, 0) at s = 0, else 0             (detach: lift towards the top)
   r_X    = 0 (s = 0), c_X1 (s = 1), c_X1 + c_X2 (s >= 2)   (crossover)
   r_att  = 0 (s < 2), -dx_F (s = 2), -dx_F + c_att (s = 3)  (attach)
   r_dir  = -sum_{f != F} theta_f at s <= 1, -sum_f theta_f at s >= 2
   r_rot  = -(|roll| + |pitch|)   relative to the initial orientation (roll_pitch)
   r_pos  = -||p - p_init||
   r_term = +c_term while alive, -c_term on the terminating step.
+
+The paper calls d^z_F a distance to the upper surface; here it is clamped at the top, so a
+tip held above the top beside the object (still stage 0) earns nothing more: with the signed
+height a larger w_det pays for lifting the finger high next to the object instead of crossing.
 
 Termination (cause bits): 1 object dropped, ||p - p_init|| > drop_distance;
 2 the pointing-angle sum of the fingers that must hold the object exceeds theta1 (the same
@@ -160,7 +164,7 @@ def reward_kernel(
 
   r_det = float(0.0)
   if s == 0:
-    r_det = -dz[worldid, fing]
+    r_det = -wp.max(dz[worldid, fing], 0.0)
 
   r_x = float(0.0)
   if s == 1:

@@ -316,7 +316,7 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   f = crossing_finger
   s = np.asarray(stage_out)
   nw = s.shape[0]
-  r_det = np.where(s == 0, -dz[:, f], 0.0)
+  r_det = np.where(s == 0, -np.maximum(dz[:, f], 0.0), 0.0)
   r_x = np.select([s == 0, s == 1], [0.0, P["c_X1"]], P["c_X1"] + P["c_X2"])
   r_att = np.select([s < 2, s == 2], [0.0, -dx[:, f]], -dx[:, f] + P["c_att"])
   others = [g for g in range(4) if g != f]

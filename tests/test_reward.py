@@ -292,7 +292,8 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row):
     t = dict(zip(rw.TERM_NAMES, rew["terms"].T))
     dz_f = a3 - z
     if expect == 0:
-      np.testing.assert_allclose(t["det"], -P["w_det"] * dz_f, atol=3e-6, err_msg=msg(tag, "r_det = -dz_F"))
+      np.testing.assert_allclose(t["det"], -P["w_det"] * np.maximum(dz_f, 0.0), atol=3e-6,
+                                 err_msg=msg(tag, "r_det = -max(dz_F, 0)"))
     else:
       assert np.all(t["det"] == 0.0), msg(tag, "r_det after crossing")
     want_x = (0.0, P["c_X1"], P["c_X1"] + P["c_X2"], P["c_X1"] + P["c_X2"])[expect]
@@ -312,7 +313,9 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row):
   labels = [r[0] for r in rows]
   det = np.array([r[2][:, 0] for r in rows])
   lifting = [i for i, l in enumerate(labels) if l in ("detach", "lift")]
-  assert np.all(np.diff(det[lifting], axis=0) > 0), msg("r_det must increase while lifting", det[lifting].T)
+  below = lifting[:-2]  # the last two lift heights are above the top, beside the object (still stage 0)
+  assert np.all(np.diff(det[below], axis=0) > 0), msg("r_det must increase while lifting", det[below].T)
+  assert np.all(det[lifting[-2:]] == 0.0), msg("no r_det for lifting beyond the top", det[lifting[-2:]].T)
   approach = [labels.index("down the far side") + 1, labels.index("approach"), labels.index("attach")]
   dx_f = np.array([rows[i][3] for i in approach])
   assert np.all(np.diff(dx_f, axis=0) < 0), msg("d^x must shrink while attaching", dx_f.T)
