@@ -190,11 +190,11 @@ def test_student_checkpoint_resumes(distilled, teacher_file, bank_file, tmp_path
 
   code = main(["train", "--task", "primitive_a", "--stage", "student", "--teacher", str(teacher_file),
                "--resume", str(distilled.ckpt), "--max-iterations", str(ITERATIONS + 1), "--num-envs", "4",
-               "--device", "cpu", "--bank", str(bank_file), "--log-dir", str(tmp_path)])
+               "--device", "cpu", "--bank", str(bank_file), "--log-dir", str(tmp_path), "--matmul", "fp32"])
   assert code == 0
   assert f"at iteration {ITERATIONS}" in capsys.readouterr().out
   final = load_checkpoint(tmp_path / "model_final.pt")
-  assert final["iteration"] == ITERATIONS
+  assert final["iteration"] == ITERATIONS and json.loads(final["config"])["args"]["matmul"] == "fp32"
   steps = [s["step"].item() for s in final["optimizer_state_dict"]["state"].values()]
   assert set(steps) == {(ITERATIONS + 1) * per_iteration}
 

@@ -205,7 +205,6 @@ def same_start_success(env_cfg: EnvConfig, bank, act) -> float:
   """Success rate of one episode per world from the fixed starts of a fresh env (see the
   module docstring); a blown-up world counts as a failure. act: TensorDict obs → actions."""
   env = ApricotEnv(env_cfg, bank)
-  set_matmul(args.matmul, str(env.device))
   obs = env.get_observations()
   finished = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
   success = torch.zeros_like(finished)
@@ -425,6 +424,7 @@ def build_runner(args: StudentArgs, log=print) -> StudentRunner:
   bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
   env_cfg = student_env_config(teacher_meta, args, cfg.history)
   env = ApricotEnv(env_cfg, bank)
+  set_matmul(args.matmul, str(env.device))
   dims = {"frame": env.frame_dim, "teacher_frames": env_cfg.teacher_frames, "privileged": int(env.privileged.shape[1]),
           "actions": env.num_actions}
   teacher = build_teacher(teacher_meta, teacher_ckpt["actor_state_dict"], dims, env.device)
