@@ -305,13 +305,11 @@ def device_name(device: str) -> str:
 
 def run(cfg: BenchConfig, json_out: Path | None = None, log=print) -> dict:
   """Benchmark every size; the JSON (if asked for) is rewritten after each size."""
+  from apricot.overrides import apply_to_task
+  from apricot.precision import set_matmul
   from apricot.sim import resolve_device
   from apricot.task import get_task
   from apricot.train import versions
-
-  from apricot.overrides import apply_to_task
-
-  from apricot.precision import set_matmul
 
   task = apply_to_task(get_task(cfg.task), cfg.overrides)
   cfg = cfg.resolved(resolve_device(cfg.device))
@@ -322,7 +320,8 @@ def run(cfg: BenchConfig, json_out: Path | None = None, log=print) -> dict:
   report = {"format": FORMAT, "version": VERSION, "date": time.strftime("%Y-%m-%d %H:%M:%S"), "task": task.name,
             "device": cfg.device, "device_name": device_name(cfg.device), "versions": versions(),
             "steps": cfg.steps, "repeats": cfg.repeats, "train_iterations": cfg.train_iterations,
-            "actions": "zeros", "overrides": list(cfg.overrides), "matmul": cfg.matmul, "bank": bank_info, "complete": False, "results": []}
+            "actions": "zeros", "overrides": list(cfg.overrides), "matmul": cfg.matmul, "bank": bank_info,
+            "complete": False, "results": []}
   for n in cfg.sizes:
     report["results"].append(bench_size(n, cfg, task, bank, log))
     report["complete"] = n == cfg.sizes[-1]
@@ -444,10 +443,9 @@ def png_path(text: str) -> Path:
 
 
 def _cmd_bench(args) -> None:
+  from apricot.overrides import apply_to_task
   from apricot.sim import resolve_device
   from apricot.task import get_task
-
-  from apricot.overrides import apply_to_task
 
   overrides = tuple(args.set or ())
   apply_to_task(get_task(args.task), overrides)  # every input checked before anything is simulated
