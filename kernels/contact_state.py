@@ -9,6 +9,9 @@ Per finger f (arrays [world, 4]):
   side   +1 if the tip's x >= 0, else -1. The mid-plane x = 0 itself counts as the +1
          side (a measure-zero tie; side is never 0, so start sides are always ±1).
   dz     a3 - tip z: positive while the tip is below the upper surface.
+  dtop   distance from the tip to the top face {z = a3, (x, y) inside the top outline}
+         (top_face_distance): sqrt(dz^2 + g^2), g the horizontal gap to the outline; 0
+         only on the face itself.
   dx     sq_signed_distance(tip) - tip_radius[f]: the gap between the fingertip's end
          sphere and the surface (negative when penetrating).
   theta  angle [rad] between the finger's pointing direction (site z axis) and the
@@ -93,6 +96,30 @@ def in_top_outline(x: float, y: float, a1: float, a2: float, e2: float) -> bool:
   p = 2.0 / e2
   s = wp.pow(u / r, p) + wp.pow(v / r, p)
   return p * wp.log(r) + wp.log(s) <= 0.0
+
+
+@wp.func
+def top_face_distance(p: wp.vec3, a: wp.vec3, e2: float) -> float:
+  """Distance from p (object frame) to the top face {z = a3, (x, y) inside the outline}:
+  sqrt((p_z - a3)^2 + g^2), with g the horizontal gap to the outline measured along the
+  depth axis plus any overshoot of the long axis,
+      x_edge(y) = a1 max(1 - |y/a2|^(2/e2), 0)^(e2/2),
+      g = sqrt(max(|x| - x_edge, 0)^2 + max(|y| - a2, 0)^2)   (0 inside the outline).
+  g is the distance to the outline point (x_edge(y), y), or (0, ±a2) beyond the ends, so the
+  result bounds the nearest-point distance from above: equal on and over the face and, for a
+  box-like outline (e2 -> 0), beside the long faces (|y| <= a2); an approximation elsewhere.
+
+  |y/a2|^(2/e2) (a power of up to 20 for e2 = 0.1) is only taken for |y| < a2, where it
+  lies in [0, 1); beyond, x_edge = 0.
+  """
+  v = wp.abs(p[1]) / a[1]
+  x_edge = float(0.0)
+  if v < 1.0:
+    x_edge = a[0] * wp.pow(wp.max(1.0 - wp.pow(v, 2.0 / e2), 0.0), 0.5 * e2)
+  gx = wp.max(wp.abs(p[0]) - x_edge, 0.0)
+  gy = wp.max(wp.abs(p[1]) - a[1], 0.0)
+  h = p[2] - a[2]
+  return wp.sqrt(h * h + gx * gx + gy * gy)
 
 
 @wp.func
@@ -235,6 +262,7 @@ def contact_state_kernel(
   # Out:
   side: wp.array2d(dtype=float),
   dz: wp.array2d(dtype=float),
+  dtop: wp.array2d(dtype=float),
   dx: wp.array2d(dtype=float),
   theta: wp.array2d(dtype=float),
   touch: wp.array2d(dtype=int),
@@ -243,7 +271,7 @@ def contact_state_kernel(
   desired: wp.array(dtype=int),
   stage_out: wp.array(dtype=int),
 ):
-  """One tid per world: per-finger side/dz/dx/theta/touch, the world's contact-state,
+  """One tid per world: per-finger side/dz/dtop/dx/theta/touch, the world's contact-state,
   and the crossing finger's progress (see the module docstring for the stage rule)."""
   worldid = wp.tid()
   obj_pos = xpos[worldid, object_body]
@@ -257,6 +285,7 @@ def contact_state_kernel(
     p = to_object_frame(site_xpos[worldid, site], obj_pos, obj_mat)
     side[worldid, f] = side_of(p[0])
     dz[worldid, f] = a[2] - p[2]
+    dtop[worldid, f] = top_face_distance(p, a, e[1])
     dx[worldid, f] = sq_signed_distance(p, a, e[0], e[1]) - tip_radius[f]
     theta[worldid, f] = pointing_angle(site_xmat[worldid, site], obj_mat)
     t = int(0)

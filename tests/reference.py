@@ -186,6 +186,48 @@ def top_outline_value(x, y, a1, a2, e2) -> np.ndarray:
   return np.abs(x / a1) ** (2.0 / e2) + np.abs(y / a2) ** (2.0 / e2)
 
 
+def top_outline_x_edge(y, a1, a2, e2) -> np.ndarray:
+  """Half-width |x| of the top outline at y, from its parametrisation x = a1 cos(t)^e2,
+  y = a2 sin(t)^e2 (t in [0, π/2]): t = arcsin(|y/a2|^(1/e2)); 0 for |y| >= a2."""
+  v = np.abs(np.asarray(y, np.float64)) / a2
+  t = np.arcsin(np.minimum(v, 1.0) ** (1.0 / e2))
+  return np.where(v < 1.0, a1 * np.abs(np.cos(t)) ** e2, 0.0)
+
+
+def top_face_distance(p, a, e2) -> np.ndarray:
+  """The documented top-face distance of points p [..., 3] (object frame), a [..., 3],
+  e2 [...]: sqrt((z - a3)^2 + g^2), g the gap to the outline along x (to x_edge(y)) plus
+  the overshoot of |y| beyond a2."""
+  p, a = np.asarray(p, np.float64), np.asarray(a, np.float64)
+  gx = np.maximum(np.abs(p[..., 0]) - top_outline_x_edge(p[..., 1], a[..., 0], a[..., 1], e2), 0.0)
+  gy = np.maximum(np.abs(p[..., 1]) - a[..., 1], 0.0)
+  return np.hypot(p[..., 2] - a[..., 2], np.hypot(gx, gy))
+
+
+def top_face_nearest_distance(p, a, e2, n: int = 4000) -> np.ndarray:
+  """The nearest-point distance from points p (m, 3) to the top faces (a (m, 3), e2 (m,)),
+  for checking top_face_distance's bound: horizontally inside the outline the height alone,
+  else the distance to the outline in the quadrant of |x|, |y|, taken as a polyline through
+  its parametrisation (dense in t, denser still towards t = 0 and π/2, where small e2 turns
+  the outline's corners)."""
+  p, a = np.asarray(p, np.float64).reshape(-1, 3), np.asarray(a, np.float64).reshape(-1, 3)
+  e2 = np.broadcast_to(np.asarray(e2, np.float64), (p.shape[0],))
+  u = np.linspace(0.0, 1.0, n)
+  t = 0.5 * np.pi * np.unique(np.concatenate([u, u ** 8, 1.0 - u ** 8]))
+  out = np.empty(p.shape[0])
+  for i in range(p.shape[0]):
+    o = np.stack([a[i, 0] * np.cos(t) ** e2[i], a[i, 1] * np.sin(t) ** e2[i]], axis=1)
+    q = np.abs(p[i, :2])
+    if top_outline_value(q[0], q[1], a[i, 0], a[i, 1], e2[i]) <= 1.0:
+      g = 0.0
+    else:
+      seg = o[1:] - o[:-1]
+      lam = np.clip(np.sum((q - o[:-1]) * seg, axis=1) / np.maximum(np.sum(seg * seg, axis=1), 1e-300), 0.0, 1.0)
+      g = np.min(np.linalg.norm(o[:-1] + lam[:, None] * seg - q, axis=1))
+    out[i] = np.hypot(p[i, 2] - a[i, 2], g)
+  return out
+
+
 # ----------------------------------------------------------------------------- contact state
 
 def contact_flags(nacon, contact_geom, contact_worldid, contact_dist, geom_link, object_geom, touch_dist, nworld):
@@ -267,6 +309,7 @@ def contact_state(object_body, tip_sites, tip_radius, crossing_finger, half_exte
   out = {"p_obj": p}
   out["side"] = side(p[..., 0])
   out["dz"] = a[:, None, 2] - p[..., 2]
+  out["dtop"] = top_face_distance(p, a[:, None, :], eps[:, None, 1].astype(np.float64))
   e1 = np.repeat(eps[:, 0], 4)
   e2 = np.repeat(eps[:, 1], 4)
   if sdf is None:

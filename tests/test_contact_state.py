@@ -110,7 +110,7 @@ def launch_record_start(data, reset_mask, start_side, init_pos, init_xmat, stage
   return [o.numpy() for o in outs]
 
 
-CS_OUTPUTS = ("side", "dz", "dx", "theta", "touch", "order_ok", "all_touch", "desired", "stage_out")
+CS_OUTPUTS = ("side", "dz", "dtop", "dx", "theta", "touch", "order_ok", "all_touch", "desired", "stage_out")
 
 
 def launch_contact_state(data, a, eps, tip_radius, link_contact, start_side, stage, crossing_finger):
@@ -118,6 +118,7 @@ def launch_contact_state(data, a, eps, tip_radius, link_contact, start_side, sta
   stored progress, as in a rollout); returns the outputs as NumPy plus 'stage'."""
   nw = data["xpos"].shape[0]
   out = dict(side=wp.zeros((nw, 4), dtype=float, device=DEVICE), dz=wp.zeros((nw, 4), dtype=float, device=DEVICE),
+             dtop=wp.zeros((nw, 4), dtype=float, device=DEVICE),
              dx=wp.zeros((nw, 4), dtype=float, device=DEVICE), theta=wp.zeros((nw, 4), dtype=float, device=DEVICE),
              touch=wp.zeros((nw, 4), dtype=int, device=DEVICE), order_ok=wp.zeros(nw, dtype=int, device=DEVICE),
              all_touch=wp.zeros(nw, dtype=int, device=DEVICE), desired=wp.zeros(nw, dtype=int, device=DEVICE),
@@ -312,12 +313,15 @@ def test_contact_state_matches_reference_on_random_worlds():
   seen_step = {"0->1": 0, "1->2": 0, "stay0": 0, "stay1": 0}
   ambiguous = 0
   r = None
+  clear_end = None
   for f in range(4):
     stage = _arr(stage0, int)
     got = launch_contact_state(data, a, eps, tip_radius, links, start_side, stage, f)
     r = reference_state(data, a, eps, tip_radius, links, start_side, stage0, f, sdf=None if r is None else r["sdf"])
     tag = f"crossing finger {f}"
+    clear_end = away_from_the_ends(r["p_obj"], a)
     np.testing.assert_allclose(got["dz"], r["dz"], atol=2e-6, err_msg=msg(tag, "dz"))
+    np.testing.assert_allclose(got["dtop"][clear_end], r["dtop"][clear_end], atol=3e-6, err_msg=msg(tag, "dtop"))
     np.testing.assert_allclose(got["theta"], r["theta"], atol=2e-5, err_msg=msg(tag, "theta"))
     np.testing.assert_allclose(got["dx"], r["dx"], atol=1e-3, err_msg=msg(tag, "dx vs reference distance (SPEC: 1 mm)"))
     np.testing.assert_array_equal(got["touch"], r["touch"], err_msg=msg(tag, "touch"))
@@ -370,6 +374,95 @@ def test_dx_is_sdf_of_the_object_frame_tip_minus_radius():
             outputs=[sdf], device=DEVICE)
   want = sdf.numpy().reshape(nw, 4) - tip_radius[None, :]
   np.testing.assert_allclose(got["dx"], want, atol=2e-5, err_msg=msg("dx wiring"))
+
+
+# ----------------------------------------------------------------------------- top-face distance
+
+def away_from_the_ends(p_obj, a, margin=1e-3):
+  """Tips whose |y| is not within margin·a2 of an end of the top outline (|y| = a2): there,
+  for small e2, x_edge(y) is so steep that the float32 rounding of y moves it visibly."""
+  v = np.abs(p_obj[..., 1]) / a[:, None, 1].astype(np.float64)
+  return np.abs(v - 1.0) > margin
+
+
+def test_top_face_distance_matches_reference_on_random_tips():
+  """dtop of every finger against the reference on random shapes (half of them with e2
+  drawn from [0.1, 1]) and poses, with tips inside and outside the outline, above and below
+  the top and beyond the ends; and never below the nearest-point distance to the face."""
+  rng = rng_for("dtop_random")
+  nw = 256
+  a, eps = random_shapes(rng, nw)
+  eps[: nw // 2, 1] = rng.uniform(0.1, 1.0, nw // 2)
+  pos, mat = random_poses(rng, nw)
+  a64, e2 = a.astype(np.float64), eps[:, 1].astype(np.float64)
+  u = rng.uniform(-1.0, 1.0, (nw, 4, 3))
+  tips = np.stack([u[..., 0] * (a64[:, None, 0] + 0.02), u[..., 1] * (a64[:, None, 1] + 0.02),
+                   a64[:, None, 2] + 0.03 * u[..., 2]], axis=-1)
+  data = world_data(rng, pos, mat, tips, ref.random_rotations(rng, nw * 4).reshape(nw, 4, 3, 3))
+  got = launch_contact_state(data, a, eps, np.full(4, 0.008), np.zeros((nw, 12)), np.ones((nw, 4)),
+                             _arr(np.zeros(nw, np.int32), int), 0)["dtop"]
+  p = ref.to_object_frame(data["site_xpos"][:, TIP_SITES].astype(np.float64),
+                          data["xpos"][:, None, OBJECT_BODY].astype(np.float64),
+                          data["xmat"][:, None, OBJECT_BODY].astype(np.float64))
+  want = ref.top_face_distance(p, a64[:, None], e2[:, None])
+  clear = away_from_the_ends(p, a)
+  assert (~clear).sum() < 0.02 * 4 * nw, msg(f"{(~clear).sum()} tips at an end of the outline")
+  np.testing.assert_allclose(got[clear], want[clear], atol=3e-6, err_msg=msg("dtop vs reference"))
+
+  inside = ref.top_outline_value(p[..., 0], p[..., 1], a64[:, None, 0], a64[:, None, 1], e2[:, None]) <= 1.0
+  above = p[..., 2] > a64[:, None, 2]
+  beyond = np.abs(p[..., 1]) > a64[:, None, 1]
+  small = e2[:, None] < 0.3
+  for name, sel in (("inside, above", inside & above), ("inside, below", inside & ~above),
+                    ("outside, above", ~inside & above), ("outside, below", ~inside & ~above),
+                    ("beyond an end", beyond), ("outside, e2 < 0.3", ~inside & small)):
+    assert sel.sum() >= 20, msg("random tips did not cover", name, sel.sum())
+
+  near = ref.top_face_nearest_distance(p.reshape(-1, 3), np.repeat(a64, 4, axis=0), np.repeat(e2, 4)).reshape(nw, 4)
+  assert np.all(got[clear] >= near[clear] - 3e-6), msg("dtop below the nearest-point distance",
+                                                       np.min(got[clear] - near[clear]))
+  np.testing.assert_allclose(got[inside], np.abs(p[..., 2] - a64[:, None, 2])[inside], atol=3e-6,
+                             err_msg=msg("over or under the face dtop is the height difference"))
+  box_side = (e2[:, None] == np.float32(0.1)) & (np.abs(p[..., 1]) <= 0.8 * a64[:, None, 1])
+  assert box_side.sum() >= 20, msg("random tips did not cover the box-like long sides", box_side.sum())
+  np.testing.assert_allclose(got[box_side], near[box_side], atol=3e-6,
+                             err_msg=msg("box-like outline beside its long faces: the nearest-point distance"))
+
+
+def test_top_face_distance_hand_checked():
+  """Identity object pose at the origin: object-frame tips are the given floats."""
+  a1, a2, a3 = 0.0125, WIDTH / 2, HEIGHT / 2
+  h, d = 0.007, 0.004
+  x_e1 = a1 * 0.8  # e2 = 1 (an ellipse): at y = 0.6 a2 the outline is at x = 0.8 a1
+  cases = [  # (name, e2, tip, dtop)
+    ("over the centre at height h", 0.5, (0, 0, a3 + h), h),
+    ("under the centre at depth h", 0.5, (0, 0, a3 - h), h),
+    ("over the centre of a box-like top", 0.1, (0, 0, a3 + h), h),
+    ("on the face", 0.5, (0.5 * a1, 0.3 * a2, a3), 0.0),
+    ("beside a box-like shape at the top height (+x)", 0.1, (a1 + d, 0, a3), d),
+    ("beside a box-like shape at the top height (-x)", 0.1, (-a1 - d, 0, a3), d),
+    ("beside a box-like shape, off-centre", 0.1, (a1 + d, -0.5 * a2, a3), d),
+    ("beside a box-like shape, above the top", 0.1, (-a1 - d, 0.5 * a2, a3 + h), np.hypot(d, h)),
+    ("beside an ellipse", 1.0, (a1, 0.6 * a2, a3), a1 - x_e1),
+    ("beside an ellipse, below the top", 1.0, (-a1, -0.6 * a2, a3 - h), np.hypot(a1 - x_e1, h)),
+    ("beyond the end, on the axis", 0.1, (0, a2 + d, a3 + h), np.hypot(d, h)),
+    ("beyond the end, off the axis", 0.5, (-d, -a2 - d, a3), np.hypot(d, d)),
+  ]
+  nw = len(cases)
+  a = np.tile(np.array([a1, a2, a3], np.float32), (nw, 1))
+  eps = np.array([[E1, c[1]] for c in cases], np.float32)
+  tips = np.tile(np.array([[-0.02, 0.0, 0.04], [0.02, 0.03, 0.04], [0.02, 0.0, 0.04], [0.02, -0.03, 0.04]]),
+                 (nw, 1, 1))
+  tips[:, 2] = [c[2] for c in cases]
+  data = world_data(np.random.default_rng(0), np.zeros((nw, 3)), np.tile(np.eye(3), (nw, 1, 1)), tips,
+                    np.tile(np.eye(3), (nw, 4, 1, 1)))
+  got = launch_contact_state(data, a, eps, np.full(4, 0.008), np.zeros((nw, 12)), np.ones((nw, 4)),
+                             _arr(np.zeros(nw, np.int32), int), 0)["dtop"]
+  for w, c in enumerate(cases):
+    assert abs(got[w, 2] - c[3]) < 1e-6, msg(c[0], "dtop", got[w, 2], "want", c[3])
+  want = ref.top_face_distance(data["site_xpos"][:, TIP_SITES[2]].astype(np.float64), a.astype(np.float64),
+                               eps[:, 1].astype(np.float64))
+  np.testing.assert_allclose(want, [c[3] for c in cases], atol=1e-6, err_msg=msg("the reference's own hand check"))
 
 
 # ----------------------------------------------------------------------------- boundaries

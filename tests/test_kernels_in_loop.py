@@ -28,7 +28,7 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed):
   s, d = env.sim, env.sim.data
   z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device="cpu")  # noqa: E731
   stage = wp.array(stage_before, dtype=int, device="cpu")
-  outs = dict(side=z(n, 4), dz=z(n, 4), dx=z(n, 4), theta=z(n, 4), touch=z(n, 4, dtype=int),
+  outs = dict(side=z(n, 4), dz=z(n, 4), dtop=z(n, 4), dx=z(n, 4), theta=z(n, 4), touch=z(n, 4, dtype=int),
               order_ok=z(n, dtype=int), all_touch=z(n, dtype=int), desired=z(n, dtype=int), stage_out=z(n, dtype=int))
   wp.launch(cs.contact_state_kernel, dim=n, device="cpu",
             inputs=[s.object_body, env._tip_sites, env._tip_radius, env.cfg.crossing_finger, env._half_extents,
