@@ -3,7 +3,8 @@
     r = w_det r_det + r_X + w_att r_att + w_dir r_dir + w_rot r_rot + w_pos r_pos + r_term
 
 with F the crossing finger and s its reported stage (contact_state_kernel's stage_out):
-  r_det  = -max(dz_F, 0) at s = 0, else 0             (detach: lift towards the top)
+  r_det  = -((1 - k) max(dz_F, 0) + k dtop_F) at s = 0, else 0, k = det_to_face
+                                                      (detach: towards the top / top face)
   r_X    = 0 (s = 0), c_X1 (s = 1), c_X1 + c_X2 (s >= 2)   (crossover)
   r_att  = 0 (s < 2), -dx_F (s = 2), -dx_F + c_att (s = 3)  (attach)
   r_dir  = -sum_{f != F} theta_f at s <= 1, -sum_f theta_f at s >= 2
@@ -11,9 +12,14 @@ with F the crossing finger and s its reported stage (contact_state_kernel's stag
   r_pos  = -||p - p_init||
   r_term = +c_term while alive, -c_term on the terminating step.
 
-The paper calls d^z_F a distance to the upper surface; here it is clamped at the top, so a
-tip held above the top beside the object (still stage 0) earns nothing more: with the signed
-height a larger w_det pays for lifting the finger high next to the object instead of crossing.
+The paper calls d^z_F "the distance from the object's upper surface to the finger". With
+det_to_face = 0 (the default of both rows) it is the height below the top, clamped at the
+top, so a tip held above the top beside the object (still stage 0) earns nothing more: with
+the signed height a larger w_det pays for lifting the finger high next to the object instead
+of crossing. But the height alone gives no signal for moving into the footprint once above
+the top, which stage 1 needs. det_to_face = 1 uses the distance to the top face itself
+(contact_state's dtop, 0 only on the face): it keeps pulling the tip horizontally into the
+outline, and it also stops paying for lifting far above. Values in between mix the two.
 
 Termination (cause bits): 1 object dropped, ||p - p_init|| > drop_distance;
 2 the pointing-angle sum of the fingers that must hold the object exceeds theta1 (the same
@@ -58,6 +64,9 @@ class RewardParams:
   theta2: float
   """rad: termination when |roll| exceeds it."""
   w_det: float
+  det_to_face: float
+  """0: r_det = -max(dz_F, 0) (height below the top); 1: r_det = -dtop_F (distance to the top
+  face); in between, the linear mix."""
   w_att: float
   w_dir: float
   w_rot: float
@@ -68,7 +77,7 @@ class RewardParams:
 
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
-  "w_det", "w_att", "w_dir", "w_rot", "w_pos", "drop_distance",
+  "w_det", "det_to_face", "w_att", "w_dir", "w_rot", "w_pos", "drop_distance",
 )
 
 DEFAULT_DROP_DISTANCE = 0.04
@@ -76,15 +85,25 @@ DEFAULT_DROP_DISTANCE = 0.04
 
 TABLE_II = {
   "abc": dict(c_X1=0.1, c_X2=0.2, c_att=1.0, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
-              w_det=0.1, w_att=0.1, w_dir=0.1, w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
+              w_det=0.1, det_to_face=0.0, w_att=0.1, w_dir=0.1, w_rot=0.1, w_pos=0.01,
+              drop_distance=DEFAULT_DROP_DISTANCE),
   "d": dict(c_X1=0.2, c_X2=0.5, c_att=0.5, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
-            w_det=2.0, w_att=1.0, w_dir=0.1, w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
+            w_det=2.0, det_to_face=0.0, w_att=1.0, w_dir=0.1, w_rot=0.1, w_pos=0.01,
+            drop_distance=DEFAULT_DROP_DISTANCE),
 }
-"""Table II of the paper (angles converted to radians), plus our drop_distance."""
+"""Table II of the paper (angles converted to radians), plus our drop_distance and
+det_to_face (0: r_det on the height below the top)."""
+
+
+ADDED_LATER = {"det_to_face": 0.0}
+"""Fields that configs written before they existed (older checkpoints) lack, with the value
+that gives the reward those were trained with."""
 
 
 def make_params(**values: float) -> RewardParams:
-  """RewardParams from all of PARAM_NAMES as keywords (angles in radians)."""
+  """RewardParams from all of PARAM_NAMES as keywords (angles in radians); only the fields
+  of ADDED_LATER may be left out."""
+  values = {**ADDED_LATER, **values}
   unknown = sorted(set(values) - set(PARAM_NAMES))
   missing = sorted(set(PARAM_NAMES) - set(values))
   if unknown or missing:
@@ -148,6 +167,7 @@ def reward_kernel(
   init_xmat: wp.array(dtype=wp.mat33),
   stage_out: wp.array(dtype=int),
   dz: wp.array2d(dtype=float),
+  dtop: wp.array2d(dtype=float),
   dx: wp.array2d(dtype=float),
   theta: wp.array2d(dtype=float),
   # Out:
@@ -164,7 +184,8 @@ def reward_kernel(
 
   r_det = float(0.0)
   if s == 0:
-    r_det = -wp.max(dz[worldid, fing], 0.0)
+    k = params.det_to_face
+    r_det = -((1.0 - k) * wp.max(dz[worldid, fing], 0.0) + k * dtop[worldid, fing])
 
   r_x = float(0.0)
   if s == 1:

@@ -22,13 +22,15 @@ TABLE_II = {
   "d": (0.2, 0.5, 0.5, 0.1, 120.0, 15.0, 2.0, 1.0, 0.1, 0.1, 0.01),
 }
 DROP_DISTANCE = 0.04
+DET_TO_FACE = 0.0  # our default: r_det on the height below the top
 
 
 def table_params(row: str) -> dict[str, float]:
-  """Table II as a dict with angles in radians and the default drop distance."""
+  """Table II as a dict with angles in radians, the default drop distance and det_to_face."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
-              w_det=w_det, w_att=w_att, w_dir=w_dir, w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
+              w_det=w_det, det_to_face=DET_TO_FACE, w_att=w_att, w_dir=w_dir, w_rot=w_rot, w_pos=w_pos,
+              drop_distance=DROP_DISTANCE)
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -352,14 +354,15 @@ def roll_pitch(obj_mat: np.ndarray, init_mat: np.ndarray) -> tuple[np.ndarray, n
   return np.arctan2(u[..., 1], u[..., 2]), np.arctan2(-u[..., 0], u[..., 2])
 
 
-def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, stage_out, dz, dx, theta):
+def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, stage_out, dz, dtop, dx, theta):
   """Per world: reward, weighted terms [w, 7], terminated, cause, success, and the
   continuous quantities behind the termination tests (for boundary screening)."""
   P = params
   f = crossing_finger
   s = np.asarray(stage_out)
   nw = s.shape[0]
-  r_det = np.where(s == 0, -np.maximum(dz[:, f], 0.0), 0.0)
+  k = P["det_to_face"]  # 0: the height below the top, 1: the distance to the top face
+  r_det = np.where(s == 0, -(1.0 - k) * np.maximum(dz[:, f], 0.0) - k * dtop[:, f], 0.0)
   r_x = np.select([s == 0, s == 1], [0.0, P["c_X1"]], P["c_X1"] + P["c_X2"])
   r_att = np.select([s < 2, s == 2], [0.0, -dx[:, f]], -dx[:, f] + P["c_att"])
   others = [g for g in range(4) if g != f]

@@ -4,6 +4,7 @@ the same kernels launched on their own for the same state."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 import warp as wp
 
@@ -12,9 +13,11 @@ from apricot.kernels import contact_state as cs
 from apricot.kernels import reward as rw
 
 
-def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed):
+@pytest.mark.parametrize("det_to_face", [0.0, 1.0])
+def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_face):
   n = 8
-  env = ApricotEnv(EnvConfig(num_envs=n, device="cpu", seed=test_seed % 1000), bank_report.bank)
+  reward = rw.params_to_dict(rw.params_abc(det_to_face=det_to_face))
+  env = ApricotEnv(EnvConfig(num_envs=n, device="cpu", seed=test_seed % 1000, reward=reward), bank_report.bank)
   gen = torch.Generator().manual_seed(test_seed)
   for _ in range(4):  # past the first (capturing) step: the replayed graph is under test
     env.step(0.3 * torch.randn(n, env.num_actions, generator=gen))
@@ -45,7 +48,7 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed):
   wp.launch(rw.reward_kernel, dim=n, device="cpu",
             inputs=[env.params, env.cfg.crossing_finger, s.object_body, d.xpos, d.xmat,
                     wp.array(init_pos, dtype=wp.vec3, device="cpu"), wp.array(init_xmat, dtype=wp.mat33, device="cpu"),
-                    outs["stage_out"], outs["dz"], outs["dx"], outs["theta"]],
+                    outs["stage_out"], outs["dz"], outs["dtop"], outs["dx"], outs["theta"]],
             outputs=[reward, terms, term, cause, success])
   np.testing.assert_array_equal(reward.numpy()[keep], env.rewards.numpy()[keep])
   np.testing.assert_array_equal(terms.numpy()[keep], env.terms.numpy()[keep])

@@ -29,6 +29,25 @@ def test_task_overrides_change_a_copy_only():
   assert task.ppo_config() == before and task.reward["c_term"] == pytest.approx(0.1) and task.episode_length == 100
 
 
+def test_reward_det_to_face_is_a_task_setting():
+  """Every primitive's reward carries det_to_face (0: Table II's r_det on the height below the
+  top), and `--set reward.det_to_face=1` switches r_det to the distance to the top face."""
+  from apricot.kernels import reward as rw
+
+  for name in ("primitive_a", "primitive_b", "primitive_c", "primitive_d"):
+    assert get_task(name).reward["det_to_face"] == 0.0, name
+  task = get_task("primitive_a")
+  for text in ("reward.det_to_face=1", "reward.det_to_face=1.0"):
+    new = apply_to_task(task, [text])
+    assert new.reward["det_to_face"] == 1.0 and isinstance(new.reward["det_to_face"], float), text
+    assert rw.make_params(**new.reward).det_to_face == 1.0
+    assert {k: v for k, v in new.reward.items() if k != "det_to_face"} == \
+      {k: v for k, v in task.reward.items() if k != "det_to_face"}, "other fields changed"
+  assert task.reward["det_to_face"] == 0.0
+  with pytest.raises(ApricotError, match="expected a float"):
+    apply_to_task(task, ["reward.det_to_face=face"])
+
+
 @pytest.mark.parametrize("pair, message", [
   ("algorithm.lr=1", "unknown key 'lr' in algorithm"),
   ("optimizer.lr=1", "has no section 'optimizer'"),

@@ -16,7 +16,10 @@ from apricot.kernels import reward as rw
 from test_contact_state import DEVICE, NBODY, OBJECT_BODY, Script, _arr, grasp_layout, msg, reference_state, rng_for
 
 
-def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dz, dx, theta):
+ROWS = {"abc": rw.params_abc, "d": rw.params_d}
+
+
+def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dx, theta):
   nw = len(stage_out)
   out = dict(reward=wp.zeros(nw, dtype=float, device=DEVICE), terms=wp.zeros((nw, 7), dtype=float, device=DEVICE),
              terminated=wp.zeros(nw, dtype=int, device=DEVICE), cause=wp.zeros(nw, dtype=int, device=DEVICE),
@@ -25,8 +28,8 @@ def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stag
   wp.launch(rw.reward_kernel, dim=nw,
             inputs=[params, int(crossing_finger), OBJECT_BODY, _arr(f32(xpos), wp.vec3), _arr(f32(xmat), wp.mat33),
                     _arr(f32(init_pos), wp.vec3), _arr(f32(init_xmat), wp.mat33),
-                    _arr(np.asarray(stage_out, np.int32), int), _arr(f32(dz), float), _arr(f32(dx), float),
-                    _arr(f32(theta), float)],
+                    _arr(np.asarray(stage_out, np.int32), int), _arr(f32(dz), float), _arr(f32(dtop), float),
+                    _arr(f32(dx), float), _arr(f32(theta), float)],
             outputs=list(out.values()), device=DEVICE)
   return {k: v.numpy() for k, v in out.items()}
 
@@ -40,10 +43,10 @@ def bodies(rng, obj_pos, obj_mat):
   return xpos.astype(np.float32), xmat.astype(np.float32)
 
 
-def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dz, dx, theta):
+def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dx, theta):
   d = lambda v: np.asarray(v, np.float32).astype(np.float64)
   return ref.reward(params, f, d(xpos)[:, OBJECT_BODY], d(xmat)[:, OBJECT_BODY], d(init_pos), d(init_xmat),
-                    stage_out, d(dz), d(dx), d(theta))
+                    stage_out, d(dz), d(dtop), d(dx), d(theta))
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -62,6 +65,11 @@ def test_table_ii_rows_and_overrides():
   assert rw.params_to_dict(rw.params_abc())["theta2"] == pytest.approx(np.deg2rad(15)), msg("override leaked")
   with pytest.raises(TypeError, match="theta_2"):
     rw.params_d(theta_2=0.1)
+  assert rw.params_to_dict(rw.params_d(det_to_face=1.0))["det_to_face"] == 1.0, msg("det_to_face override")
+  old = {k: v for k, v in rw.TABLE_II["abc"].items() if k != "det_to_face"}  # a config from before the field
+  assert rw.params_to_dict(rw.make_params(**old)) == rw.params_to_dict(rw.params_abc()), msg("older config")
+  with pytest.raises(TypeError, match="missing"):
+    rw.make_params(**{k: v for k, v in rw.TABLE_II["abc"].items() if k != "w_det"})
   for name, row in (("a", "abc"), ("B", "abc"), ("primitive_c", "abc"), ("d", "d")):
     expect = rw.params_abc() if row == "abc" else rw.params_d()
     assert rw.params_to_dict(rw.params_for(name)) == rw.params_to_dict(expect), msg("params_for", name)
@@ -83,9 +91,10 @@ def random_reward_inputs(rng, nw):
   xpos, xmat = bodies(rng, obj_pos, obj_mat)
   stage = rng.integers(0, 4, nw)
   dz = rng.uniform(-0.03, 0.03, (nw, 4))
+  dtop = np.hypot(dz, rng.uniform(0.0, 0.03, (nw, 4)) * (rng.random((nw, 4)) < 0.7))
   dx = rng.uniform(-0.005, 0.03, (nw, 4))
   theta = rng.uniform(0.0, 0.8, (nw, 4))
-  return xpos, xmat, init_pos, init_mat, stage, dz, dx, theta
+  return xpos, xmat, init_pos, init_mat, stage, dz, dtop, dx, theta
 
 
 def test_reward_matches_reference_on_random_worlds():
@@ -94,9 +103,12 @@ def test_reward_matches_reference_on_random_worlds():
   rows = [("abc", rw.params_abc(), ref.table_params("abc")), ("d", rw.params_d(), ref.table_params("d"))]
   custom = dict(c_X1=rng.uniform(0, 1), c_X2=rng.uniform(0, 1), c_att=rng.uniform(0, 2), c_term=rng.uniform(0, 1),
                 theta1=rng.uniform(1.4, 2.4), theta2=rng.uniform(0.15, 0.3), w_det=rng.uniform(0, 3),
-                w_att=rng.uniform(0, 3), w_dir=rng.uniform(0, 1), w_rot=rng.uniform(0, 1), w_pos=rng.uniform(0, 1),
-                drop_distance=rng.uniform(0.02, 0.045))
+                det_to_face=rng.uniform(0, 1), w_att=rng.uniform(0, 3), w_dir=rng.uniform(0, 1),
+                w_rot=rng.uniform(0, 1), w_pos=rng.uniform(0, 1), drop_distance=rng.uniform(0.02, 0.045))
   rows.append(("custom", rw.params_abc(**custom), custom))
+  for row in ("abc", "d"):  # r_det on the distance to the top face
+    rows.append((f"{row}, det_to_face=1", ROWS[row](det_to_face=1.0),
+                 {**ref.table_params(row), "det_to_face": 1.0}))
   causes = np.zeros(3, int)
   alive = success = ambiguous = 0
   for name, params, ref_params in rows:
@@ -204,8 +216,9 @@ def test_termination_boundaries():
                "crosser": np.where(np.arange(4) == f, t1 + d_ang, 0.0)}
     theta = np.stack([special[c[1]] if isinstance(c[1], str) else c[1] for c in cases])
     dz, dx = rng.uniform(-0.02, 0.02, (2, nw, 4))
-    got = launch_reward(params, f, xpos, xmat, init_pos, init_mat, stage, dz, dx, theta)
-    want = reference_reward(P, f, xpos, xmat, init_pos, init_mat, stage, dz, dx, theta)
+    dtop = np.abs(dz) + 0.01
+    got = launch_reward(params, f, xpos, xmat, init_pos, init_mat, stage, dz, dtop, dx, theta)
+    want = reference_reward(P, f, xpos, xmat, init_pos, init_mat, stage, dz, dtop, dx, theta)
     for w, c in enumerate(cases):
       tag = f"params {name}: {c[0]}"
       assert got["cause"][w] == c[5] and want["cause"][w] == c[5], msg(tag, "cause", got["cause"][w], want["cause"][w])
@@ -227,20 +240,23 @@ def test_drop_distance_is_strict():
   xpos[:, OBJECT_BODY] = disp
   xmat = np.tile(np.eye(3, dtype=np.float32), (nw, NBODY, 1, 1))
   got = launch_reward(params, 0, xpos, xmat, np.zeros((nw, 3)), np.tile(np.eye(3), (nw, 1, 1)), np.full(nw, 3),
-                      np.zeros((nw, 4)), np.zeros((nw, 4)), np.full((nw, 4), 0.1))
+                      np.zeros((nw, 4)), np.zeros((nw, 4)), np.zeros((nw, 4)), np.full((nw, 4), 0.1))
   np.testing.assert_array_equal(got["cause"], [0, 0, 1], err_msg=msg("exactly at / one ulp above drop_distance"))
 
 
 # ----------------------------------------------------------------------------- scripted crossing
 
-@pytest.mark.parametrize("crossing_finger,row", [(3, "abc"), (1, "d")])
-def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row):
-  """F lifts off its start side, rises above the top, crosses it, comes down on the far
-  side and attaches, then loses and regains contact; the object stays put."""
-  rng = rng_for(f"trajectory{crossing_finger}")
+@pytest.mark.parametrize("crossing_finger,row,face",
+                         [(3, "abc", 0.0), (1, "d", 0.0), (3, "abc", 1.0), (1, "d", 1.0)])
+def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, face):
+  """F lifts off its start side, rises above the top, moves in towards the footprint,
+  crosses it, comes down on the far side and attaches, then loses and regains contact; the
+  object stays put. face = det_to_face: r_det on the height below the top or on the
+  distance to the top face."""
+  rng = rng_for(f"trajectory{crossing_finger}{face}")
   f = crossing_finger
-  params = rw.params_abc() if row == "abc" else rw.params_d()
-  P = ref.table_params(row)
+  params = ROWS[row](det_to_face=face)
+  P = {**ref.table_params(row), "det_to_face": face}
   nw = 6
   s = Script(rng, nw, f)
   a = s.a.astype(np.float64)
@@ -263,6 +279,8 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row):
   script = [("touch at the start", s0 * g, z0, theta, everyone, 0)]
   script.append(("detach", s0 * (g + 0.004), z0, theta_moving, without_f, 0))
   script += [("lift", s0 * (g + 0.004), z, theta_moving, without_f, 0) for z in lift]
+  script += [("move in above the top", s0 * x, a3 + 0.008, theta_moving, without_f, 0)
+             for x in (g + 0.001, a1 + 0.001)]  # still outside the outline: |x| > a1
   script += [("over the top", x, a3 + 0.008, theta_moving, without_f, 1)
              for x in (s0 * 0.5 * a1, 0.0 * a1, -s0 * 0.5 * a1, -s0 * (g + 0.004))]
   script += [("down the far side", -s0 * (g + 0.004), z, theta_moving, without_f, 2) for z in (a3 - 0.003, z0)]
@@ -280,20 +298,24 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row):
     assert np.all(got["stage_out"] == expect), msg(tag, "stage", got["stage_out"])
     assert np.all(got["stage"] == min(expect, 2)), msg(tag, "stored progress", got["stage"])
     rew = launch_reward(params, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, got["stage_out"], got["dz"],
-                        got["dx"], got["theta"])
+                        got["dtop"], got["dx"], got["theta"])
     rs = reference_state(d, s.a, s.eps, s.tip_radius, links, s.start_side, prev, f)
     np.testing.assert_array_equal(rs["stage_out"], expect, err_msg=msg(tag, "reference stage"))
     prev = got["stage"]
-    want = reference_reward(P, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, rs["stage_out"], rs["dz"], rs["dx"],
-                            rs["theta"])
+    want = reference_reward(P, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, rs["stage_out"], rs["dz"],
+                            rs["dtop"], rs["dx"], rs["theta"])
     np.testing.assert_allclose(rew["terms"], want["terms"], atol=1e-3 * max(P["w_att"], 1e-3) + 3e-6,
                                err_msg=msg(tag, "terms vs the reference chain"))
     np.testing.assert_allclose(rew["reward"], rew["terms"].sum(axis=1), atol=1e-6, err_msg=msg(tag, "reward != sum"))
     t = dict(zip(rw.TERM_NAMES, rew["terms"].T))
     dz_f = a3 - z
+    # beside the long face at the tip's y: the gap to the outline along x
+    gap = np.maximum(np.abs(x) - ref.top_outline_x_edge(tips[:, f, 1], a1, a[:, 1], s.eps[:, 1].astype(np.float64)),
+                     0.0)
     if expect == 0:
-      np.testing.assert_allclose(t["det"], -P["w_det"] * np.maximum(dz_f, 0.0), atol=3e-6,
-                                 err_msg=msg(tag, "r_det = -max(dz_F, 0)"))
+      want_det = np.hypot(dz_f, gap) if face else np.maximum(dz_f, 0.0)
+      np.testing.assert_allclose(t["det"], -P["w_det"] * want_det, atol=3e-6,
+                                 err_msg=msg(tag, "r_det = -dtop_F" if face else "r_det = -max(dz_F, 0)"))
     else:
       assert np.all(t["det"] == 0.0), msg(tag, "r_det after crossing")
     want_x = (0.0, P["c_X1"], P["c_X1"] + P["c_X2"], P["c_X1"] + P["c_X2"])[expect]
@@ -315,7 +337,13 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row):
   lifting = [i for i, l in enumerate(labels) if l in ("detach", "lift")]
   below = lifting[:-2]  # the last two lift heights are above the top, beside the object (still stage 0)
   assert np.all(np.diff(det[below], axis=0) > 0), msg("r_det must increase while lifting", det[below].T)
-  assert np.all(det[lifting[-2:]] == 0.0), msg("no r_det for lifting beyond the top", det[lifting[-2:]].T)
+  moving_in = [lifting[-1]] + [i for i, l in enumerate(labels) if l == "move in above the top"]
+  if face:
+    assert np.all(det[lifting[-1]] < det[lifting[-2]]), msg("lifting far above the top must cost", det[lifting].T)
+    assert np.all(np.diff(det[moving_in], axis=0) > 0), msg("r_det must increase moving in", det[moving_in].T)
+  else:
+    assert np.all(det[lifting[-2:]] == 0.0), msg("no r_det for lifting beyond the top", det[lifting[-2:]].T)
+    assert np.all(det[moving_in] == 0.0), msg("the height alone: nothing for moving in", det[moving_in].T)
   approach = [labels.index("down the far side") + 1, labels.index("approach"), labels.index("attach")]
   dx_f = np.array([rows[i][3] for i in approach])
   assert np.all(np.diff(dx_f, axis=0) < 0), msg("d^x must shrink while attaching", dx_f.T)

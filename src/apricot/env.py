@@ -219,7 +219,7 @@ class ApricotEnv:
     else:
       self._launch(rw.reward_kernel,
                    [self.params, self.cfg.crossing_finger, s.object_body, d.xpos, d.xmat, self._init_pos,
-                    self._init_xmat, self._stage_out, self._dz, self._dx, self._theta], outputs)
+                    self._init_xmat, self._stage_out, self._dz, self._dtop, self._dx, self._theta], outputs)
     self._draw_starts()
     self._restart_worlds()
 
