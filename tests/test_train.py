@@ -46,6 +46,24 @@ def test_each_task_builds_and_steps(name, bank_report):
   assert "time_outs" in extras and "Episode/success_rate" in extras["log"]
 
 
+@pytest.mark.parametrize("history", [3, 30])
+def test_observations_are_not_rewritten_by_the_next_step(history, bank_report):
+  """rsl-rl stores o_t only after env.step: an observation that views the env's buffers would
+  silently become o_{t+1} (the teacher's history of 3 frames is exactly such a whole buffer)."""
+  task = get_task("primitive_a")
+  env = ApricotEnv(EnvConfig(num_envs=4, device="cpu", crossing_finger=task.crossing_finger, reward=task.reward,
+                             history=history), bank_report.bank)
+  gen = torch.Generator().manual_seed(1)
+  obs = env.get_observations()
+  for _ in range(3):
+    kept = obs.clone()
+    nxt, _, _, _ = env.step(torch.randn(4, env.num_actions, generator=gen))
+    for group in obs.keys():
+      assert torch.equal(obs[group], kept[group]), f"obs[{group!r}] changed when the env stepped"
+      assert not torch.equal(nxt[group], kept[group]), f"obs[{group!r}] did not move with the step"
+    obs = nxt
+
+
 def test_logged_terms_match_the_reward(bank_report):
   env = ApricotEnv(EnvConfig(num_envs=6, device="cpu", reward=get_task("primitive_a").reward), bank_report.bank)
   gen = torch.Generator().manual_seed(0)
