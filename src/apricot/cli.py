@@ -289,6 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
   from apricot import bench; bench.register(sub)
   from apricot import export; export.register(sub)
   from apricot import evaluate; evaluate.register(sub)
+  from apricot import curves; curves.register(sub)
   return parser
 
 
