@@ -14,7 +14,7 @@ from apricot.bank import load_bank, save_bank
 from apricot.env import ApricotEnv, EnvConfig
 from apricot.kernels import reward as rw
 from apricot.task import get_task, tasks
-from apricot.train import TrainArgs, load_checkpoint, train
+from apricot.train import ApricotRunner, TrainArgs, load_checkpoint, task_env_config, train
 
 
 @pytest.fixture(scope="module")
@@ -62,6 +62,26 @@ def test_observations_are_not_rewritten_by_the_next_step(history, bank_report):
       assert torch.equal(obs[group], kept[group]), f"obs[{group!r}] changed when the env stepped"
       assert not torch.equal(nxt[group], kept[group]), f"obs[{group!r}] did not move with the step"
     obs = nxt
+
+
+def test_ppo_sees_the_observations_its_actions_were_drawn_from(bank_report):
+  """Before any gradient step, the policy re-evaluated on rsl-rl's stored rollout gives back the
+  stored action distribution exactly (KL 0): each stored o_t is the one a_t was sampled from."""
+  task = get_task("primitive_a")
+  env = ApricotEnv(task_env_config(task, num_envs=8, device="cpu", seed=0), bank_report.bank)
+  alg = ApricotRunner(env, task.ppo_config(), task, {}, None, "cpu", None).alg
+  obs = env.get_observations()
+  with torch.inference_mode():
+    for _ in range(alg.storage.num_transitions_per_env):
+      actions = alg.act(obs)
+      obs, rew, done, extras = env.step(actions)
+      alg.process_env_step(obs, rew, done, extras)
+  stored = alg.storage
+  with torch.no_grad():
+    alg.actor(stored.observations.flatten(0, 1), stochastic_output=True)
+    old = tuple(p.flatten(0, 1) for p in stored.distribution_params)
+    kl = alg.actor.get_kl_divergence(old, alg.actor.output_distribution_params)
+  assert float(kl.abs().max()) < 1e-6
 
 
 def test_logged_terms_match_the_reward(bank_report):
