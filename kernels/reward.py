@@ -3,8 +3,8 @@
     r = w_det r_det + r_X + w_att r_att + w_dir r_dir + w_rot r_rot + w_pos r_pos + r_term
 
 with F the crossing finger and s its reported stage (contact_state_kernel's stage_out):
-  r_det  = -((1 - k) max(dz_F, 0) + k dtop_F) at s = 0, else 0, k = det_to_face
-                                                      (detach: towards the top / top face)
+  r_det  = -((1 - k) max(dz_F, 0) + k dtop_F) at s <= det_max_stage (default 0), else 0,
+           k = det_to_face                          (detach: towards the top / top face)
   r_X    = 0 (s = 0), c_X1 (s = 1), c_X1 + c_X2 (s >= 2)   (crossover)
   r_att  = 0 (s < 2), -dx_F (s = 2), -dx_F + c_att (s = 3)  (attach)
   r_dir  = -sum_{f != F} theta_f at s <= 1, -sum_f theta_f at s >= 2
@@ -20,6 +20,13 @@ of crossing. But the height alone gives no signal for moving into the footprint 
 the top, which stage 1 needs. det_to_face = 1 uses the distance to the top face itself
 (contact_state's dtop, 0 only on the face): it keeps pulling the tip horizontally into the
 outline, and it also stops paying for lifting far above. Values in between mix the two.
+
+The paper says r_det "becomes 0 after the crossover"; Table II as we read it ends it with
+stage 0 (det_max_stage = 0). det_max_stage = 1 reads it as the whole crossover and keeps r_det
+while over the top: a policy trained with det_to_face = 1 reached stage 1 by curling the ring
+finger, tip about 45 mm above the top, pointing up, and stayed there, since at s = 1 nothing
+penalised hovering far above the face; with det_max_stage = 1 hovering there keeps costing
+w_det dtop_F until the tip goes down the far side (s = 2).
 
 Termination (cause bits): 1 object dropped, ||p - p_init|| > drop_distance;
 2 the pointing-angle sum of the fingers that must hold the object exceeds theta1 (the same
@@ -67,6 +74,10 @@ class RewardParams:
   det_to_face: float
   """0: r_det = -max(dz_F, 0) (height below the top); 1: r_det = -dtop_F (distance to the top
   face); in between, the linear mix."""
+  det_max_stage: float
+  """r_det is paid while the reported stage s <= det_max_stage. 0 (default, Table II as we
+  read it): stage 0 only; 1: also while over the top (s = 1), so that with det_to_face = 1 a
+  tip hovering high over the face keeps costing w_det dtop_F until it goes down the far side."""
   w_att: float
   w_dir: float
   w_rot: float
@@ -77,7 +88,7 @@ class RewardParams:
 
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
-  "w_det", "det_to_face", "w_att", "w_dir", "w_rot", "w_pos", "drop_distance",
+  "w_det", "det_to_face", "det_max_stage", "w_att", "w_dir", "w_rot", "w_pos", "drop_distance",
 )
 
 DEFAULT_DROP_DISTANCE = 0.04
@@ -85,17 +96,18 @@ DEFAULT_DROP_DISTANCE = 0.04
 
 TABLE_II = {
   "abc": dict(c_X1=0.1, c_X2=0.2, c_att=1.0, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
-              w_det=0.1, det_to_face=0.0, w_att=0.1, w_dir=0.1, w_rot=0.1, w_pos=0.01,
+              w_det=0.1, det_to_face=0.0, det_max_stage=0.0, w_att=0.1, w_dir=0.1, w_rot=0.1, w_pos=0.01,
               drop_distance=DEFAULT_DROP_DISTANCE),
   "d": dict(c_X1=0.2, c_X2=0.5, c_att=0.5, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
-            w_det=2.0, det_to_face=0.0, w_att=1.0, w_dir=0.1, w_rot=0.1, w_pos=0.01,
+            w_det=2.0, det_to_face=0.0, det_max_stage=0.0, w_att=1.0, w_dir=0.1, w_rot=0.1, w_pos=0.01,
             drop_distance=DEFAULT_DROP_DISTANCE),
 }
-"""Table II of the paper (angles converted to radians), plus our drop_distance and
-det_to_face (0: r_det on the height below the top)."""
+"""Table II of the paper (angles converted to radians), plus our drop_distance,
+det_to_face (0: r_det on the height below the top) and det_max_stage (0: r_det at stage 0
+only)."""
 
 
-ADDED_LATER = {"det_to_face": 0.0}
+ADDED_LATER = {"det_to_face": 0.0, "det_max_stage": 0.0}
 """Fields that configs written before they existed (older checkpoints) lack, with the value
 that gives the reward those were trained with."""
 
@@ -183,7 +195,7 @@ def reward_kernel(
   fing = crossing_finger
 
   r_det = float(0.0)
-  if s == 0:
+  if float(s) <= params.det_max_stage:
     k = params.det_to_face
     r_det = -((1.0 - k) * wp.max(dz[worldid, fing], 0.0) + k * dtop[worldid, fing])
 

@@ -23,14 +23,16 @@ TABLE_II = {
 }
 DROP_DISTANCE = 0.04
 DET_TO_FACE = 0.0  # our default: r_det on the height below the top
+DET_MAX_STAGE = 0.0  # our default: r_det at stage 0 only
 
 
 def table_params(row: str) -> dict[str, float]:
-  """Table II as a dict with angles in radians, the default drop distance and det_to_face."""
+  """Table II as a dict with angles in radians, the default drop distance, det_to_face and
+  det_max_stage."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
-              w_det=w_det, det_to_face=DET_TO_FACE, w_att=w_att, w_dir=w_dir, w_rot=w_rot, w_pos=w_pos,
-              drop_distance=DROP_DISTANCE)
+              w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, w_att=w_att, w_dir=w_dir,
+              w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -362,7 +364,9 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   s = np.asarray(stage_out)
   nw = s.shape[0]
   k = P["det_to_face"]  # 0: the height below the top, 1: the distance to the top face
-  r_det = np.where(s == 0, -(1.0 - k) * np.maximum(dz[:, f], 0.0) - k * dtop[:, f], 0.0)
+  # the stages that pay r_det: 0 .. det_max_stage (stage 0 only by default, 0 and 1 with 1)
+  paid = np.isin(s, [stage for stage in range(4) if stage <= P["det_max_stage"]])
+  r_det = np.where(paid, -(1.0 - k) * np.maximum(dz[:, f], 0.0) - k * dtop[:, f], 0.0)
   r_x = np.select([s == 0, s == 1], [0.0, P["c_X1"]], P["c_X1"] + P["c_X2"])
   r_att = np.select([s < 2, s == 2], [0.0, -dx[:, f]], -dx[:, f] + P["c_att"])
   others = [g for g in range(4) if g != f]

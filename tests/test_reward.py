@@ -66,8 +66,10 @@ def test_table_ii_rows_and_overrides():
   with pytest.raises(TypeError, match="theta_2"):
     rw.params_d(theta_2=0.1)
   assert rw.params_to_dict(rw.params_d(det_to_face=1.0))["det_to_face"] == 1.0, msg("det_to_face override")
-  old = {k: v for k, v in rw.TABLE_II["abc"].items() if k != "det_to_face"}  # a config from before the field
-  assert rw.params_to_dict(rw.make_params(**old)) == rw.params_to_dict(rw.params_abc()), msg("older config")
+  assert rw.params_to_dict(rw.params_d(det_max_stage=1.0))["det_max_stage"] == 1.0, msg("det_max_stage override")
+  for lacking in (("det_max_stage",), ("det_to_face", "det_max_stage")):  # configs from before the fields
+    old = {k: v for k, v in rw.TABLE_II["abc"].items() if k not in lacking}
+    assert rw.params_to_dict(rw.make_params(**old)) == rw.params_to_dict(rw.params_abc()), msg("older config", lacking)
   with pytest.raises(TypeError, match="missing"):
     rw.make_params(**{k: v for k, v in rw.TABLE_II["abc"].items() if k != "w_det"})
   for name, row in (("a", "abc"), ("B", "abc"), ("primitive_c", "abc"), ("d", "d")):
@@ -103,12 +105,15 @@ def test_reward_matches_reference_on_random_worlds():
   rows = [("abc", rw.params_abc(), ref.table_params("abc")), ("d", rw.params_d(), ref.table_params("d"))]
   custom = dict(c_X1=rng.uniform(0, 1), c_X2=rng.uniform(0, 1), c_att=rng.uniform(0, 2), c_term=rng.uniform(0, 1),
                 theta1=rng.uniform(1.4, 2.4), theta2=rng.uniform(0.15, 0.3), w_det=rng.uniform(0, 3),
-                det_to_face=rng.uniform(0, 1), w_att=rng.uniform(0, 3), w_dir=rng.uniform(0, 1),
-                w_rot=rng.uniform(0, 1), w_pos=rng.uniform(0, 1), drop_distance=rng.uniform(0.02, 0.045))
+                det_to_face=rng.uniform(0, 1), det_max_stage=float(rng.integers(0, 2)), w_att=rng.uniform(0, 3),
+                w_dir=rng.uniform(0, 1), w_rot=rng.uniform(0, 1), w_pos=rng.uniform(0, 1),
+                drop_distance=rng.uniform(0.02, 0.045))
   rows.append(("custom", rw.params_abc(**custom), custom))
   for row in ("abc", "d"):  # r_det on the distance to the top face
     rows.append((f"{row}, det_to_face=1", ROWS[row](det_to_face=1.0),
                  {**ref.table_params(row), "det_to_face": 1.0}))
+    rows.append((f"{row}, det_to_face=1, det_max_stage=1", ROWS[row](det_to_face=1.0, det_max_stage=1.0),
+                 {**ref.table_params(row), "det_to_face": 1.0, "det_max_stage": 1.0}))
   causes = np.zeros(3, int)
   alive = success = ambiguous = 0
   for name, params, ref_params in rows:
@@ -134,6 +139,36 @@ def test_reward_matches_reference_on_random_worlds():
   assert ambiguous < 0.01 * total, msg(f"{ambiguous} worlds at a termination threshold")
   assert np.all(causes >= 10) and 0.2 * total < alive < 0.95 * total and success >= 10, \
     msg("random worlds did not cover the termination causes / success:", causes, alive, success)
+
+
+@pytest.mark.parametrize("det_max_stage", [0.0, 1.0])
+def test_det_max_stage_sets_the_stages_that_pay_r_det(det_max_stage):
+  """r_det at s <= det_max_stage: stage 0 always, stage 1 only with det_max_stage = 1, stage
+  >= 2 never; on random worlds at every stage, for the height, the face distance and a mix."""
+  rng = rng_for(f"det_max_stage{det_max_stage}")
+  nw = 400
+  for row in ("abc", "d"):
+    for face in (0.0, 1.0, rng.uniform(0.2, 0.8)):
+      params = ROWS[row](det_to_face=face, det_max_stage=det_max_stage)
+      P = {**ref.table_params(row), "det_to_face": face, "det_max_stage": det_max_stage}
+      for f in range(4):
+        inputs = random_reward_inputs(rng, nw)
+        stage, dz, dtop = inputs[4], inputs[5], inputs[6]
+        assert set(np.unique(stage)) == {0, 1, 2, 3}, msg("not every stage drawn", np.unique(stage))
+        tag = f"row {row}, det_to_face {face:.3f}, det_max_stage {det_max_stage}, crossing finger {f}"
+        got = launch_reward(params, f, *inputs)["terms"][:, 0]
+        want = reference_reward(P, f, *inputs)["terms"][:, 0]
+        np.testing.assert_allclose(got, want, atol=3e-6, err_msg=msg(tag, "r_det vs the reference"))
+        d32 = lambda v: np.asarray(v, np.float32).astype(np.float64)
+        det = -P["w_det"] * ((1.0 - face) * np.maximum(d32(dz[:, f]), 0.0) + face * d32(dtop[:, f]))
+        for s in range(4):
+          at = stage == s
+          if s <= det_max_stage:
+            np.testing.assert_allclose(got[at], det[at], atol=3e-6, err_msg=msg(tag, f"r_det at stage {s}"))
+            assert np.all(got[at][det[at] < -1e-5] != 0.0), msg(tag, f"r_det missing at stage {s}")
+            assert np.sum(got[at] != 0.0) > 0.3 * np.sum(at), msg(tag, f"too few worlds with r_det at stage {s}")
+          else:
+            assert np.all(got[at] == 0.0), msg(tag, f"r_det at stage {s}", got[at][got[at] != 0.0])
 
 
 # ----------------------------------------------------------------------------- roll / pitch
@@ -246,17 +281,19 @@ def test_drop_distance_is_strict():
 
 # ----------------------------------------------------------------------------- scripted crossing
 
-@pytest.mark.parametrize("crossing_finger,row,face",
-                         [(3, "abc", 0.0), (1, "d", 0.0), (3, "abc", 1.0), (1, "d", 1.0)])
-def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, face):
+@pytest.mark.parametrize("crossing_finger,row,face,max_stage",
+                         [(3, "abc", 0.0, 0.0), (1, "d", 0.0, 0.0), (3, "abc", 1.0, 0.0), (1, "d", 1.0, 0.0),
+                          (3, "abc", 1.0, 1.0), (1, "d", 1.0, 1.0)])
+def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, face, max_stage):
   """F lifts off its start side, rises above the top, moves in towards the footprint,
   crosses it, comes down on the far side and attaches, then loses and regains contact; the
   object stays put. face = det_to_face: r_det on the height below the top or on the
-  distance to the top face."""
-  rng = rng_for(f"trajectory{crossing_finger}{face}")
+  distance to the top face; max_stage = det_max_stage: r_det at stage 0 only, or also over
+  the top (stage 1)."""
+  rng = rng_for(f"trajectory{crossing_finger}{face}{max_stage}")
   f = crossing_finger
-  params = ROWS[row](det_to_face=face)
-  P = {**ref.table_params(row), "det_to_face": face}
+  params = ROWS[row](det_to_face=face, det_max_stage=max_stage)
+  P = {**ref.table_params(row), "det_to_face": face, "det_max_stage": max_stage}
   nw = 6
   s = Script(rng, nw, f)
   a = s.a.astype(np.float64)
@@ -312,7 +349,7 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, fa
     # beside the long face at the tip's y: the gap to the outline along x
     gap = np.maximum(np.abs(x) - ref.top_outline_x_edge(tips[:, f, 1], a1, a[:, 1], s.eps[:, 1].astype(np.float64)),
                      0.0)
-    if expect == 0:
+    if expect <= max_stage:
       want_det = np.hypot(dz_f, gap) if face else np.maximum(dz_f, 0.0)
       np.testing.assert_allclose(t["det"], -P["w_det"] * want_det, atol=3e-6,
                                  err_msg=msg(tag, "r_det = -dtop_F" if face else "r_det = -max(dz_F, 0)"))
@@ -338,6 +375,11 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, fa
   below = lifting[:-2]  # the last two lift heights are above the top, beside the object (still stage 0)
   assert np.all(np.diff(det[below], axis=0) > 0), msg("r_det must increase while lifting", det[below].T)
   moving_in = [lifting[-1]] + [i for i, l in enumerate(labels) if l == "move in above the top"]
+  over = [i for i, l in enumerate(labels) if l == "over the top"]
+  if max_stage >= 1:  # hovering over the face still costs w_det · dtop_F (8 mm above it here)
+    assert np.all(det[over] < -0.5 * P["w_det"] * 0.008), msg("r_det over the top", det[over].T)
+  else:
+    assert np.all(det[over] == 0.0), msg("no r_det over the top", det[over].T)
   if face:
     assert np.all(det[lifting[-1]] < det[lifting[-2]]), msg("lifting far above the top must cost", det[lifting].T)
     assert np.all(np.diff(det[moving_in], axis=0) > 0), msg("r_det must increase moving in", det[moving_in].T)
