@@ -48,6 +48,29 @@ def test_reward_det_to_face_is_a_task_setting():
     apply_to_task(task, ["reward.det_to_face=face"])
 
 
+def test_reward_det_max_stage_is_a_task_setting():
+  """Every primitive's reward carries det_max_stage (0: r_det at stage 0 only), `--set
+  reward.det_max_stage=1` keeps r_det over the top, and a saved reward config from before the
+  field (an older checkpoint) still loads, with the reward it was trained with."""
+  from apricot.kernels import reward as rw
+
+  for name in ("primitive_a", "primitive_b", "primitive_c", "primitive_d"):
+    assert get_task(name).reward["det_max_stage"] == 0.0, name
+  task = get_task("primitive_a")
+  for text in ("reward.det_max_stage=1", "reward.det_max_stage=1.0"):
+    new = apply_to_task(task, [text, "reward.det_to_face=1"])
+    assert new.reward["det_max_stage"] == 1.0 and isinstance(new.reward["det_max_stage"], float), text
+    assert rw.make_params(**new.reward).det_max_stage == 1.0
+    assert {k: v for k, v in new.reward.items() if k not in ("det_max_stage", "det_to_face")} == \
+      {k: v for k, v in task.reward.items() if k not in ("det_max_stage", "det_to_face")}, "other fields changed"
+  assert task.reward["det_max_stage"] == 0.0
+  with pytest.raises(ApricotError, match="expected a float"):
+    apply_to_task(task, ["reward.det_max_stage=over"])
+  for lacking in (("det_max_stage",), ("det_to_face", "det_max_stage")):
+    old = {k: v for k, v in task.reward.items() if k not in lacking}
+    assert rw.params_to_dict(rw.make_params(**old)) == task.reward, lacking
+
+
 @pytest.mark.parametrize("pair, message", [
   ("algorithm.lr=1", "unknown key 'lr' in algorithm"),
   ("optimizer.lr=1", "has no section 'optimizer'"),
