@@ -7,7 +7,7 @@ with F the crossing finger and s its reported stage (contact_state_kernel's stag
            k = det_to_face                          (detach: towards the top / top face)
   r_X    = 0 (s = 0), c_X1 (s = 1), c_X1 + c_X2 (s >= 2)   (crossover)
   r_att  = 0 (s < 2), -dx_F (s = 2), -dx_F + c_att (s = 3)  (attach)
-  r_dir  = -sum_{f != F} theta_f at s <= 1, -sum_f theta_f at s >= 2
+  r_dir  = -sum_{f != F} theta_f at s < dir_all_from_stage (default 2), else -sum_f theta_f
   r_rot  = -(|roll| + |pitch|)   relative to the initial orientation (roll_pitch)
   r_pos  = -||p - p_init||
   r_term = +c_term while alive, -c_term on the terminating step.
@@ -28,12 +28,22 @@ finger, tip about 45 mm above the top, pointing up, and stayed there, since at s
 penalised hovering far above the face; with det_max_stage = 1 hovering there keeps costing
 w_det dtop_F until the tip goes down the far side (s = 2).
 
+The paper sums f != F "until the finger spans the object" and all four afterwards; it says
+"spans above the upper surface" for stage 1 and "spans below" for stage 2, so either stage can
+be meant. dir_all_from_stage = 2 (default, Table II as we read it) adds theta_F from stage 2
+on; dir_all_from_stage = 1 adds it already over the top: a policy reached stage 1 with the
+crossing finger curled into the palm, pointing up (theta_F about 157 deg), and never entered
+stage 2, where theta_F would join the sum (about 206 deg against theta1 = 120 deg) and end the
+episode at once; with 1 the curl already costs r_dir and ends the episode over the top, so the
+finger has to cross pointing down.
+
 Termination (cause bits): 1 object dropped, ||p - p_init|| > drop_distance;
 2 the pointing-angle sum of the fingers that must hold the object exceeds theta1 (the same
-sum as r_dir: f != F at s <= 1, all four at s >= 2: the crossing finger has to turn away
-while it detaches and crosses, which is no loss of grip); 4 |roll| > theta2 (pitch only costs
-reward, as in the paper). All comparisons are strict: a value exactly at its threshold
-is still alive. success = (s == 3) and not terminated.
+sum as r_dir: f != F at s < dir_all_from_stage, all four from that stage on: the crossing
+finger has to turn away while it detaches (and, with the default, crosses), which is no loss
+of grip); 4 |roll| > theta2 (pitch only costs reward, as in the paper). All comparisons are
+strict: a value exactly at its threshold is still alive. success = (s == 3) and not
+terminated.
 
 terms[w, :] holds the WEIGHTED contributions in TERM_NAMES order, so that
 reward[w] == sum(terms[w, :]) (the kernel adds them in that order).
@@ -80,6 +90,10 @@ class RewardParams:
   tip hovering high over the face keeps costing w_det dtop_F until it goes down the far side."""
   w_att: float
   w_dir: float
+  dir_all_from_stage: float
+  """The stage from which r_dir and the finger-angle termination count all four fingers
+  (theta_F included): 2 (default, our reading of Table II) or 1 (theta_F counts already while
+  over the top, so the crossing finger must cross pointing down instead of curling)."""
   w_rot: float
   w_pos: float
   drop_distance: float
@@ -88,7 +102,8 @@ class RewardParams:
 
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
-  "w_det", "det_to_face", "det_max_stage", "w_att", "w_dir", "w_rot", "w_pos", "drop_distance",
+  "w_det", "det_to_face", "det_max_stage", "w_att", "w_dir", "dir_all_from_stage", "w_rot", "w_pos",
+  "drop_distance",
 )
 
 DEFAULT_DROP_DISTANCE = 0.04
@@ -96,18 +111,18 @@ DEFAULT_DROP_DISTANCE = 0.04
 
 TABLE_II = {
   "abc": dict(c_X1=0.1, c_X2=0.2, c_att=1.0, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
-              w_det=0.1, det_to_face=0.0, det_max_stage=0.0, w_att=0.1, w_dir=0.1, w_rot=0.1, w_pos=0.01,
-              drop_distance=DEFAULT_DROP_DISTANCE),
+              w_det=0.1, det_to_face=0.0, det_max_stage=0.0, w_att=0.1, w_dir=0.1, dir_all_from_stage=2.0,
+              w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
   "d": dict(c_X1=0.2, c_X2=0.5, c_att=0.5, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
-            w_det=2.0, det_to_face=0.0, det_max_stage=0.0, w_att=1.0, w_dir=0.1, w_rot=0.1, w_pos=0.01,
-            drop_distance=DEFAULT_DROP_DISTANCE),
+            w_det=2.0, det_to_face=0.0, det_max_stage=0.0, w_att=1.0, w_dir=0.1, dir_all_from_stage=2.0,
+            w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
 }
 """Table II of the paper (angles converted to radians), plus our drop_distance,
-det_to_face (0: r_det on the height below the top) and det_max_stage (0: r_det at stage 0
-only)."""
+det_to_face (0: r_det on the height below the top), det_max_stage (0: r_det at stage 0
+only) and dir_all_from_stage (2: theta_F joins r_dir from stage 2)."""
 
 
-ADDED_LATER = {"det_to_face": 0.0, "det_max_stage": 0.0}
+ADDED_LATER = {"det_to_face": 0.0, "det_max_stage": 0.0, "dir_all_from_stage": 2.0}
 """Fields that configs written before they existed (older checkpoints) lack, with the value
 that gives the reward those were trained with."""
 
@@ -218,7 +233,7 @@ def reward_kernel(
     if f != fing:
       theta_others = theta_others + theta[worldid, f]
   r_dir = -theta_others
-  if s >= 2:
+  if float(s) >= params.dir_all_from_stage:
     r_dir = -theta_all
 
   obj_pos = xpos[worldid, object_body]

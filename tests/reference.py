@@ -24,15 +24,16 @@ TABLE_II = {
 DROP_DISTANCE = 0.04
 DET_TO_FACE = 0.0  # our default: r_det on the height below the top
 DET_MAX_STAGE = 0.0  # our default: r_det at stage 0 only
+DIR_ALL_FROM_STAGE = 2.0  # our default: theta_F joins r_dir once down the far side
 
 
 def table_params(row: str) -> dict[str, float]:
-  """Table II as a dict with angles in radians, the default drop distance, det_to_face and
-  det_max_stage."""
+  """Table II as a dict with angles in radians, the default drop distance, det_to_face,
+  det_max_stage and dir_all_from_stage."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
               w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, w_att=w_att, w_dir=w_dir,
-              w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
+              dir_all_from_stage=DIR_ALL_FROM_STAGE, w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -370,8 +371,10 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   r_x = np.select([s == 0, s == 1], [0.0, P["c_X1"]], P["c_X1"] + P["c_X2"])
   r_att = np.select([s < 2, s == 2], [0.0, -dx[:, f]], -dx[:, f] + P["c_att"])
   others = [g for g in range(4) if g != f]
-  # the fingers that must hold the object: all but F until it is down the far side
-  theta_sum = np.where(s >= 2, theta.sum(axis=1), theta[:, others].sum(axis=1))
+  # the fingers that must hold the object: all four at the stages from dir_all_from_stage on
+  # (2, down the far side, by default; 1, over the top, too), all but F before
+  all_four = np.isin(s, [stage for stage in range(4) if stage >= P["dir_all_from_stage"]])
+  theta_sum = np.where(all_four, theta.sum(axis=1), theta[:, others].sum(axis=1))
   r_dir = -theta_sum
   roll, pitch = roll_pitch(obj_mat, init_mat)
   r_rot = -(np.abs(roll) + np.abs(pitch))

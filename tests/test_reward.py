@@ -67,7 +67,11 @@ def test_table_ii_rows_and_overrides():
     rw.params_d(theta_2=0.1)
   assert rw.params_to_dict(rw.params_d(det_to_face=1.0))["det_to_face"] == 1.0, msg("det_to_face override")
   assert rw.params_to_dict(rw.params_d(det_max_stage=1.0))["det_max_stage"] == 1.0, msg("det_max_stage override")
-  for lacking in (("det_max_stage",), ("det_to_face", "det_max_stage")):  # configs from before the fields
+  assert rw.params_to_dict(rw.params_d(dir_all_from_stage=1.0))["dir_all_from_stage"] == 1.0, \
+    msg("dir_all_from_stage override")
+  assert set(rw.ADDED_LATER) == {"det_to_face", "det_max_stage", "dir_all_from_stage"}, msg(rw.ADDED_LATER)
+  for lacking in (("det_max_stage",), ("det_to_face", "det_max_stage"), ("dir_all_from_stage",),
+                  ("det_to_face", "det_max_stage", "dir_all_from_stage")):  # configs from before the fields
     old = {k: v for k, v in rw.TABLE_II["abc"].items() if k not in lacking}
     assert rw.params_to_dict(rw.make_params(**old)) == rw.params_to_dict(rw.params_abc()), msg("older config", lacking)
   with pytest.raises(TypeError, match="missing"):
@@ -106,14 +110,16 @@ def test_reward_matches_reference_on_random_worlds():
   custom = dict(c_X1=rng.uniform(0, 1), c_X2=rng.uniform(0, 1), c_att=rng.uniform(0, 2), c_term=rng.uniform(0, 1),
                 theta1=rng.uniform(1.4, 2.4), theta2=rng.uniform(0.15, 0.3), w_det=rng.uniform(0, 3),
                 det_to_face=rng.uniform(0, 1), det_max_stage=float(rng.integers(0, 2)), w_att=rng.uniform(0, 3),
-                w_dir=rng.uniform(0, 1), w_rot=rng.uniform(0, 1), w_pos=rng.uniform(0, 1),
-                drop_distance=rng.uniform(0.02, 0.045))
+                w_dir=rng.uniform(0, 1), dir_all_from_stage=float(rng.integers(1, 3)), w_rot=rng.uniform(0, 1),
+                w_pos=rng.uniform(0, 1), drop_distance=rng.uniform(0.02, 0.045))
   rows.append(("custom", rw.params_abc(**custom), custom))
   for row in ("abc", "d"):  # r_det on the distance to the top face
     rows.append((f"{row}, det_to_face=1", ROWS[row](det_to_face=1.0),
                  {**ref.table_params(row), "det_to_face": 1.0}))
     rows.append((f"{row}, det_to_face=1, det_max_stage=1", ROWS[row](det_to_face=1.0, det_max_stage=1.0),
                  {**ref.table_params(row), "det_to_face": 1.0, "det_max_stage": 1.0}))
+    rows.append((f"{row}, dir_all_from_stage=1", ROWS[row](dir_all_from_stage=1.0),
+                 {**ref.table_params(row), "dir_all_from_stage": 1.0}))
   causes = np.zeros(3, int)
   alive = success = ambiguous = 0
   for name, params, ref_params in rows:
@@ -169,6 +175,67 @@ def test_det_max_stage_sets_the_stages_that_pay_r_det(det_max_stage):
             assert np.sum(got[at] != 0.0) > 0.3 * np.sum(at), msg(tag, f"too few worlds with r_det at stage {s}")
           else:
             assert np.all(got[at] == 0.0), msg(tag, f"r_det at stage {s}", got[at][got[at] != 0.0])
+
+
+@pytest.mark.parametrize("from_stage", [1.0, 2.0])
+def test_dir_all_from_stage_sets_the_stages_that_count_theta_F(from_stage):
+  """r_dir and the finger-angle termination sum all four fingers at s >= dir_all_from_stage and
+  the three others before, on random worlds at every stage; some crossing fingers point
+  straight down (theta_F = 0), some are curled into the palm, pointing up. Against the other
+  setting (2 vs 1) only stage 1 differs: r_dir exactly where theta_F != 0, the cause bit
+  exactly where theta_F takes the sum across theta1."""
+  rng = rng_for(f"dir_all_from_stage{from_stage}")
+  nw = 400
+  d32 = lambda v: np.asarray(v, np.float32).astype(np.float64)
+  for row in ("abc", "d"):
+    params = ROWS[row](dir_all_from_stage=from_stage)
+    other = ROWS[row](dir_all_from_stage=3.0 - from_stage)
+    P = {**ref.table_params(row), "dir_all_from_stage": from_stage}
+    t1 = P["theta1"]
+    for f in range(4):
+      inputs = list(random_reward_inputs(rng, nw))
+      stage = inputs[4]
+      assert set(np.unique(stage)) == {0, 1, 2, 3}, msg("not every stage drawn", np.unique(stage))
+      theta = rng.uniform(0.0, 1.0, (nw, 4))
+      kind = rng.random(nw)
+      theta[kind < 0.2, f] = 0.0  # pointing straight down
+      curled = kind > 0.8
+      theta[curled, f] = rng.uniform(2.5, 2.9, curled.sum())  # curled into the palm, pointing up
+      inputs[8] = theta
+      tag = f"row {row}, dir_all_from_stage {from_stage}, crossing finger {f}"
+      got = launch_reward(params, f, *inputs)
+      alt = launch_reward(other, f, *inputs)
+      want = reference_reward(P, f, *inputs)
+      th = d32(theta)
+      all_sum, others_sum = th.sum(axis=1), th.sum(axis=1) - th[:, f]
+      expect_sum = np.where(stage >= from_stage, all_sum, others_sum)
+      np.testing.assert_allclose(want["theta_sum"], expect_sum, atol=1e-12, err_msg=msg(tag, "reference sum"))
+      dir_got, dir_alt = got["terms"][:, 3], alt["terms"][:, 3]
+      np.testing.assert_allclose(dir_got, -P["w_dir"] * expect_sum, atol=3e-6, err_msg=msg(tag, "r_dir"))
+      np.testing.assert_allclose(dir_got, want["terms"][:, 3], atol=3e-6, err_msg=msg(tag, "r_dir vs the reference"))
+      bit, bit_alt, bit_want = ((c & 2) > 0 for c in (got["cause"], alt["cause"], want["cause"]))
+      clear = (np.abs(all_sum - t1) > 1e-5) & (np.abs(others_sum - t1) > 1e-5)
+      assert np.sum(~clear) < 0.01 * nw, msg(tag, "worlds at theta1", np.sum(~clear))
+      np.testing.assert_array_equal(bit[clear], (expect_sum > t1)[clear], err_msg=msg(tag, "finger-angle cause"))
+      np.testing.assert_array_equal(bit[clear], bit_want[clear], err_msg=msg(tag, "cause vs the reference"))
+      for s in range(4):
+        at = stage == s
+        n_all, n_others = np.sum(at & clear & (all_sum > t1)), np.sum(at & clear & (others_sum > t1))
+        if s >= from_stage:
+          assert np.all(bit[at & clear] == (all_sum > t1)[at & clear]), msg(tag, f"all four at stage {s}")
+        else:
+          assert np.all(bit[at & clear] == (others_sum > t1)[at & clear]), msg(tag, f"three at stage {s}")
+        assert n_others >= 3 and n_all - n_others >= 3, msg(tag, f"stage {s}: too few terminations", n_all, n_others)
+        if s == 1:  # the two settings disagree here
+          moved = th[:, f] != 0.0
+          np.testing.assert_array_equal(dir_got[at] != dir_alt[at], moved[at], err_msg=msg(tag, "r_dir differs"))
+          crosses = (others_sum <= t1) & (all_sum > t1)
+          np.testing.assert_array_equal((bit != bit_alt)[at & clear], crosses[at & clear],
+                                        err_msg=msg(tag, "cause bit differs"))
+          assert np.sum(at & ~moved) >= 5 and np.sum(at & crosses & clear) >= 5, msg(tag, "stage 1 coverage")
+        else:
+          np.testing.assert_array_equal(dir_got[at], dir_alt[at], err_msg=msg(tag, f"r_dir at stage {s}"))
+          np.testing.assert_array_equal(got["cause"][at], alt["cause"][at], err_msg=msg(tag, f"cause at stage {s}"))
 
 
 # ----------------------------------------------------------------------------- roll / pitch
@@ -281,19 +348,21 @@ def test_drop_distance_is_strict():
 
 # ----------------------------------------------------------------------------- scripted crossing
 
-@pytest.mark.parametrize("crossing_finger,row,face,max_stage",
-                         [(3, "abc", 0.0, 0.0), (1, "d", 0.0, 0.0), (3, "abc", 1.0, 0.0), (1, "d", 1.0, 0.0),
-                          (3, "abc", 1.0, 1.0), (1, "d", 1.0, 1.0)])
-def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, face, max_stage):
+@pytest.mark.parametrize("crossing_finger,row,face,max_stage,dir_from",
+                         [(3, "abc", 0.0, 0.0, 2.0), (1, "d", 0.0, 0.0, 2.0), (3, "abc", 1.0, 0.0, 2.0),
+                          (1, "d", 1.0, 0.0, 2.0), (3, "abc", 1.0, 1.0, 2.0), (1, "d", 1.0, 1.0, 2.0),
+                          (3, "abc", 1.0, 1.0, 1.0), (1, "d", 0.0, 0.0, 1.0)])
+def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, face, max_stage, dir_from):
   """F lifts off its start side, rises above the top, moves in towards the footprint,
   crosses it, comes down on the far side and attaches, then loses and regains contact; the
   object stays put. face = det_to_face: r_det on the height below the top or on the
   distance to the top face; max_stage = det_max_stage: r_det at stage 0 only, or also over
-  the top (stage 1)."""
-  rng = rng_for(f"trajectory{crossing_finger}{face}{max_stage}")
+  the top (stage 1); dir_from = dir_all_from_stage: theta_F joins r_dir down the far side
+  (stage 2) or already over the top."""
+  rng = rng_for(f"trajectory{crossing_finger}{face}{max_stage}{dir_from}")
   f = crossing_finger
-  params = ROWS[row](det_to_face=face, det_max_stage=max_stage)
-  P = {**ref.table_params(row), "det_to_face": face, "det_max_stage": max_stage}
+  params = ROWS[row](det_to_face=face, det_max_stage=max_stage, dir_all_from_stage=dir_from)
+  P = {**ref.table_params(row), "det_to_face": face, "det_max_stage": max_stage, "dir_all_from_stage": dir_from}
   nw = 6
   s = Script(rng, nw, f)
   a = s.a.astype(np.float64)
@@ -361,7 +430,7 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, fa
     np.testing.assert_allclose(t["att"], want_att, atol=1e-6, err_msg=msg(tag, "r_att"))
     if expect >= 2:
       np.testing.assert_allclose(got["dx"][:, f], rs["dx"][:, f], atol=1e-3, err_msg=msg(tag, "dx_F"))
-    crossing = th[f] if expect >= 2 else 0.0
+    crossing = th[f] if expect >= dir_from else 0.0
     np.testing.assert_allclose(t["dir"], -P["w_dir"] * (th.sum() - th[f] + crossing), atol=2e-5,
                                err_msg=msg(tag, "r_dir"))
     assert np.all(np.abs(t["rot"]) < 1e-5) and np.all(np.abs(t["pos"]) < 1e-6), msg(tag, "object moved")
