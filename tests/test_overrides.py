@@ -71,6 +71,30 @@ def test_reward_det_max_stage_is_a_task_setting():
     assert rw.params_to_dict(rw.make_params(**old)) == task.reward, lacking
 
 
+def test_reward_dir_all_from_stage_is_a_task_setting():
+  """Every primitive's reward carries dir_all_from_stage (2: theta_F joins r_dir and the
+  finger-angle termination down the far side), `--set reward.dir_all_from_stage=1` counts it
+  over the top already, and a saved reward config from before the field loads with 2."""
+  from apricot.kernels import reward as rw
+
+  for name in ("primitive_a", "primitive_b", "primitive_c", "primitive_d"):
+    assert get_task(name).reward["dir_all_from_stage"] == 2.0, name
+  task = get_task("primitive_d")
+  for text in ("reward.dir_all_from_stage=1", "reward.dir_all_from_stage=1.0"):
+    new = apply_to_task(task, [text])
+    assert new.reward["dir_all_from_stage"] == 1.0 and isinstance(new.reward["dir_all_from_stage"], float), text
+    assert rw.make_params(**new.reward).dir_all_from_stage == 1.0
+    assert {k: v for k, v in new.reward.items() if k != "dir_all_from_stage"} == \
+      {k: v for k, v in task.reward.items() if k != "dir_all_from_stage"}, "other fields changed"
+  assert task.reward["dir_all_from_stage"] == 2.0
+  with pytest.raises(ApricotError, match="expected a float"):
+    apply_to_task(task, ["reward.dir_all_from_stage=top"])
+  for lacking in (("dir_all_from_stage",), ("det_to_face", "det_max_stage", "dir_all_from_stage")):
+    old = {k: v for k, v in task.reward.items() if k not in lacking}
+    loaded = rw.params_to_dict(rw.make_params(**old))
+    assert loaded == task.reward and loaded["dir_all_from_stage"] == 2.0, lacking
+
+
 @pytest.mark.parametrize("pair, message", [
   ("algorithm.lr=1", "unknown key 'lr' in algorithm"),
   ("optimizer.lr=1", "has no section 'optimizer'"),
