@@ -51,6 +51,8 @@ def read_scalars(files: list[Path]) -> dict[str, dict[int, float]]:
     except Exception as exc:  # tensorboard raises several types for truncated/corrupt files
       raise ApricotError(f"cannot read event file {path}: {exc}") from exc
     for tag in acc.Tags().get("scalars", []):
+      if tag.endswith("/time"):  # rsl-rl's copies indexed by seconds, not iterations
+        continue
       series = out.setdefault(tag, {})
       for event in acc.Scalars(tag):
         series[int(event.step)] = float(event.value)
@@ -61,7 +63,7 @@ def read_scalars(files: list[Path]) -> dict[str, dict[int, float]]:
 
 def to_csv(scalars: dict[str, dict[int, float]]) -> str:
   """One row per iteration, one column per tag (empty where a tag was not logged)."""
-  tags = sorted(t for t in scalars if not t.endswith("/time"))
+  tags = sorted(scalars)
   steps = sorted({s for t in tags for s in scalars[t]})
   buf = io.StringIO()
   writer = csv.writer(buf, lineterminator="\n")
@@ -98,7 +100,7 @@ def figure(scalars: dict[str, dict[int, float]], title: str):
 
 
 def _cmd_curves(args) -> None:
-  from apricot.bank import atomic_write
+  from apricot.evaluate import save_figure, save_text
 
   if args.csv is None and args.png is None:
     raise ApricotError("nothing to write: give --csv and/or --png")
@@ -106,12 +108,11 @@ def _cmd_curves(args) -> None:
   scalars = read_scalars(files)
   steps = sorted({s for series in scalars.values() for s in series})
   if args.csv is not None:
-    text = to_csv(scalars)
-    atomic_write(args.csv, lambda tmp: Path(tmp).write_text(text))
+    save_text(args.csv, to_csv(scalars))
     print(f"wrote {args.csv} ({len(steps)} iterations, {len(scalars)} scalars)")
   if args.png is not None:
     fig = figure(scalars, args.title or ", ".join(args.runs))
-    atomic_write(args.png, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+    save_figure(fig, args.png)
     print(f"wrote {args.png}")
   print(f"iterations {steps[0]}..{steps[-1]} from {len(files)} event file(s)")
 
