@@ -276,9 +276,15 @@ def test_roll_pitch_convention():
     np.testing.assert_allclose(got[:, 1], pitch, atol=2e-6, err_msg=msg(name, "pitch"))
     want_roll, want_pitch = ref.roll_pitch(m, m0)
     np.testing.assert_allclose(got, np.stack([want_roll, want_pitch], 1), atol=2e-6, err_msg=msg(name, "reference"))
+  # Random orientations include ill-conditioned ones: atan2(a, b) moves by |d(a, b)| / |(a, b)|,
+  # and the kernel's float32 matrices perturb u = (R_init^T R)[2, :] by up to ~1e-6, so the
+  # tolerance grows where the pair (a, b) is short.
   m = ref.random_rotations(rng, n)
-  np.testing.assert_allclose(_roll_pitch(m, r0), np.stack(ref.roll_pitch(m, r0), 1), atol=2e-6,
-                             err_msg=msg("random orientations"))
+  u = np.einsum("...ji,...jk->...ik", r0, m)[:, 2, :]
+  short = np.stack([np.hypot(u[:, 1], u[:, 2]), np.hypot(u[:, 0], u[:, 2])], 1)
+  err = np.abs(_roll_pitch(m, r0) - np.stack(ref.roll_pitch(m, r0), 1))
+  err = np.minimum(err, 2 * np.pi - err)  # a wrap at ±pi is no error
+  assert np.all(err <= 2e-6 + 1e-6 / short), msg("random orientations", f"max error {err.max():.3g}")
 
 
 # ----------------------------------------------------------------------------- termination
