@@ -121,6 +121,31 @@ def test_cli_train_runs_and_resumes(tmp_path, bank_file):
   assert load_checkpoint(tmp_path / "b" / "model_final.pt")["iteration"] == 2
 
 
+def test_sigterm_saves_the_last_finished_iteration(tmp_path, bank_file):
+  """A scheduler's SIGTERM mid-run: the run stops like Ctrl-C and keeps what it trained."""
+  import signal
+
+  cmd = [sys.executable, "-u", "-m", "apricot.cli", "train", "--task", "primitive_c", "--num-envs", "8",
+         "--max-iterations", "10000", "--device", "cpu", "--log-dir", str(tmp_path), "--bank", str(bank_file),
+         "--set", "num_steps_per_env=4"]
+  proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+  seen = []
+  try:
+    for line in proc.stdout:
+      seen.append(line)
+      if "Learning iteration 2/" in line:
+        proc.send_signal(signal.SIGTERM)
+        break
+    rest, _ = proc.communicate(timeout=300)
+  finally:
+    if proc.poll() is None:
+      proc.kill()
+  out = "".join(seen) + rest
+  assert proc.returncode == 0, out[-2000:]
+  assert "interrupted: saving the last finished iteration" in out
+  assert load_checkpoint(tmp_path / "model_final.pt")["iteration"] >= 1
+
+
 def test_chained_bank_is_loadable_by_the_next_task(teacher, bank_report, tmp_path):
   """Roll the primitive_c teacher out for one episode per world; its final states (as
   successes, since a 2-iteration policy rarely succeeds) form primitive_d's bank."""

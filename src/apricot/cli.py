@@ -186,6 +186,7 @@ def _cmd_train(args) -> None:
   num_envs = args.num_envs or (4096 if resolve_device(args.device).startswith("cuda") else 64)
   if args.gpus > 1 and "WORLD_SIZE" not in os.environ:
     return _launch_ranks(args)
+  _interrupt_on_sigterm()
   if args.stage == "student":
     from apricot.student import StudentArgs, train_student
 
@@ -200,6 +201,17 @@ def _cmd_train(args) -> None:
                   max_minutes=args.max_minutes, nconmax=args.nconmax, njmax=args.njmax, overrides=overrides,
                   matmul=args.matmul),
         log=lambda s: print(s, flush=True))
+
+
+def _interrupt_on_sigterm() -> None:
+  """A scheduler's SIGTERM (preemption, `kill PID`) ends training as Ctrl-C does: the last
+  finished iteration is saved as model_final.pt."""
+  import signal
+
+  def interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+  signal.signal(signal.SIGTERM, interrupt)
 
 
 def _launch_ranks(args) -> None:
