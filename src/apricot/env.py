@@ -229,7 +229,7 @@ class ApricotEnv:
     # Copies, never views of the env's buffers: the captured step rewrites those in place, and
     # rsl-rl keeps this TensorDict as o_t of the transition until after the next step.
     n, k = self.num_envs, self.cfg.teacher_frames
-    groups = {"policy": self.history[:, -k:].reshape(n, -1).clone(), "privileged": self.privileged.clone()}
+    groups = {"policy": self.history[:, -k:].clone().reshape(n, -1), "privileged": self.privileged.clone()}
     if self.cfg.history > k:
       groups["student"] = self.history.reshape(n, -1).clone()
     return TensorDict(groups, batch_size=[n], device=self.device)
