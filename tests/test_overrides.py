@@ -29,70 +29,50 @@ def test_task_overrides_change_a_copy_only():
   assert task.ppo_config() == before and task.reward["c_term"] == pytest.approx(0.1) and task.episode_length == 100
 
 
-def test_reward_det_to_face_is_a_task_setting():
-  """Every primitive's reward carries det_to_face (0: Table II's r_det on the height below the
-  top), and `--set reward.det_to_face=1` switches r_det to the distance to the top face."""
+PRIMITIVES = ("primitive_a", "primitive_b", "primitive_c", "primitive_d")
+
+
+@pytest.mark.parametrize("field, default, task_name, alongside", [
+  ("det_to_face", 0.0, "primitive_a", ()),  # 1: r_det on the distance to the top face
+  ("det_max_stage", 0.0, "primitive_a", ("reward.det_to_face=1",)),  # 1: r_det also over the top
+  ("dir_all_from_stage", 2.0, "primitive_d", ()),  # 1: theta_F in r_dir from stage 1
+])
+def test_reward_options_are_task_settings(field, default, task_name, alongside):
+  """Every primitive's reward carries the option at its Table II default; `--set reward.F=1`
+  (int or float text) stores a float that reaches RewardParams and changes nothing else."""
   from apricot.kernels import reward as rw
 
-  for name in ("primitive_a", "primitive_b", "primitive_c", "primitive_d"):
-    assert get_task(name).reward["det_to_face"] == 0.0, name
-  task = get_task("primitive_a")
-  for text in ("reward.det_to_face=1", "reward.det_to_face=1.0"):
-    new = apply_to_task(task, [text])
-    assert new.reward["det_to_face"] == 1.0 and isinstance(new.reward["det_to_face"], float), text
-    assert rw.make_params(**new.reward).det_to_face == 1.0
-    assert {k: v for k, v in new.reward.items() if k != "det_to_face"} == \
-      {k: v for k, v in task.reward.items() if k != "det_to_face"}, "other fields changed"
-  assert task.reward["det_to_face"] == 0.0
+  for name in PRIMITIVES:
+    assert get_task(name).reward[field] == default, name
+  task = get_task(task_name)
+  changed = {field} | {text.split("=")[0].removeprefix("reward.") for text in alongside}
+  for text in (f"reward.{field}=1", f"reward.{field}=1.0"):
+    new = apply_to_task(task, [text, *alongside])
+    assert new.reward[field] == 1.0 and isinstance(new.reward[field], float), text
+    assert getattr(rw.make_params(**new.reward), field) == 1.0
+    assert {k: v for k, v in new.reward.items() if k not in changed} == \
+      {k: v for k, v in task.reward.items() if k not in changed}, "other fields changed"
+  assert task.reward[field] == default
   with pytest.raises(ApricotError, match="expected a float"):
-    apply_to_task(task, ["reward.det_to_face=face"])
+    apply_to_task(task, [f"reward.{field}=word"])
 
 
-def test_reward_det_max_stage_is_a_task_setting():
-  """Every primitive's reward carries det_max_stage (0: r_det at stage 0 only), `--set
-  reward.det_max_stage=1` keeps r_det over the top, and a saved reward config from before the
-  field (an older checkpoint) still loads, with the reward it was trained with."""
+@pytest.mark.parametrize("task_name", ["primitive_a", "primitive_d"])
+def test_reward_configs_from_before_the_options_load_with_their_defaults(task_name):
+  """A saved reward config lacking any of the later fields (an older checkpoint) loads with the
+  reward it was trained with."""
+  import itertools
+
   from apricot.kernels import reward as rw
 
-  for name in ("primitive_a", "primitive_b", "primitive_c", "primitive_d"):
-    assert get_task(name).reward["det_max_stage"] == 0.0, name
-  task = get_task("primitive_a")
-  for text in ("reward.det_max_stage=1", "reward.det_max_stage=1.0"):
-    new = apply_to_task(task, [text, "reward.det_to_face=1"])
-    assert new.reward["det_max_stage"] == 1.0 and isinstance(new.reward["det_max_stage"], float), text
-    assert rw.make_params(**new.reward).det_max_stage == 1.0
-    assert {k: v for k, v in new.reward.items() if k not in ("det_max_stage", "det_to_face")} == \
-      {k: v for k, v in task.reward.items() if k not in ("det_max_stage", "det_to_face")}, "other fields changed"
-  assert task.reward["det_max_stage"] == 0.0
-  with pytest.raises(ApricotError, match="expected a float"):
-    apply_to_task(task, ["reward.det_max_stage=over"])
-  for lacking in (("det_max_stage",), ("det_to_face", "det_max_stage")):
-    old = {k: v for k, v in task.reward.items() if k not in lacking}
-    assert rw.params_to_dict(rw.make_params(**old)) == task.reward, lacking
-
-
-def test_reward_dir_all_from_stage_is_a_task_setting():
-  """Every primitive's reward carries dir_all_from_stage (2: theta_F joins r_dir and the
-  finger-angle termination down the far side), `--set reward.dir_all_from_stage=1` counts it
-  over the top already, and a saved reward config from before the field loads with 2."""
-  from apricot.kernels import reward as rw
-
-  for name in ("primitive_a", "primitive_b", "primitive_c", "primitive_d"):
-    assert get_task(name).reward["dir_all_from_stage"] == 2.0, name
-  task = get_task("primitive_d")
-  for text in ("reward.dir_all_from_stage=1", "reward.dir_all_from_stage=1.0"):
-    new = apply_to_task(task, [text])
-    assert new.reward["dir_all_from_stage"] == 1.0 and isinstance(new.reward["dir_all_from_stage"], float), text
-    assert rw.make_params(**new.reward).dir_all_from_stage == 1.0
-    assert {k: v for k, v in new.reward.items() if k != "dir_all_from_stage"} == \
-      {k: v for k, v in task.reward.items() if k != "dir_all_from_stage"}, "other fields changed"
-  assert task.reward["dir_all_from_stage"] == 2.0
-  with pytest.raises(ApricotError, match="expected a float"):
-    apply_to_task(task, ["reward.dir_all_from_stage=top"])
-  for lacking in (("dir_all_from_stage",), ("det_to_face", "det_max_stage", "dir_all_from_stage")):
-    old = {k: v for k, v in task.reward.items() if k not in lacking}
-    loaded = rw.params_to_dict(rw.make_params(**old))
-    assert loaded == task.reward and loaded["dir_all_from_stage"] == 2.0, lacking
+  task = get_task(task_name)
+  later = tuple(rw.ADDED_LATER)
+  for k in range(1, len(later) + 1):
+    for lacking in itertools.combinations(later, k):
+      old = {key: v for key, v in task.reward.items() if key not in lacking}
+      loaded = rw.params_to_dict(rw.make_params(**old))
+      assert loaded == task.reward, lacking
+      assert all(loaded[key] == rw.ADDED_LATER[key] for key in lacking), lacking
 
 
 @pytest.mark.parametrize("pair, message", [
