@@ -12,6 +12,8 @@ Per finger f (arrays [world, 4]):
   dtop   distance from the tip to the top face {z = a3, (x, y) inside the top outline}
          (top_face_distance): sqrt(dz^2 + g^2), g the horizontal gap to the outline; 0
          only on the face itself.
+  dfar   distance from the tip to the far rim of the top face, the outline point on the
+         side opposite to the finger's start side at the tip's width (far_edge_distance).
   dx     sq_signed_distance(tip) - tip_radius[f]: the gap between the fingertip's end
          sphere and the surface (negative when penetrating).
   theta  angle [rad] between the finger's pointing direction (site z axis) and the
@@ -99,24 +101,43 @@ def in_top_outline(x: float, y: float, a1: float, a2: float, e2: float) -> bool:
 
 
 @wp.func
+def top_outline_x_edge(y: float, a1: float, a2: float, e2: float) -> float:
+  """|x| of the top outline at width y: a1 max(1 - |y/a2|^(2/e2), 0)^(e2/2), 0 beyond the ends.
+
+  |y/a2|^(2/e2) (a power of up to 20 for e2 = 0.1) is only taken for |y| < a2, where it
+  lies in [0, 1)."""
+  v = wp.abs(y) / a2
+  if v < 1.0:
+    return a1 * wp.pow(wp.max(1.0 - wp.pow(v, 2.0 / e2), 0.0), 0.5 * e2)
+  return 0.0
+
+
+@wp.func
 def top_face_distance(p: wp.vec3, a: wp.vec3, e2: float) -> float:
   """Distance from p (object frame) to the top face {z = a3, (x, y) inside the outline}:
   sqrt((p_z - a3)^2 + g^2), with g the horizontal gap to the outline measured along the
   depth axis plus any overshoot of the long axis,
-      x_edge(y) = a1 max(1 - |y/a2|^(2/e2), 0)^(e2/2),
-      g = sqrt(max(|x| - x_edge, 0)^2 + max(|y| - a2, 0)^2)   (0 inside the outline).
+      g = sqrt(max(|x| - x_edge(y), 0)^2 + max(|y| - a2, 0)^2)   (0 inside the outline).
   g is the distance to the outline point (x_edge(y), y), or (0, ±a2) beyond the ends, so the
   result bounds the nearest-point distance from above: equal on and over the face and, for a
   box-like outline (e2 -> 0), beside the long faces (|y| <= a2); an approximation elsewhere.
-
-  |y/a2|^(2/e2) (a power of up to 20 for e2 = 0.1) is only taken for |y| < a2, where it
-  lies in [0, 1); beyond, x_edge = 0.
   """
-  v = wp.abs(p[1]) / a[1]
-  x_edge = float(0.0)
-  if v < 1.0:
-    x_edge = a[0] * wp.pow(wp.max(1.0 - wp.pow(v, 2.0 / e2), 0.0), 0.5 * e2)
+  x_edge = top_outline_x_edge(p[1], a[0], a[1], e2)
   gx = wp.max(wp.abs(p[0]) - x_edge, 0.0)
+  gy = wp.max(wp.abs(p[1]) - a[1], 0.0)
+  h = p[2] - a[2]
+  return wp.sqrt(h * h + gx * gx + gy * gy)
+
+
+@wp.func
+def far_edge_distance(p: wp.vec3, a: wp.vec3, e2: float, start_side: float) -> float:
+  """Distance from p (object frame) to the far rim of the top face: the outline point
+  (-start_side x_edge(y), y, a3) on the side opposite to the finger's start side, at the
+  tip's own width y (clamped to the ends, where x_edge = 0):
+      sqrt((p_x + start_side x_edge(y))^2 + (p_z - a3)^2 + max(|y| - a2, 0)^2).
+  It falls steadily along a crossing (up the near side, across the top, to the far rim)."""
+  x_far = -start_side * top_outline_x_edge(p[1], a[0], a[1], e2)
+  gx = p[0] - x_far
   gy = wp.max(wp.abs(p[1]) - a[1], 0.0)
   h = p[2] - a[2]
   return wp.sqrt(h * h + gx * gx + gy * gy)
@@ -263,6 +284,7 @@ def contact_state_kernel(
   side: wp.array2d(dtype=float),
   dz: wp.array2d(dtype=float),
   dtop: wp.array2d(dtype=float),
+  dfar: wp.array2d(dtype=float),
   dx: wp.array2d(dtype=float),
   theta: wp.array2d(dtype=float),
   touch: wp.array2d(dtype=int),
@@ -271,7 +293,7 @@ def contact_state_kernel(
   desired: wp.array(dtype=int),
   stage_out: wp.array(dtype=int),
 ):
-  """One tid per world: per-finger side/dz/dtop/dx/theta/touch, the world's contact-state,
+  """One tid per world: per-finger side/dz/dtop/dfar/dx/theta/touch, the world's contact-state,
   and the crossing finger's progress (see the module docstring for the stage rule)."""
   worldid = wp.tid()
   obj_pos = xpos[worldid, object_body]
@@ -286,6 +308,7 @@ def contact_state_kernel(
     side[worldid, f] = side_of(p[0])
     dz[worldid, f] = a[2] - p[2]
     dtop[worldid, f] = top_face_distance(p, a, e[1])
+    dfar[worldid, f] = far_edge_distance(p, a, e[1], start_side[worldid, f])
     dx[worldid, f] = sq_signed_distance(p, a, e[0], e[1]) - tip_radius[f]
     theta[worldid, f] = pointing_angle(site_xmat[worldid, site], obj_mat)
     t = int(0)

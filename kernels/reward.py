@@ -3,8 +3,9 @@
     r = w_det r_det + r_X + w_att r_att + w_dir r_dir + w_rot r_rot + w_pos r_pos + r_term
 
 with F the crossing finger and s its reported stage (contact_state_kernel's stage_out):
-  r_det  = -((1 - k) max(dz_F, 0) + k dtop_F) at s <= det_max_stage (default 0), else 0,
-           k = det_to_face                          (detach: towards the top / top face)
+  r_det  = -((1 - k - j) max(dz_F, 0) + k dtop_F + j dfar_F) at s <= det_max_stage
+           (default 0), else 0; k = det_to_face, j = det_far_edge (both 0 by default)
+                                      (detach: towards the top / top face / far rim)
   r_X    = 0 (s = 0), c_X1 (s = 1), c_X1 + c_X2 (s >= 2)   (crossover)
   r_att  = 0 (s < 2), -dx_F (s = 2), -dx_F + c_att (s = 3)  (attach)
   r_dir  = -sum_{f != F} theta_f at s < dir_all_from_stage (default 2), else -sum_f theta_f
@@ -20,6 +21,14 @@ of crossing. But the height alone gives no signal for moving into the footprint 
 the top, which stage 1 needs. det_to_face = 1 uses the distance to the top face itself
 (contact_state's dtop, 0 only on the face): it keeps pulling the tip horizontally into the
 outline, and it also stops paying for lifting far above. Values in between mix the two.
+
+det_far_edge = 1 uses the distance to the far rim of the top face (contact_state's dfar, the
+outline point opposite the finger's start side): with det_max_stage = 1 a policy trained with
+the face distance laid the ring finger flat on the face on its start side and stayed there,
+since on the face dtop_F is at its floor and moving on paid nothing until the tip was down
+the far side. The rim distance falls along the whole crossing (up the near side, across the
+top, to the far rim), and it is continuous at the near rim (no drop of r_det on entering
+stage 1, as the face distance would have if it were swapped for the rim distance there).
 
 The paper says r_det "becomes 0 after the crossover"; Table II as we read it ends it with
 stage 0 (det_max_stage = 0). det_max_stage = 1 reads it as the whole crossover and keeps r_det
@@ -84,6 +93,9 @@ class RewardParams:
   det_to_face: float
   """0: r_det = -max(dz_F, 0) (height below the top); 1: r_det = -dtop_F (distance to the top
   face); in between, the linear mix."""
+  det_far_edge: float
+  """Weight j of the far-rim distance in r_det (module docstring); 0 (default) leaves r_det to
+  det_to_face; det_to_face + det_far_edge must not exceed 1."""
   det_max_stage: float
   """r_det is paid while the reported stage s <= det_max_stage. 0 (default, Table II as we
   read it): stage 0 only; 1: also while over the top (s = 1), so that with det_to_face = 1 a
@@ -102,7 +114,7 @@ class RewardParams:
 
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
-  "w_det", "det_to_face", "det_max_stage", "w_att", "w_dir", "dir_all_from_stage", "w_rot", "w_pos",
+  "w_det", "det_to_face", "det_far_edge", "det_max_stage", "w_att", "w_dir", "dir_all_from_stage", "w_rot", "w_pos",
   "drop_distance",
 )
 
@@ -111,18 +123,18 @@ DEFAULT_DROP_DISTANCE = 0.04
 
 TABLE_II = {
   "abc": dict(c_X1=0.1, c_X2=0.2, c_att=1.0, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
-              w_det=0.1, det_to_face=0.0, det_max_stage=0.0, w_att=0.1, w_dir=0.1, dir_all_from_stage=2.0,
+              w_det=0.1, det_to_face=0.0, det_far_edge=0.0, det_max_stage=0.0, w_att=0.1, w_dir=0.1, dir_all_from_stage=2.0,
               w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
   "d": dict(c_X1=0.2, c_X2=0.5, c_att=0.5, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
-            w_det=2.0, det_to_face=0.0, det_max_stage=0.0, w_att=1.0, w_dir=0.1, dir_all_from_stage=2.0,
+            w_det=2.0, det_to_face=0.0, det_far_edge=0.0, det_max_stage=0.0, w_att=1.0, w_dir=0.1, dir_all_from_stage=2.0,
             w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
 }
 """Table II of the paper (angles converted to radians), plus our drop_distance,
-det_to_face (0: r_det on the height below the top), det_max_stage (0: r_det at stage 0
+det_to_face and det_far_edge (0: r_det on the height below the top), det_max_stage (0: r_det at stage 0
 only) and dir_all_from_stage (2: theta_F joins r_dir from stage 2)."""
 
 
-ADDED_LATER = {"det_to_face": 0.0, "det_max_stage": 0.0, "dir_all_from_stage": 2.0}
+ADDED_LATER = {"det_to_face": 0.0, "det_far_edge": 0.0, "det_max_stage": 0.0, "dir_all_from_stage": 2.0}
 """Fields that configs written before they existed (older checkpoints) lack, with the value
 that gives the reward those were trained with."""
 
@@ -195,6 +207,7 @@ def reward_kernel(
   stage_out: wp.array(dtype=int),
   dz: wp.array2d(dtype=float),
   dtop: wp.array2d(dtype=float),
+  dfar: wp.array2d(dtype=float),
   dx: wp.array2d(dtype=float),
   theta: wp.array2d(dtype=float),
   # Out:
@@ -212,7 +225,8 @@ def reward_kernel(
   r_det = float(0.0)
   if float(s) <= params.det_max_stage:
     k = params.det_to_face
-    r_det = -((1.0 - k) * wp.max(dz[worldid, fing], 0.0) + k * dtop[worldid, fing])
+    j = params.det_far_edge
+    r_det = -((1.0 - k - j) * wp.max(dz[worldid, fing], 0.0) + k * dtop[worldid, fing] + j * dfar[worldid, fing])
 
   r_x = float(0.0)
   if s == 1:

@@ -23,16 +23,17 @@ TABLE_II = {
 }
 DROP_DISTANCE = 0.04
 DET_TO_FACE = 0.0  # our default: r_det on the height below the top
+DET_FAR_EDGE = 0.0  # our default: no far-rim distance in r_det
 DET_MAX_STAGE = 0.0  # our default: r_det at stage 0 only
 DIR_ALL_FROM_STAGE = 2.0  # our default: theta_F joins r_dir once down the far side
 
 
 def table_params(row: str) -> dict[str, float]:
   """Table II as a dict with angles in radians, the default drop distance, det_to_face,
-  det_max_stage and dir_all_from_stage."""
+  det_far_edge, det_max_stage and dir_all_from_stage."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
-              w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, w_att=w_att, w_dir=w_dir,
+              w_det=w_det, det_to_face=DET_TO_FACE, det_far_edge=DET_FAR_EDGE, det_max_stage=DET_MAX_STAGE, w_att=w_att, w_dir=w_dir,
               dir_all_from_stage=DIR_ALL_FROM_STAGE, w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
 
 
@@ -209,6 +210,15 @@ def top_face_distance(p, a, e2) -> np.ndarray:
   return np.hypot(p[..., 2] - a[..., 2], np.hypot(gx, gy))
 
 
+def far_edge_distance(p, a, e2, start_side) -> np.ndarray:
+  """The documented far-rim distance of points p [..., 3] (object frame) with start sides
+  [...]: to the outline point (-start_side x_edge(y), y, a3), |y| clamped to a2."""
+  p, a = np.asarray(p, np.float64), np.asarray(a, np.float64)
+  x_far = -np.asarray(start_side, np.float64) * top_outline_x_edge(p[..., 1], a[..., 0], a[..., 1], e2)
+  gy = np.maximum(np.abs(p[..., 1]) - a[..., 1], 0.0)
+  return np.sqrt((p[..., 0] - x_far) ** 2 + (p[..., 2] - a[..., 2]) ** 2 + gy ** 2)
+
+
 def top_face_nearest_distance(p, a, e2, n: int = 4000) -> np.ndarray:
   """The nearest-point distance from points p (m, 3) to the top faces (a (m, 3), e2 (m,)),
   for checking top_face_distance's bound: horizontally inside the outline the height alone,
@@ -315,6 +325,7 @@ def contact_state(object_body, tip_sites, tip_radius, crossing_finger, half_exte
   out["side"] = side(p[..., 0])
   out["dz"] = a[:, None, 2] - p[..., 2]
   out["dtop"] = top_face_distance(p, a[:, None, :], eps[:, None, 1].astype(np.float64))
+  out["dfar"] = far_edge_distance(p, a[:, None, :], eps[:, None, 1].astype(np.float64), start_side)
   e1 = np.repeat(eps[:, 0], 4)
   e2 = np.repeat(eps[:, 1], 4)
   if sdf is None:
@@ -357,17 +368,18 @@ def roll_pitch(obj_mat: np.ndarray, init_mat: np.ndarray) -> tuple[np.ndarray, n
   return np.arctan2(u[..., 1], u[..., 2]), np.arctan2(-u[..., 0], u[..., 2])
 
 
-def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, stage_out, dz, dtop, dx, theta):
+def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, stage_out, dz, dtop, dfar, dx, theta):
   """Per world: reward, weighted terms [w, 7], terminated, cause, success, and the
   continuous quantities behind the termination tests (for boundary screening)."""
   P = params
   f = crossing_finger
   s = np.asarray(stage_out)
   nw = s.shape[0]
-  k = P["det_to_face"]  # 0: the height below the top, 1: the distance to the top face
+  k = P["det_to_face"]  # 1: the distance to the top face
+  j = P["det_far_edge"]  # 1: the distance to the far rim; 0 and 0: the height below the top
   # the stages that pay r_det: 0 .. det_max_stage (stage 0 only by default, 0 and 1 with 1)
   paid = np.isin(s, [stage for stage in range(4) if stage <= P["det_max_stage"]])
-  r_det = np.where(paid, -(1.0 - k) * np.maximum(dz[:, f], 0.0) - k * dtop[:, f], 0.0)
+  r_det = np.where(paid, -(1.0 - k - j) * np.maximum(dz[:, f], 0.0) - k * dtop[:, f] - j * dfar[:, f], 0.0)
   r_x = np.select([s == 0, s == 1], [0.0, P["c_X1"]], P["c_X1"] + P["c_X2"])
   r_att = np.select([s < 2, s == 2], [0.0, -dx[:, f]], -dx[:, f] + P["c_att"])
   others = [g for g in range(4) if g != f]

@@ -110,7 +110,7 @@ def launch_record_start(data, reset_mask, start_side, init_pos, init_xmat, stage
   return [o.numpy() for o in outs]
 
 
-CS_OUTPUTS = ("side", "dz", "dtop", "dx", "theta", "touch", "order_ok", "all_touch", "desired", "stage_out")
+CS_OUTPUTS = ("side", "dz", "dtop", "dfar", "dx", "theta", "touch", "order_ok", "all_touch", "desired", "stage_out")
 
 
 def launch_contact_state(data, a, eps, tip_radius, link_contact, start_side, stage, crossing_finger):
@@ -118,7 +118,7 @@ def launch_contact_state(data, a, eps, tip_radius, link_contact, start_side, sta
   stored progress, as in a rollout); returns the outputs as NumPy plus 'stage'."""
   nw = data["xpos"].shape[0]
   out = dict(side=wp.zeros((nw, 4), dtype=float, device=DEVICE), dz=wp.zeros((nw, 4), dtype=float, device=DEVICE),
-             dtop=wp.zeros((nw, 4), dtype=float, device=DEVICE),
+             dtop=wp.zeros((nw, 4), dtype=float, device=DEVICE), dfar=wp.zeros((nw, 4), dtype=float, device=DEVICE),
              dx=wp.zeros((nw, 4), dtype=float, device=DEVICE), theta=wp.zeros((nw, 4), dtype=float, device=DEVICE),
              touch=wp.zeros((nw, 4), dtype=int, device=DEVICE), order_ok=wp.zeros(nw, dtype=int, device=DEVICE),
              all_touch=wp.zeros(nw, dtype=int, device=DEVICE), desired=wp.zeros(nw, dtype=int, device=DEVICE),
@@ -322,6 +322,7 @@ def test_contact_state_matches_reference_on_random_worlds():
     clear_end = away_from_the_ends(r["p_obj"], a)
     np.testing.assert_allclose(got["dz"], r["dz"], atol=2e-6, err_msg=msg(tag, "dz"))
     np.testing.assert_allclose(got["dtop"][clear_end], r["dtop"][clear_end], atol=3e-6, err_msg=msg(tag, "dtop"))
+    np.testing.assert_allclose(got["dfar"][clear_end], r["dfar"][clear_end], atol=3e-6, err_msg=msg(tag, "dfar"))
     np.testing.assert_allclose(got["theta"], r["theta"], atol=2e-5, err_msg=msg(tag, "theta"))
     np.testing.assert_allclose(got["dx"], r["dx"], atol=1e-3, err_msg=msg(tag, "dx vs reference distance (SPEC: 1 mm)"))
     np.testing.assert_array_equal(got["touch"], r["touch"], err_msg=msg(tag, "touch"))
@@ -463,6 +464,95 @@ def test_top_face_distance_hand_checked():
   want = ref.top_face_distance(data["site_xpos"][:, TIP_SITES[2]].astype(np.float64), a.astype(np.float64),
                                eps[:, 1].astype(np.float64))
   np.testing.assert_allclose(want, [c[3] for c in cases], atol=1e-6, err_msg=msg("the reference's own hand check"))
+
+
+def test_far_edge_distance_matches_reference_on_random_tips():
+  """dfar of every finger against the reference on random shapes (half with e2 in [0.1, 1])
+  and poses, for both start sides, with tips on either side, above and below the top and
+  beyond the ends; it is never below the distance to the far rim's nearest outline point."""
+  rng = rng_for("dfar_random")
+  nw = 256
+  a, eps = random_shapes(rng, nw)
+  eps[: nw // 2, 1] = rng.uniform(0.1, 1.0, nw // 2)
+  pos, mat = random_poses(rng, nw)
+  a64, e2 = a.astype(np.float64), eps[:, 1].astype(np.float64)
+  u = rng.uniform(-1.0, 1.0, (nw, 4, 3))
+  tips = np.stack([u[..., 0] * (a64[:, None, 0] + 0.02), u[..., 1] * (a64[:, None, 1] + 0.02),
+                   a64[:, None, 2] + 0.03 * u[..., 2]], axis=-1)
+  data = world_data(rng, pos, mat, tips, ref.random_rotations(rng, nw * 4).reshape(nw, 4, 3, 3))
+  start_side = rng.choice([-1.0, 1.0], (nw, 4)).astype(np.float32)
+  got = launch_contact_state(data, a, eps, np.full(4, 0.008), np.zeros((nw, 12)), start_side,
+                             _arr(np.zeros(nw, np.int32), int), 0)["dfar"]
+  p = ref.to_object_frame(data["site_xpos"][:, TIP_SITES].astype(np.float64),
+                          data["xpos"][:, None, OBJECT_BODY].astype(np.float64),
+                          data["xmat"][:, None, OBJECT_BODY].astype(np.float64))
+  want = ref.far_edge_distance(p, a64[:, None], e2[:, None], start_side)
+  clear = away_from_the_ends(p, a)
+  np.testing.assert_allclose(got[clear], want[clear], atol=3e-6, err_msg=msg("dfar vs reference"))
+  near_side = np.sign(p[..., 0]) == start_side
+  beyond = np.abs(p[..., 1]) > a64[:, None, 1]
+  for name, sel in (("on the start side", near_side), ("on the far side", ~near_side), ("beyond an end", beyond),
+                    ("start side -1", start_side < 0), ("start side +1", start_side > 0)):
+    assert sel.sum() >= 20, msg("random tips did not cover", name, sel.sum())
+  # the far rim as a dense polyline of outline points on the far side: dfar uses the point at
+  # the tip's own width, so it bounds the nearest rim distance from above
+  u = np.linspace(0.0, 1.0, 4000)  # denser towards t = 0 and π/2, where small e2 turns the corners
+  t = 0.5 * np.pi * np.unique(np.concatenate([u, u ** 8, 1.0 - u ** 8]))
+  for w in rng.choice(nw, 32, replace=False):
+    ox = a64[w, 0] * np.cos(t) ** e2[w]
+    oy = a64[w, 1] * np.sin(t) ** e2[w]
+    ends = [[0.0, a64[w, 1]], [0.0, -a64[w, 1]]]  # exact: cos(π/2)^e2 is not 0 in floats
+    rim = np.concatenate([np.stack([ox, oy], 1), np.stack([ox, -oy], 1), ends])
+    for f in np.flatnonzero(clear[w]):
+      far_x = -start_side[w, f] * rim[:, 0]
+      nearest = np.sqrt((p[w, f, 0] - far_x) ** 2 + (p[w, f, 1] - rim[:, 1]) ** 2
+                        + (p[w, f, 2] - a64[w, 2]) ** 2).min()
+      assert got[w, f] >= nearest - 1e-5, msg("dfar below the nearest far-rim distance", w, f, got[w, f], nearest)
+
+
+def test_far_edge_distance_hand_checked_and_falls_along_a_crossing():
+  """Identity pose, start side +1 (the crossing goes from +x to -x): hand-checked values, and
+  dfar falls at every step up the near side to the top's height, across the top (at a
+  clearance h) and down onto the far rim; rising by h to clear the rim costs only ~h²/(2·2a1)."""
+  a1, a2, a3 = 0.0125, WIDTH / 2, HEIGHT / 2
+  h, d = 0.007, 0.004
+  x_e1 = a1 * 0.8  # e2 = 1: at y = 0.6 a2 the outline is at x = 0.8 a1
+  cases = [  # (name, e2, tip, dfar)
+    ("on the far rim of a box-like top", 0.1, (-a1, 0, a3), 0.0),
+    ("over the centre at height h", 0.5, (0, 0, a3 + h), np.hypot(a1, h)),
+    ("beside the near long face at the top height", 0.1, (a1 + d, 0, a3), 2 * a1 + d),
+    ("below the top beside the near face", 0.1, (a1 + d, 0.5 * a2, a3 - h), np.hypot(2 * a1 + d, h)),
+    ("down the far side", 0.1, (-a1 - d, 0, a3 - h), np.hypot(d, h)),
+    ("beside an ellipse on the far side", 1.0, (-a1, 0.6 * a2, a3), a1 - x_e1),
+    ("over an ellipse, near side", 1.0, (x_e1, -0.6 * a2, a3 + h), np.hypot(2 * x_e1, h)),
+    ("beyond the end, on the axis", 0.5, (0, a2 + d, a3 + h), np.hypot(d, h)),
+  ]
+  path = [(a1 + d, 0.0, z) for z in np.linspace(a3 - 0.02, a3, 6)]  # up the near side
+  path += [(a1 + d, 0.0, a3 + h)]  # clearing the rim
+  path += [(x, 0.0, a3 + h) for x in np.linspace(a1, -a1, 7)]  # across the top
+  path += [(-a1, 0.0, z) for z in np.linspace(a3 + 0.6 * h, a3, 4)]  # down onto the far rim
+  tips_f = [c[2] for c in cases] + path
+  nw = len(tips_f)
+  a = np.tile(np.array([a1, a2, a3], np.float32), (nw, 1))
+  eps = np.array([[E1, c[1]] for c in cases] + [[E1, 0.1]] * len(path), np.float32)
+  tips = np.tile(np.array([[-0.02, 0.0, 0.04], [0.02, 0.03, 0.04], [0.02, 0.0, 0.04], [0.02, -0.03, 0.04]]),
+                 (nw, 1, 1))
+  tips[:, 3] = tips_f
+  data = world_data(np.random.default_rng(0), np.zeros((nw, 3)), np.tile(np.eye(3), (nw, 1, 1)), tips,
+                    np.tile(np.eye(3), (nw, 4, 1, 1)))
+  got = launch_contact_state(data, a, eps, np.full(4, 0.008), np.zeros((nw, 12)), np.ones((nw, 4)),
+                             _arr(np.zeros(nw, np.int32), int), 3)["dfar"][:, 3]
+  for w, c in enumerate(cases):
+    assert abs(got[w] - c[3]) < 1e-6, msg(c[0], "dfar", got[w], "want", c[3])
+  along = got[len(cases):]
+  up, across = along[:6], along[6:14]
+  assert np.all(np.diff(up) < 0) and np.all(np.diff(along[6:]) < 0), msg("dfar must fall along the crossing", along)
+  bump = across[0] - up[-1]
+  assert 0 < bump < h * h / (2 * (2 * a1 + d)) + 1e-6, msg("rising to clear the rim", bump)
+  assert along[-1] < 1e-6, msg("dfar on the far rim", along[-1])
+  want = ref.far_edge_distance(np.array(tips_f), a.astype(np.float64), eps[:, 1].astype(np.float64), np.ones(nw))
+  np.testing.assert_allclose(want[: len(cases)], [c[3] for c in cases], atol=1e-6,
+                             err_msg=msg("the reference's own hand check"))
 
 
 # ----------------------------------------------------------------------------- boundaries

@@ -13,10 +13,10 @@ from apricot.kernels import contact_state as cs
 from apricot.kernels import reward as rw
 
 
-@pytest.mark.parametrize("det_to_face", [0.0, 1.0])
-def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_face):
+@pytest.mark.parametrize("det_to_face, det_far_edge", [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)])
+def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_face, det_far_edge):
   n = 8
-  reward = rw.params_to_dict(rw.params_abc(det_to_face=det_to_face))
+  reward = rw.params_to_dict(rw.params_abc(det_to_face=det_to_face, det_far_edge=det_far_edge, det_max_stage=1.0))
   env = ApricotEnv(EnvConfig(num_envs=n, device="cpu", seed=test_seed % 1000, reward=reward), bank_report.bank)
   gen = torch.Generator().manual_seed(test_seed)
   for _ in range(4):  # past the first (capturing) step: the replayed graph is under test
@@ -31,7 +31,7 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_
   s, d = env.sim, env.sim.data
   z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device="cpu")  # noqa: E731
   stage = wp.array(stage_before, dtype=int, device="cpu")
-  outs = dict(side=z(n, 4), dz=z(n, 4), dtop=z(n, 4), dx=z(n, 4), theta=z(n, 4), touch=z(n, 4, dtype=int),
+  outs = dict(side=z(n, 4), dz=z(n, 4), dtop=z(n, 4), dfar=z(n, 4), dx=z(n, 4), theta=z(n, 4), touch=z(n, 4, dtype=int),
               order_ok=z(n, dtype=int), all_touch=z(n, dtype=int), desired=z(n, dtype=int), stage_out=z(n, dtype=int))
   wp.launch(cs.contact_state_kernel, dim=n, device="cpu",
             inputs=[s.object_body, env._tip_sites, env._tip_radius, env.cfg.crossing_finger, env._half_extents,
@@ -48,7 +48,7 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_
   wp.launch(rw.reward_kernel, dim=n, device="cpu",
             inputs=[env.params, env.cfg.crossing_finger, s.object_body, d.xpos, d.xmat,
                     wp.array(init_pos, dtype=wp.vec3, device="cpu"), wp.array(init_xmat, dtype=wp.mat33, device="cpu"),
-                    outs["stage_out"], outs["dz"], outs["dtop"], outs["dx"], outs["theta"]],
+                    outs["stage_out"], outs["dz"], outs["dtop"], outs["dfar"], outs["dx"], outs["theta"]],
             outputs=[reward, terms, term, cause, success])
   np.testing.assert_array_equal(reward.numpy()[keep], env.rewards.numpy()[keep])
   np.testing.assert_array_equal(terms.numpy()[keep], env.terms.numpy()[keep])

@@ -35,6 +35,7 @@ PRIMITIVES = ("primitive_a", "primitive_b", "primitive_c", "primitive_d")
 @pytest.mark.parametrize("field, default, task_name, alongside", [
   ("det_to_face", 0.0, "primitive_a", ()),  # 1: r_det on the distance to the top face
   ("det_max_stage", 0.0, "primitive_a", ("reward.det_to_face=1",)),  # 1: r_det also over the top
+  ("det_far_edge", 0.0, "primitive_c", ("reward.det_max_stage=1",)),  # 1: r_det on the distance to the far rim
   ("dir_all_from_stage", 2.0, "primitive_d", ()),  # 1: theta_F in r_dir from stage 1
 ])
 def test_reward_options_are_task_settings(field, default, task_name, alongside):
@@ -55,6 +56,15 @@ def test_reward_options_are_task_settings(field, default, task_name, alongside):
   assert task.reward[field] == default
   with pytest.raises(ApricotError, match="expected a float"):
     apply_to_task(task, [f"reward.{field}=word"])
+
+
+@pytest.mark.parametrize("pairs", [("reward.det_to_face=0.6", "reward.det_far_edge=0.5"), ("reward.det_far_edge=-0.1",),
+                                   ("reward.det_to_face=1.5",)])
+def test_r_det_mix_weights_out_of_range_fail(pairs):
+  with pytest.raises(ApricotError, match="each must be in"):
+    apply_to_task(get_task("primitive_a"), list(pairs))
+  new = apply_to_task(get_task("primitive_a"), ["reward.det_to_face=0.5", "reward.det_far_edge=0.5"])
+  assert (new.reward["det_to_face"], new.reward["det_far_edge"]) == (0.5, 0.5)
 
 
 @pytest.mark.parametrize("task_name", ["primitive_a", "primitive_d"])

@@ -19,7 +19,7 @@ from test_contact_state import DEVICE, NBODY, OBJECT_BODY, Script, _arr, grasp_l
 ROWS = {"abc": rw.params_abc, "d": rw.params_d}
 
 
-def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dx, theta):
+def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dfar, dx, theta):
   nw = len(stage_out)
   out = dict(reward=wp.zeros(nw, dtype=float, device=DEVICE), terms=wp.zeros((nw, 7), dtype=float, device=DEVICE),
              terminated=wp.zeros(nw, dtype=int, device=DEVICE), cause=wp.zeros(nw, dtype=int, device=DEVICE),
@@ -29,7 +29,7 @@ def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stag
             inputs=[params, int(crossing_finger), OBJECT_BODY, _arr(f32(xpos), wp.vec3), _arr(f32(xmat), wp.mat33),
                     _arr(f32(init_pos), wp.vec3), _arr(f32(init_xmat), wp.mat33),
                     _arr(np.asarray(stage_out, np.int32), int), _arr(f32(dz), float), _arr(f32(dtop), float),
-                    _arr(f32(dx), float), _arr(f32(theta), float)],
+                    _arr(f32(dfar), float), _arr(f32(dx), float), _arr(f32(theta), float)],
             outputs=list(out.values()), device=DEVICE)
   return {k: v.numpy() for k, v in out.items()}
 
@@ -43,10 +43,10 @@ def bodies(rng, obj_pos, obj_mat):
   return xpos.astype(np.float32), xmat.astype(np.float32)
 
 
-def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dx, theta):
+def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dfar, dx, theta):
   d = lambda v: np.asarray(v, np.float32).astype(np.float64)
   return ref.reward(params, f, d(xpos)[:, OBJECT_BODY], d(xmat)[:, OBJECT_BODY], d(init_pos), d(init_xmat),
-                    stage_out, d(dz), d(dtop), d(dx), d(theta))
+                    stage_out, d(dz), d(dtop), d(dfar), d(dx), d(theta))
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -69,8 +69,10 @@ def test_table_ii_rows_and_overrides():
   assert rw.params_to_dict(rw.params_d(det_max_stage=1.0))["det_max_stage"] == 1.0, msg("det_max_stage override")
   assert rw.params_to_dict(rw.params_d(dir_all_from_stage=1.0))["dir_all_from_stage"] == 1.0, \
     msg("dir_all_from_stage override")
-  assert set(rw.ADDED_LATER) == {"det_to_face", "det_max_stage", "dir_all_from_stage"}, msg(rw.ADDED_LATER)
-  for lacking in (("det_max_stage",), ("det_to_face", "det_max_stage"), ("dir_all_from_stage",),
+  assert rw.params_to_dict(rw.params_d(det_far_edge=1.0))["det_far_edge"] == 1.0, msg("det_far_edge override")
+  assert set(rw.ADDED_LATER) == {"det_to_face", "det_far_edge", "det_max_stage", "dir_all_from_stage"}, \
+    msg(rw.ADDED_LATER)
+  for lacking in (("det_max_stage",), ("det_to_face", "det_max_stage"), ("dir_all_from_stage",), ("det_far_edge",),
                   ("det_to_face", "det_max_stage", "dir_all_from_stage")):  # configs from before the fields
     old = {k: v for k, v in rw.TABLE_II["abc"].items() if k not in lacking}
     assert rw.params_to_dict(rw.make_params(**old)) == rw.params_to_dict(rw.params_abc()), msg("older config", lacking)
@@ -98,9 +100,10 @@ def random_reward_inputs(rng, nw):
   stage = rng.integers(0, 4, nw)
   dz = rng.uniform(-0.03, 0.03, (nw, 4))
   dtop = np.hypot(dz, rng.uniform(0.0, 0.03, (nw, 4)) * (rng.random((nw, 4)) < 0.7))
+  dfar = np.hypot(dz, rng.uniform(0.0, 0.06, (nw, 4)))
   dx = rng.uniform(-0.005, 0.03, (nw, 4))
   theta = rng.uniform(0.0, 0.8, (nw, 4))
-  return xpos, xmat, init_pos, init_mat, stage, dz, dtop, dx, theta
+  return xpos, xmat, init_pos, init_mat, stage, dz, dtop, dfar, dx, theta
 
 
 def test_reward_matches_reference_on_random_worlds():
@@ -109,7 +112,7 @@ def test_reward_matches_reference_on_random_worlds():
   rows = [("abc", rw.params_abc(), ref.table_params("abc")), ("d", rw.params_d(), ref.table_params("d"))]
   custom = dict(c_X1=rng.uniform(0, 1), c_X2=rng.uniform(0, 1), c_att=rng.uniform(0, 2), c_term=rng.uniform(0, 1),
                 theta1=rng.uniform(1.4, 2.4), theta2=rng.uniform(0.15, 0.3), w_det=rng.uniform(0, 3),
-                det_to_face=rng.uniform(0, 1), det_max_stage=float(rng.integers(0, 2)), w_att=rng.uniform(0, 3),
+                det_to_face=rng.uniform(0, 1), det_far_edge=rng.uniform(0, 1), det_max_stage=float(rng.integers(0, 2)), w_att=rng.uniform(0, 3),
                 w_dir=rng.uniform(0, 1), dir_all_from_stage=float(rng.integers(1, 3)), w_rot=rng.uniform(0, 1),
                 w_pos=rng.uniform(0, 1), drop_distance=rng.uniform(0.02, 0.045))
   rows.append(("custom", rw.params_abc(**custom), custom))
@@ -118,6 +121,8 @@ def test_reward_matches_reference_on_random_worlds():
                  {**ref.table_params(row), "det_to_face": 1.0}))
     rows.append((f"{row}, det_to_face=1, det_max_stage=1", ROWS[row](det_to_face=1.0, det_max_stage=1.0),
                  {**ref.table_params(row), "det_to_face": 1.0, "det_max_stage": 1.0}))
+    rows.append((f"{row}, det_far_edge=1, det_max_stage=1", ROWS[row](det_far_edge=1.0, det_max_stage=1.0),
+                 {**ref.table_params(row), "det_far_edge": 1.0, "det_max_stage": 1.0}))
     rows.append((f"{row}, dir_all_from_stage=1", ROWS[row](dir_all_from_stage=1.0),
                  {**ref.table_params(row), "dir_all_from_stage": 1.0}))
   causes = np.zeros(3, int)
@@ -150,23 +155,26 @@ def test_reward_matches_reference_on_random_worlds():
 @pytest.mark.parametrize("det_max_stage", [0.0, 1.0])
 def test_det_max_stage_sets_the_stages_that_pay_r_det(det_max_stage):
   """r_det at s <= det_max_stage: stage 0 always, stage 1 only with det_max_stage = 1, stage
-  >= 2 never; on random worlds at every stage, for the height, the face distance and a mix."""
+  >= 2 never; on random worlds at every stage, for the height, the face distance, the far-rim
+  distance and a mix of the three."""
   rng = rng_for(f"det_max_stage{det_max_stage}")
   nw = 400
   for row in ("abc", "d"):
-    for face in (0.0, 1.0, rng.uniform(0.2, 0.8)):
-      params = ROWS[row](det_to_face=face, det_max_stage=det_max_stage)
-      P = {**ref.table_params(row), "det_to_face": face, "det_max_stage": det_max_stage}
+    mix = rng.uniform(0.1, 0.45, 2)
+    for face, far in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), tuple(mix)):
+      params = ROWS[row](det_to_face=face, det_far_edge=far, det_max_stage=det_max_stage)
+      P = {**ref.table_params(row), "det_to_face": face, "det_far_edge": far, "det_max_stage": det_max_stage}
       for f in range(4):
         inputs = random_reward_inputs(rng, nw)
-        stage, dz, dtop = inputs[4], inputs[5], inputs[6]
+        stage, dz, dtop, dfar = inputs[4], inputs[5], inputs[6], inputs[7]
         assert set(np.unique(stage)) == {0, 1, 2, 3}, msg("not every stage drawn", np.unique(stage))
-        tag = f"row {row}, det_to_face {face:.3f}, det_max_stage {det_max_stage}, crossing finger {f}"
+        tag = f"row {row}, det_to_face {face:.3f}, det_far_edge {far:.3f}, det_max_stage {det_max_stage}, crossing finger {f}"
         got = launch_reward(params, f, *inputs)["terms"][:, 0]
         want = reference_reward(P, f, *inputs)["terms"][:, 0]
         np.testing.assert_allclose(got, want, atol=3e-6, err_msg=msg(tag, "r_det vs the reference"))
         d32 = lambda v: np.asarray(v, np.float32).astype(np.float64)
-        det = -P["w_det"] * ((1.0 - face) * np.maximum(d32(dz[:, f]), 0.0) + face * d32(dtop[:, f]))
+        det = -P["w_det"] * ((1.0 - face - far) * np.maximum(d32(dz[:, f]), 0.0) + face * d32(dtop[:, f])
+                             + far * d32(dfar[:, f]))
         for s in range(4):
           at = stage == s
           if s <= det_max_stage:
@@ -201,7 +209,7 @@ def test_dir_all_from_stage_sets_the_stages_that_count_theta_F(from_stage):
       theta[kind < 0.2, f] = 0.0  # pointing straight down
       curled = kind > 0.8
       theta[curled, f] = rng.uniform(2.5, 2.9, curled.sum())  # curled into the palm, pointing up
-      inputs[8] = theta
+      inputs[9] = theta
       tag = f"row {row}, dir_all_from_stage {from_stage}, crossing finger {f}"
       got = launch_reward(params, f, *inputs)
       alt = launch_reward(other, f, *inputs)
@@ -325,8 +333,9 @@ def test_termination_boundaries():
     theta = np.stack([special[c[1]] if isinstance(c[1], str) else c[1] for c in cases])
     dz, dx = rng.uniform(-0.02, 0.02, (2, nw, 4))
     dtop = np.abs(dz) + 0.01
-    got = launch_reward(params, f, xpos, xmat, init_pos, init_mat, stage, dz, dtop, dx, theta)
-    want = reference_reward(P, f, xpos, xmat, init_pos, init_mat, stage, dz, dtop, dx, theta)
+    dfar = np.abs(dz) + 0.02
+    got = launch_reward(params, f, xpos, xmat, init_pos, init_mat, stage, dz, dtop, dfar, dx, theta)
+    want = reference_reward(P, f, xpos, xmat, init_pos, init_mat, stage, dz, dtop, dfar, dx, theta)
     for w, c in enumerate(cases):
       tag = f"params {name}: {c[0]}"
       assert got["cause"][w] == c[5] and want["cause"][w] == c[5], msg(tag, "cause", got["cause"][w], want["cause"][w])
@@ -348,27 +357,30 @@ def test_drop_distance_is_strict():
   xpos[:, OBJECT_BODY] = disp
   xmat = np.tile(np.eye(3, dtype=np.float32), (nw, NBODY, 1, 1))
   got = launch_reward(params, 0, xpos, xmat, np.zeros((nw, 3)), np.tile(np.eye(3), (nw, 1, 1)), np.full(nw, 3),
-                      np.zeros((nw, 4)), np.zeros((nw, 4)), np.zeros((nw, 4)), np.full((nw, 4), 0.1))
+                      np.zeros((nw, 4)), np.zeros((nw, 4)), np.zeros((nw, 4)), np.zeros((nw, 4)), np.full((nw, 4), 0.1))
   np.testing.assert_array_equal(got["cause"], [0, 0, 1], err_msg=msg("exactly at / one ulp above drop_distance"))
 
 
 # ----------------------------------------------------------------------------- scripted crossing
 
-@pytest.mark.parametrize("crossing_finger,row,face,max_stage,dir_from",
-                         [(3, "abc", 0.0, 0.0, 2.0), (1, "d", 0.0, 0.0, 2.0), (3, "abc", 1.0, 0.0, 2.0),
-                          (1, "d", 1.0, 0.0, 2.0), (3, "abc", 1.0, 1.0, 2.0), (1, "d", 1.0, 1.0, 2.0),
-                          (3, "abc", 1.0, 1.0, 1.0), (1, "d", 0.0, 0.0, 1.0)])
-def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, face, max_stage, dir_from):
+@pytest.mark.parametrize("crossing_finger,row,face,max_stage,dir_from,far",
+                         [(3, "abc", 0.0, 0.0, 2.0, 0.0), (1, "d", 0.0, 0.0, 2.0, 0.0), (3, "abc", 1.0, 0.0, 2.0, 0.0),
+                          (1, "d", 1.0, 0.0, 2.0, 0.0), (3, "abc", 1.0, 1.0, 2.0, 0.0), (1, "d", 1.0, 1.0, 2.0, 0.0),
+                          (3, "abc", 1.0, 1.0, 1.0, 0.0), (1, "d", 0.0, 0.0, 1.0, 0.0), (3, "abc", 0.0, 1.0, 2.0, 1.0),
+                          (0, "d", 0.0, 1.0, 2.0, 1.0)])
+def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, face, max_stage, dir_from, far):
   """F lifts off its start side, rises above the top, moves in towards the footprint,
   crosses it, comes down on the far side and attaches, then loses and regains contact; the
   object stays put. face = det_to_face: r_det on the height below the top or on the
   distance to the top face; max_stage = det_max_stage: r_det at stage 0 only, or also over
   the top (stage 1); dir_from = dir_all_from_stage: theta_F joins r_dir down the far side
-  (stage 2) or already over the top."""
-  rng = rng_for(f"trajectory{crossing_finger}{face}{max_stage}{dir_from}")
+  (stage 2) or already over the top; far = det_far_edge: r_det on the distance to the far rim
+  (with face = 0), which also pays for moving across the top."""
+  rng = rng_for(f"trajectory{crossing_finger}{face}{max_stage}{dir_from}{far}")
   f = crossing_finger
-  params = ROWS[row](det_to_face=face, det_max_stage=max_stage, dir_all_from_stage=dir_from)
-  P = {**ref.table_params(row), "det_to_face": face, "det_max_stage": max_stage, "dir_all_from_stage": dir_from}
+  params = ROWS[row](det_to_face=face, det_far_edge=far, det_max_stage=max_stage, dir_all_from_stage=dir_from)
+  P = {**ref.table_params(row), "det_to_face": face, "det_far_edge": far, "det_max_stage": max_stage,
+       "dir_all_from_stage": dir_from}
   nw = 6
   s = Script(rng, nw, f)
   a = s.a.astype(np.float64)
@@ -410,12 +422,12 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, fa
     assert np.all(got["stage_out"] == expect), msg(tag, "stage", got["stage_out"])
     assert np.all(got["stage"] == min(expect, 2)), msg(tag, "stored progress", got["stage"])
     rew = launch_reward(params, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, got["stage_out"], got["dz"],
-                        got["dtop"], got["dx"], got["theta"])
+                        got["dtop"], got["dfar"], got["dx"], got["theta"])
     rs = reference_state(d, s.a, s.eps, s.tip_radius, links, s.start_side, prev, f)
     np.testing.assert_array_equal(rs["stage_out"], expect, err_msg=msg(tag, "reference stage"))
     prev = got["stage"]
     want = reference_reward(P, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, rs["stage_out"], rs["dz"],
-                            rs["dtop"], rs["dx"], rs["theta"])
+                            rs["dtop"], rs["dfar"], rs["dx"], rs["theta"])
     np.testing.assert_allclose(rew["terms"], want["terms"], atol=1e-3 * max(P["w_att"], 1e-3) + 3e-6,
                                err_msg=msg(tag, "terms vs the reference chain"))
     np.testing.assert_allclose(rew["reward"], rew["terms"].sum(axis=1), atol=1e-6, err_msg=msg(tag, "reward != sum"))
@@ -425,9 +437,11 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, fa
     gap = np.maximum(np.abs(x) - ref.top_outline_x_edge(tips[:, f, 1], a1, a[:, 1], s.eps[:, 1].astype(np.float64)),
                      0.0)
     if expect <= max_stage:
-      want_det = np.hypot(dz_f, gap) if face else np.maximum(dz_f, 0.0)
-      np.testing.assert_allclose(t["det"], -P["w_det"] * want_det, atol=3e-6,
-                                 err_msg=msg(tag, "r_det = -dtop_F" if face else "r_det = -max(dz_F, 0)"))
+      # the far rim at the tip's y, on the side opposite to s0
+      x_far = -s0 * ref.top_outline_x_edge(tips[:, f, 1], a1, a[:, 1], s.eps[:, 1].astype(np.float64))
+      want_det = np.hypot(x - x_far, dz_f) if far else np.hypot(dz_f, gap) if face else np.maximum(dz_f, 0.0)
+      what = "r_det = -dfar_F" if far else "r_det = -dtop_F" if face else "r_det = -max(dz_F, 0)"
+      np.testing.assert_allclose(t["det"], -P["w_det"] * want_det, atol=3e-6, err_msg=msg(tag, what))
     else:
       assert np.all(t["det"] == 0.0), msg(tag, "r_det after crossing")
     want_x = (0.0, P["c_X1"], P["c_X1"] + P["c_X2"], P["c_X1"] + P["c_X2"])[expect]
@@ -455,7 +469,9 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, fa
     assert np.all(det[over] < -0.5 * P["w_det"] * 0.008), msg("r_det over the top", det[over].T)
   else:
     assert np.all(det[over] == 0.0), msg("no r_det over the top", det[over].T)
-  if face:
+  if far:  # the far rim pulls the tip across the top as well
+    assert np.all(np.diff(det[over[:3]], axis=0) > 0), msg("r_det must increase across the top", det[over].T)
+  if face or far:
     assert np.all(det[lifting[-1]] < det[lifting[-2]]), msg("lifting far above the top must cost", det[lifting].T)
     assert np.all(np.diff(det[moving_in], axis=0) > 0), msg("r_det must increase moving in", det[moving_in].T)
   else:

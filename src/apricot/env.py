@@ -123,7 +123,8 @@ class ApricotEnv:
       self._stage, self._stage_out = z(n, dtype=int), z(n, dtype=int)
       self._start_side = z(n, 4)
       self._init_pos, self._init_xmat = z(n, dtype=wp.vec3), z(n, dtype=wp.mat33)
-      self._side, self._dz, self._dtop, self._dx, self._theta = z(n, 4), z(n, 4), z(n, 4), z(n, 4), z(n, 4)
+      self._side, self._dz, self._dtop, self._dfar = z(n, 4), z(n, 4), z(n, 4), z(n, 4)
+      self._dx, self._theta = z(n, 4), z(n, 4)
       self._touch = z(n, 4, dtype=int)
       self._order_ok, self._all_touch, self._desired = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
       self._reward, self._terms = z(n), z(n, len(self.term_names))
@@ -208,7 +209,7 @@ class ApricotEnv:
     self._launch(cs.contact_state_kernel,
                  [s.object_body, self._tip_sites, self._tip_radius, self.cfg.crossing_finger, self._half_extents,
                   self._eps, d.xpos, d.xmat, d.site_xpos, d.site_xmat, s.link_contact, self._start_side, self._stage],
-                 [self._side, self._dz, self._dtop, self._dx, self._theta, self._touch, self._order_ok,
+                 [self._side, self._dz, self._dtop, self._dfar, self._dx, self._theta, self._touch, self._order_ok,
                   self._all_touch, self._desired, self._stage_out])
     outputs = [self._reward, self._terms, self._terminated, self._cause, self._success]
     if self.rotation:
@@ -219,7 +220,7 @@ class ApricotEnv:
     else:
       self._launch(rw.reward_kernel,
                    [self.params, self.cfg.crossing_finger, s.object_body, d.xpos, d.xmat, self._init_pos,
-                    self._init_xmat, self._stage_out, self._dz, self._dtop, self._dx, self._theta], outputs)
+                    self._init_xmat, self._stage_out, self._dz, self._dtop, self._dfar, self._dx, self._theta], outputs)
     self._draw_starts()
     self._restart_worlds()
 

@@ -76,6 +76,10 @@ def apply_to_task(task: TaskSpec, pairs) -> TaskSpec:
       set_in({"reward": reward}, key, value, task.name)
     else:
       set_in(ppo, key, value, f"{task.name}'s PPO config")
+  face, far = reward.get("det_to_face", 0.0), reward.get("det_far_edge", 0.0)
+  if min(face, far) < 0.0 or face + far > 1.0:  # the weights of r_det's mix of three distances
+    raise ApricotError(f"--set reward.det_to_face={face:g} reward.det_far_edge={far:g}: each must be in [0, 1] "
+                       "and their sum at most 1")
   return dataclasses.replace(task, ppo=ppo, reward=reward, episode_length=episode_length)
 
 
