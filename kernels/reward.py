@@ -6,6 +6,8 @@ with F the crossing finger and s its reported stage (contact_state_kernel's stag
   r_det  = -((1 - k - j) max(dz_F, 0) + k dtop_F + j dfar_F) at s <= det_max_stage
            (default 0), else 0; k = det_to_face, j = det_far_edge (both 0 by default)
                                       (detach: towards the top / top face / far rim)
+           With det_potential = 1 the det term is the step's change of w_det r_det instead
+           (potential-based shaping, below).
   r_X    = 0 (s = 0), c_X1 (s = 1), c_X1 + c_X2 (s >= 2)   (crossover)
   r_att  = 0 (s < 2), -dx_F (s = 2), -dx_F + c_att (s = 3)  (attach)
   r_dir  = -sum_{f != F} theta_f at s < dir_all_from_stage (default 2), else -sum_f theta_f
@@ -29,6 +31,16 @@ since on the face dtop_F is at its floor and moving on paid nothing until the ti
 the far side. The rim distance falls along the whole crossing (up the near side, across the
 top, to the far rim), and it is continuous at the near rim (no drop of r_det on entering
 stage 1, as the face distance would have if it were swapped for the rim distance there).
+
+det_potential = 1 pays w_det (r_det,t - r_det,t-1) instead of w_det r_det,t: potential-based
+shaping with the potential w_det r_det (<= 0) and no discount (gamma = 1; the discounted form
+differs by (1 - gamma) w_det r_det,t per step). An episode's det terms then sum to the change of
+the potential from its first to its last step, so ending an episode early earns nothing from
+them. With r_det paid per step, a large r_det (the distance to the far rim is 30-40 mm at the
+grasp) made every step worth less than the episode's end, and the policy learnt to end its
+episodes at once by rolling the object. The previous potential is kept per world in det_prev;
+a restarted world's is set to RESTART_POTENTIAL (positive, which no potential is) by
+restart_potential_kernel, and its first step pays 0.
 
 The paper says r_det "becomes 0 after the crossover"; Table II as we read it ends it with
 stage 0 (det_max_stage = 0). det_max_stage = 1 reads it as the whole crossover and keeps r_det
@@ -96,6 +108,9 @@ class RewardParams:
   det_far_edge: float
   """Weight j of the far-rim distance in r_det (module docstring); 0 (default) leaves r_det to
   det_to_face; det_to_face + det_far_edge must not exceed 1."""
+  det_potential: float
+  """0 (default): the det term is w_det r_det; 1: its change since the previous step
+  (module docstring)."""
   det_max_stage: float
   """r_det is paid while the reported stage s <= det_max_stage. 0 (default, Table II as we
   read it): stage 0 only; 1: also while over the top (s = 1), so that with det_to_face = 1 a
@@ -114,7 +129,7 @@ class RewardParams:
 
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
-  "w_det", "det_to_face", "det_far_edge", "det_max_stage", "w_att", "w_dir", "dir_all_from_stage", "w_rot", "w_pos",
+  "w_det", "det_to_face", "det_far_edge", "det_potential", "det_max_stage", "w_att", "w_dir", "dir_all_from_stage", "w_rot", "w_pos",
   "drop_distance",
 )
 
@@ -123,18 +138,22 @@ DEFAULT_DROP_DISTANCE = 0.04
 
 TABLE_II = {
   "abc": dict(c_X1=0.1, c_X2=0.2, c_att=1.0, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
-              w_det=0.1, det_to_face=0.0, det_far_edge=0.0, det_max_stage=0.0, w_att=0.1, w_dir=0.1, dir_all_from_stage=2.0,
+              w_det=0.1, det_to_face=0.0, det_far_edge=0.0, det_potential=0.0,
+              det_max_stage=0.0, w_att=0.1, w_dir=0.1, dir_all_from_stage=2.0,
               w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
   "d": dict(c_X1=0.2, c_X2=0.5, c_att=0.5, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
-            w_det=2.0, det_to_face=0.0, det_far_edge=0.0, det_max_stage=0.0, w_att=1.0, w_dir=0.1, dir_all_from_stage=2.0,
+            w_det=2.0, det_to_face=0.0, det_far_edge=0.0, det_potential=0.0,
+            det_max_stage=0.0, w_att=1.0, w_dir=0.1, dir_all_from_stage=2.0,
             w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
 }
 """Table II of the paper (angles converted to radians), plus our drop_distance,
-det_to_face and det_far_edge (0: r_det on the height below the top), det_max_stage (0: r_det at stage 0
+det_to_face and det_far_edge (0: r_det on the height below the top), det_potential (0: r_det
+paid per step), det_max_stage (0: r_det at stage 0
 only) and dir_all_from_stage (2: theta_F joins r_dir from stage 2)."""
 
 
-ADDED_LATER = {"det_to_face": 0.0, "det_far_edge": 0.0, "det_max_stage": 0.0, "dir_all_from_stage": 2.0}
+ADDED_LATER = {"det_to_face": 0.0, "det_far_edge": 0.0, "det_potential": 0.0, "det_max_stage": 0.0,
+               "dir_all_from_stage": 2.0}
 """Fields that configs written before they existed (older checkpoints) lack, with the value
 that gives the reward those were trained with."""
 
@@ -210,6 +229,8 @@ def reward_kernel(
   dfar: wp.array2d(dtype=float),
   dx: wp.array2d(dtype=float),
   theta: wp.array2d(dtype=float),
+  # In/out:
+  det_prev: wp.array(dtype=float),
   # Out:
   reward: wp.array(dtype=float),
   terms: wp.array2d(dtype=float),
@@ -268,6 +289,13 @@ def reward_kernel(
     r_term = -params.c_term
 
   t_det = params.w_det * r_det
+  if params.det_potential != 0.0:
+    prev = det_prev[worldid]
+    det_prev[worldid] = t_det
+    if prev > 0.0:  # the first step after a restart
+      t_det = 0.0
+    else:
+      t_det = t_det - prev
   t_att = params.w_att * r_att
   t_dir = params.w_dir * r_dir
   t_rot = params.w_rot * r_rot
@@ -290,6 +318,18 @@ def reward_kernel(
   if s == 3 and done == 0:
     ok = 1
   success[worldid] = ok
+
+
+RESTART_POTENTIAL = wp.constant(1.0)
+"""det_prev of a restarted world: positive, which no potential w_det r_det (<= 0) is."""
+
+
+@wp.kernel
+def restart_potential_kernel(reset_mask: wp.array(dtype=int), det_prev: wp.array(dtype=float)):
+  """One tid per world: a restarted world's first step pays no change of potential."""
+  worldid = wp.tid()
+  if reset_mask[worldid] != 0:
+    det_prev[worldid] = RESTART_POTENTIAL
 
 
 # ----------------------------------------------------------------------------- baselines

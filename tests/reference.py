@@ -24,16 +24,17 @@ TABLE_II = {
 DROP_DISTANCE = 0.04
 DET_TO_FACE = 0.0  # our default: r_det on the height below the top
 DET_FAR_EDGE = 0.0  # our default: no far-rim distance in r_det
+DET_POTENTIAL = 0.0  # our default: r_det paid per step
 DET_MAX_STAGE = 0.0  # our default: r_det at stage 0 only
 DIR_ALL_FROM_STAGE = 2.0  # our default: theta_F joins r_dir once down the far side
 
 
 def table_params(row: str) -> dict[str, float]:
   """Table II as a dict with angles in radians, the default drop distance, det_to_face,
-  det_far_edge, det_max_stage and dir_all_from_stage."""
+  det_far_edge, det_potential, det_max_stage and dir_all_from_stage."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
-              w_det=w_det, det_to_face=DET_TO_FACE, det_far_edge=DET_FAR_EDGE, det_max_stage=DET_MAX_STAGE, w_att=w_att, w_dir=w_dir,
+              w_det=w_det, det_to_face=DET_TO_FACE, det_far_edge=DET_FAR_EDGE, det_potential=DET_POTENTIAL, det_max_stage=DET_MAX_STAGE, w_att=w_att, w_dir=w_dir,
               dir_all_from_stage=DIR_ALL_FROM_STAGE, w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
 
 
@@ -368,9 +369,12 @@ def roll_pitch(obj_mat: np.ndarray, init_mat: np.ndarray) -> tuple[np.ndarray, n
   return np.arctan2(u[..., 1], u[..., 2]), np.arctan2(-u[..., 0], u[..., 2])
 
 
-def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, stage_out, dz, dtop, dfar, dx, theta):
-  """Per world: reward, weighted terms [w, 7], terminated, cause, success, and the
-  continuous quantities behind the termination tests (for boundary screening)."""
+def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, stage_out, dz, dtop, dfar, dx, theta,
+           det_prev=None):
+  """Per world: reward, weighted terms [w, 7], terminated, cause, success, the potential
+  w_det r_det ('potential'), and the continuous quantities behind the termination tests (for
+  boundary screening). With det_potential = 1 the det term is potential - det_prev (zeros if
+  None), or 0 where det_prev is positive (a restarted world)."""
   P = params
   f = crossing_finger
   s = np.asarray(stage_out)
@@ -396,9 +400,14 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)
   terminated = (cause != 0).astype(np.int32)
   r_term = np.where(terminated == 1, -P["c_term"], P["c_term"])
-  terms = np.stack([P["w_det"] * r_det, r_x, P["w_att"] * r_att, P["w_dir"] * r_dir, P["w_rot"] * r_rot,
+  potential = P["w_det"] * r_det
+  t_det = potential
+  if P.get("det_potential", 0.0) != 0.0:
+    prev = np.zeros(nw) if det_prev is None else np.asarray(det_prev, np.float64)
+    t_det = np.where(prev > 0.0, 0.0, potential - prev)
+  terms = np.stack([t_det, r_x, P["w_att"] * r_att, P["w_dir"] * r_dir, P["w_rot"] * r_rot,
                     P["w_pos"] * r_pos, r_term], axis=1)
   assert terms.shape == (nw, 7)
-  return dict(reward=terms.sum(axis=1), terms=terms, terminated=terminated, cause=cause,
+  return dict(reward=terms.sum(axis=1), terms=terms, terminated=terminated, cause=cause, potential=potential,
               success=((s == 3) & (terminated == 0)).astype(np.int32), roll=roll, pitch=pitch, disp=disp,
               theta_sum=theta_sum)

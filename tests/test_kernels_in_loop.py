@@ -13,10 +13,11 @@ from apricot.kernels import contact_state as cs
 from apricot.kernels import reward as rw
 
 
-@pytest.mark.parametrize("det_to_face, det_far_edge", [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)])
-def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_face, det_far_edge):
+@pytest.mark.parametrize("det_to_face, det_far_edge, det_potential", [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 1.0)])
+def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_face, det_far_edge, det_potential):
   n = 8
-  reward = rw.params_to_dict(rw.params_abc(det_to_face=det_to_face, det_far_edge=det_far_edge, det_max_stage=1.0))
+  reward = rw.params_to_dict(rw.params_abc(det_to_face=det_to_face, det_far_edge=det_far_edge, det_max_stage=1.0,
+                                                det_potential=det_potential))
   env = ApricotEnv(EnvConfig(num_envs=n, device="cpu", seed=test_seed % 1000, reward=reward), bank_report.bank)
   gen = torch.Generator().manual_seed(test_seed)
   for _ in range(4):  # past the first (capturing) step: the replayed graph is under test
@@ -24,6 +25,7 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_
   stage_before = env._stage.numpy().copy()
   init_pos, init_xmat = env._init_pos.numpy().copy(), env._init_xmat.numpy().copy()
   start_side = env._start_side.numpy().copy()
+  det_prev = wp.array(env._det_prev.numpy().copy(), dtype=float, device="cpu")
   env.step(0.3 * torch.randn(n, env.num_actions, generator=gen))
   keep = ~env.dones.numpy().astype(bool)  # restarted worlds hold a new state now
   assert keep.sum() >= 4, f"APRICOT_TEST_SEED={test_seed}: too many restarts to compare"
@@ -48,8 +50,11 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_
   wp.launch(rw.reward_kernel, dim=n, device="cpu",
             inputs=[env.params, env.cfg.crossing_finger, s.object_body, d.xpos, d.xmat,
                     wp.array(init_pos, dtype=wp.vec3, device="cpu"), wp.array(init_xmat, dtype=wp.mat33, device="cpu"),
-                    outs["stage_out"], outs["dz"], outs["dtop"], outs["dfar"], outs["dx"], outs["theta"]],
+                    outs["stage_out"], outs["dz"], outs["dtop"], outs["dfar"], outs["dx"], outs["theta"], det_prev],
             outputs=[reward, terms, term, cause, success])
   np.testing.assert_array_equal(reward.numpy()[keep], env.rewards.numpy()[keep])
   np.testing.assert_array_equal(terms.numpy()[keep], env.terms.numpy()[keep])
+  np.testing.assert_array_equal(det_prev.numpy()[keep], env._det_prev.numpy()[keep])
+  if det_potential:  # restarted worlds carry the restart mark into their first step
+    assert np.all(env._det_prev.numpy()[~keep] == 1.0)
   np.testing.assert_array_equal(success.numpy()[keep], env.success.numpy()[keep])

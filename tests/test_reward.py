@@ -19,8 +19,12 @@ from test_contact_state import DEVICE, NBODY, OBJECT_BODY, Script, _arr, grasp_l
 ROWS = {"abc": rw.params_abc, "d": rw.params_d}
 
 
-def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dfar, dx, theta):
+def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dfar, dx, theta,
+                  det_prev=None):
+  """One reward_kernel launch; det_prev (the previous potentials, zeros if None) comes back
+  updated under 'det_prev'."""
   nw = len(stage_out)
+  prev = _arr(np.zeros(nw, np.float32) if det_prev is None else np.asarray(det_prev, np.float32), float)
   out = dict(reward=wp.zeros(nw, dtype=float, device=DEVICE), terms=wp.zeros((nw, 7), dtype=float, device=DEVICE),
              terminated=wp.zeros(nw, dtype=int, device=DEVICE), cause=wp.zeros(nw, dtype=int, device=DEVICE),
              success=wp.zeros(nw, dtype=int, device=DEVICE))
@@ -29,9 +33,9 @@ def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stag
             inputs=[params, int(crossing_finger), OBJECT_BODY, _arr(f32(xpos), wp.vec3), _arr(f32(xmat), wp.mat33),
                     _arr(f32(init_pos), wp.vec3), _arr(f32(init_xmat), wp.mat33),
                     _arr(np.asarray(stage_out, np.int32), int), _arr(f32(dz), float), _arr(f32(dtop), float),
-                    _arr(f32(dfar), float), _arr(f32(dx), float), _arr(f32(theta), float)],
+                    _arr(f32(dfar), float), _arr(f32(dx), float), _arr(f32(theta), float), prev],
             outputs=list(out.values()), device=DEVICE)
-  return {k: v.numpy() for k, v in out.items()}
+  return {**{k: v.numpy() for k, v in out.items()}, "det_prev": prev.numpy().copy()}
 
 
 def bodies(rng, obj_pos, obj_mat):
@@ -43,10 +47,12 @@ def bodies(rng, obj_pos, obj_mat):
   return xpos.astype(np.float32), xmat.astype(np.float32)
 
 
-def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dfar, dx, theta):
+def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dfar, dx, theta,
+                     det_prev=None):
   d = lambda v: np.asarray(v, np.float32).astype(np.float64)
+  prev = None if det_prev is None else d(det_prev)
   return ref.reward(params, f, d(xpos)[:, OBJECT_BODY], d(xmat)[:, OBJECT_BODY], d(init_pos), d(init_xmat),
-                    stage_out, d(dz), d(dtop), d(dfar), d(dx), d(theta))
+                    stage_out, d(dz), d(dtop), d(dfar), d(dx), d(theta), det_prev=prev)
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -70,7 +76,8 @@ def test_table_ii_rows_and_overrides():
   assert rw.params_to_dict(rw.params_d(dir_all_from_stage=1.0))["dir_all_from_stage"] == 1.0, \
     msg("dir_all_from_stage override")
   assert rw.params_to_dict(rw.params_d(det_far_edge=1.0))["det_far_edge"] == 1.0, msg("det_far_edge override")
-  assert set(rw.ADDED_LATER) == {"det_to_face", "det_far_edge", "det_max_stage", "dir_all_from_stage"}, \
+  assert set(rw.ADDED_LATER) == {"det_to_face", "det_far_edge", "det_potential", "det_max_stage",
+                                 "dir_all_from_stage"}, \
     msg(rw.ADDED_LATER)
   for lacking in (("det_max_stage",), ("det_to_face", "det_max_stage"), ("dir_all_from_stage",), ("det_far_edge",),
                   ("det_to_face", "det_max_stage", "dir_all_from_stage")):  # configs from before the fields
@@ -183,6 +190,67 @@ def test_det_max_stage_sets_the_stages_that_pay_r_det(det_max_stage):
             assert np.sum(got[at] != 0.0) > 0.3 * np.sum(at), msg(tag, f"too few worlds with r_det at stage {s}")
           else:
             assert np.all(got[at] == 0.0), msg(tag, f"r_det at stage {s}", got[at][got[at] != 0.0])
+
+
+def test_det_potential_pays_the_change_of_w_det_r_det():
+  """det_potential = 1 on random worlds at every stage, for the height, the face and the
+  far-rim distance: the det term is w_det r_det now minus det_prev, 0 where det_prev is the
+  restart mark; det_prev comes back as w_det r_det now; every other term is unchanged."""
+  rng = rng_for("det_potential")
+  nw = 400
+  for row in ("abc", "d"):
+    for face, far, max_stage in ((0.0, 0.0, 0.0), (1.0, 0.0, 1.0), (0.0, 1.0, 1.0), (0.3, 0.5, 0.0)):
+      keys = dict(det_to_face=face, det_far_edge=far, det_max_stage=max_stage)
+      params, plain = ROWS[row](det_potential=1.0, **keys), ROWS[row](**keys)
+      P = {**ref.table_params(row), "det_potential": 1.0, **keys}
+      for f in range(4):
+        inputs = random_reward_inputs(rng, nw)
+        prev = -rng.uniform(0.0, 0.5, nw) * P["w_det"] * 0.04
+        restarted = rng.random(nw) < 0.2
+        prev[restarted] = 1.0  # RESTART_POTENTIAL
+        tag = f"row {row}, face {face}, far {far}, det_max_stage {max_stage}, crossing finger {f}"
+        got = launch_reward(params, f, *inputs, det_prev=prev)
+        per_step = launch_reward(plain, f, *inputs)
+        want = reference_reward(P, f, *inputs, det_prev=prev)
+        np.testing.assert_allclose(got["terms"], want["terms"], atol=3e-6, err_msg=msg(tag, "terms vs the reference"))
+        np.testing.assert_allclose(got["det_prev"], per_step["terms"][:, 0], atol=1e-7, err_msg=msg(tag, "det_prev"))
+        np.testing.assert_allclose(got["terms"][~restarted, 0],
+                                   per_step["terms"][~restarted, 0] - np.float32(prev[~restarted]), atol=3e-6,
+                                   err_msg=msg(tag, "the change of the potential"))
+        assert np.all(got["terms"][restarted, 0] == 0.0), msg(tag, "first step after a restart")
+        np.testing.assert_array_equal(got["terms"][:, 1:], per_step["terms"][:, 1:], err_msg=msg(tag, "other terms"))
+        assert np.sum(per_step["terms"][:, 0] != 0.0) > 0.08 * nw, msg(tag, "too few worlds with r_det")
+
+
+def test_det_potential_sums_to_the_change_over_an_episode():
+  """Steps of random stages and distances, carried like the env does (det_prev from the
+  restart mark on): the det terms of an episode sum to its last potential minus its first, so
+  ending early earns nothing from them; a restart in the middle starts a new sum."""
+  rng = rng_for("det_potential_episode")
+  nw, steps, f = 64, 12, 3
+  params = rw.params_abc(w_det=10.0, det_far_edge=1.0, det_max_stage=1.0, det_potential=1.0)
+  plain = rw.params_abc(w_det=10.0, det_far_edge=1.0, det_max_stage=1.0)
+  prev = np.ones(nw, np.float32)  # every world restarted before step 0
+  restart_at = rng.integers(2, steps - 2, nw)
+  det, potential = np.zeros((steps, nw)), np.zeros((steps, nw))
+  for t in range(steps):
+    mask = (t == restart_at).astype(np.int32)
+    mark = _arr(prev.copy(), float)
+    wp.launch(rw.restart_potential_kernel, dim=nw, inputs=[_arr(mask, int)], outputs=[mark], device=DEVICE)
+    prev = mark.numpy().copy()
+    assert np.all(prev[mask == 1] == 1.0), msg("restart mark")
+    inputs = random_reward_inputs(rng, nw)
+    got = launch_reward(params, f, *inputs, det_prev=prev)
+    det[t], potential[t] = got["terms"][:, 0], launch_reward(plain, f, *inputs)["terms"][:, 0]
+    prev = got["det_prev"]
+  for w in range(nw):
+    r = restart_at[w]
+    for lo, hi in ((0, r), (r, steps)):
+      total = det[lo:hi, w].sum()
+      assert det[lo, w] == 0.0, msg("first step of an episode", w, lo)
+      assert abs(total - (potential[hi - 1, w] - potential[lo, w])) < 1e-5, \
+        msg("episode sum", w, lo, hi, total, potential[hi - 1, w] - potential[lo, w])
+  assert np.std(potential) > 0.05, msg("potentials did not vary", np.std(potential))
 
 
 @pytest.mark.parametrize("from_stage", [1.0, 2.0])

@@ -128,6 +128,7 @@ class ApricotEnv:
       self._touch = z(n, 4, dtype=int)
       self._order_ok, self._all_touch, self._desired = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
       self._reward, self._terms = z(n), z(n, len(self.term_names))
+      self._det_prev = z(n)
       self._total_yaw, self._prev_yaw, self._prev_q = z(n), z(n), z(n, sim.nhand)
       self._terminated, self._cause, self._success = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
       self._episode_length, self._time_out = z(n, dtype=int), z(n, dtype=int)
@@ -191,6 +192,8 @@ class ApricotEnv:
     if self.rotation:
       self._launch(rw.rotation_start_kernel, [self._done, d.qpos, s.nhand],
                    [self._total_yaw, self._prev_yaw, self._prev_q])
+    else:
+      self._launch(rw.restart_potential_kernel, [self._done], [self._det_prev])
     self._launch(ob.observe_kernel,
                  [s.nhand, s.object_body, s.object_geom, self.cfg.joint_noise, self.cfg.seed + 1, self.grasp_pos,
                   self._half_extents, self._eps, s.model.geom_friction, d.ctrl, d.qpos, self._last_action, d.xpos,
@@ -220,7 +223,8 @@ class ApricotEnv:
     else:
       self._launch(rw.reward_kernel,
                    [self.params, self.cfg.crossing_finger, s.object_body, d.xpos, d.xmat, self._init_pos,
-                    self._init_xmat, self._stage_out, self._dz, self._dtop, self._dfar, self._dx, self._theta], outputs)
+                    self._init_xmat, self._stage_out, self._dz, self._dtop, self._dfar, self._dx, self._theta,
+                    self._det_prev], outputs)
     self._draw_starts()
     self._restart_worlds()
 
