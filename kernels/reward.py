@@ -59,10 +59,14 @@ episode at once; with 1 the curl already costs r_dir and ends the episode over t
 finger has to cross pointing down.
 
 Termination (cause bits): 1 object dropped, ||p - p_init|| > drop_distance;
-2 the pointing-angle sum of the fingers that must hold the object exceeds theta1 (the same
-sum as r_dir: f != F at s < dir_all_from_stage, all four from that stage on: the crossing
-finger has to turn away while it detaches (and, with the default, crosses), which is no loss
-of grip); 4 |roll| > theta2 (pitch only costs reward, as in the paper). All comparisons are
+2 the pointing-angle sum of the fingers that must hold the object exceeds theta1 (by default
+the same sum as r_dir: f != F at s < dir_all_from_stage, all four from that stage on: the
+crossing finger has to turn away while it detaches (and, with the default, crosses), which is
+no loss of grip; angle_all_from_stage = 1, 2 or 3 sets that stage for the termination alone:
+with 3 the crossing finger counts only once attached, the paper's "when finger-surface contact
+cannot be maintained", so that it may come down the far side still turned away, as a finger
+lying across the top face is (theta_F about 90-120 deg, Sigma theta 102-137 deg against
+theta1 = 120 deg in our runs), and r_dir turns it down before it attaches); 4 |roll| > theta2 (pitch only costs reward, as in the paper). All comparisons are
 strict: a value exactly at its threshold is still alive. success = (s == 3) and not
 terminated.
 
@@ -121,6 +125,9 @@ class RewardParams:
   """The stage from which r_dir and the finger-angle termination count all four fingers
   (theta_F included): 2 (default, our reading of Table II) or 1 (theta_F counts already while
   over the top, so the crossing finger must cross pointing down instead of curling)."""
+  angle_all_from_stage: float
+  """The stage from which the finger-angle termination counts theta_F: 0 (default) follows
+  dir_all_from_stage; 1, 2 or 3 sets it for the termination alone (module docstring)."""
   w_rot: float
   w_pos: float
   drop_distance: float
@@ -129,7 +136,8 @@ class RewardParams:
 
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
-  "w_det", "det_to_face", "det_far_edge", "det_potential", "det_max_stage", "w_att", "w_dir", "dir_all_from_stage", "w_rot", "w_pos",
+  "w_det", "det_to_face", "det_far_edge", "det_potential", "det_max_stage", "w_att", "w_dir", "dir_all_from_stage",
+  "angle_all_from_stage", "w_rot", "w_pos",
   "drop_distance",
 )
 
@@ -139,21 +147,22 @@ DEFAULT_DROP_DISTANCE = 0.04
 TABLE_II = {
   "abc": dict(c_X1=0.1, c_X2=0.2, c_att=1.0, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
               w_det=0.1, det_to_face=0.0, det_far_edge=0.0, det_potential=0.0,
-              det_max_stage=0.0, w_att=0.1, w_dir=0.1, dir_all_from_stage=2.0,
+              det_max_stage=0.0, w_att=0.1, w_dir=0.1, dir_all_from_stage=2.0, angle_all_from_stage=0.0,
               w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
   "d": dict(c_X1=0.2, c_X2=0.5, c_att=0.5, c_term=0.1, theta1=math.radians(120.0), theta2=math.radians(15.0),
             w_det=2.0, det_to_face=0.0, det_far_edge=0.0, det_potential=0.0,
-            det_max_stage=0.0, w_att=1.0, w_dir=0.1, dir_all_from_stage=2.0,
+            det_max_stage=0.0, w_att=1.0, w_dir=0.1, dir_all_from_stage=2.0, angle_all_from_stage=0.0,
             w_rot=0.1, w_pos=0.01, drop_distance=DEFAULT_DROP_DISTANCE),
 }
 """Table II of the paper (angles converted to radians), plus our drop_distance,
 det_to_face and det_far_edge (0: r_det on the height below the top), det_potential (0: r_det
 paid per step), det_max_stage (0: r_det at stage 0
-only) and dir_all_from_stage (2: theta_F joins r_dir from stage 2)."""
+only), dir_all_from_stage (2: theta_F joins r_dir from stage 2) and angle_all_from_stage (0: the
+termination counts theta_F from the same stage)."""
 
 
 ADDED_LATER = {"det_to_face": 0.0, "det_far_edge": 0.0, "det_potential": 0.0, "det_max_stage": 0.0,
-               "dir_all_from_stage": 2.0}
+               "dir_all_from_stage": 2.0, "angle_all_from_stage": 0.0}
 """Fields that configs written before they existed (older checkpoints) lack, with the value
 that gives the reward those were trained with."""
 
@@ -280,7 +289,12 @@ def reward_kernel(
   c = int(0)
   if disp > params.drop_distance:
     c = c | CAUSE_DROPPED
-  if -r_dir > params.theta1:
+  theta_term = -r_dir
+  if params.angle_all_from_stage != 0.0:
+    theta_term = theta_others
+    if float(s) >= params.angle_all_from_stage:
+      theta_term = theta_all
+  if theta_term > params.theta1:
     c = c | CAUSE_FINGER_ANGLE
   if wp.abs(rp[0]) > params.theta2:
     c = c | CAUSE_ROLL

@@ -27,15 +27,17 @@ DET_FAR_EDGE = 0.0  # our default: no far-rim distance in r_det
 DET_POTENTIAL = 0.0  # our default: r_det paid per step
 DET_MAX_STAGE = 0.0  # our default: r_det at stage 0 only
 DIR_ALL_FROM_STAGE = 2.0  # our default: theta_F joins r_dir once down the far side
+ANGLE_ALL_FROM_STAGE = 0.0  # our default: the termination counts theta_F as r_dir does
 
 
 def table_params(row: str) -> dict[str, float]:
   """Table II as a dict with angles in radians, the default drop distance, det_to_face,
-  det_far_edge, det_potential, det_max_stage and dir_all_from_stage."""
+  det_far_edge, det_potential, det_max_stage, dir_all_from_stage and angle_all_from_stage."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
               w_det=w_det, det_to_face=DET_TO_FACE, det_far_edge=DET_FAR_EDGE, det_potential=DET_POTENTIAL, det_max_stage=DET_MAX_STAGE, w_att=w_att, w_dir=w_dir,
-              dir_all_from_stage=DIR_ALL_FROM_STAGE, w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
+              dir_all_from_stage=DIR_ALL_FROM_STAGE,
+              angle_all_from_stage=ANGLE_ALL_FROM_STAGE, w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -396,7 +398,11 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   r_rot = -(np.abs(roll) + np.abs(pitch))
   disp = np.linalg.norm(obj_pos - init_pos, axis=1)
   r_pos = -disp
-  cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_sum > P["theta1"]).astype(np.int32) * 2
+  # the termination's sum: the same as r_dir's unless angle_all_from_stage (1..3) sets its own stage
+  angle_from = P.get("angle_all_from_stage", 0.0) or P["dir_all_from_stage"]
+  all_four_term = np.isin(s, [stage for stage in range(4) if stage >= angle_from])
+  theta_term = np.where(all_four_term, theta.sum(axis=1), theta[:, others].sum(axis=1))
+  cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_term > P["theta1"]).astype(np.int32) * 2
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)
   terminated = (cause != 0).astype(np.int32)
   r_term = np.where(terminated == 1, -P["c_term"], P["c_term"])
@@ -410,4 +416,4 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   assert terms.shape == (nw, 7)
   return dict(reward=terms.sum(axis=1), terms=terms, terminated=terminated, cause=cause, potential=potential,
               success=((s == 3) & (terminated == 0)).astype(np.int32), roll=roll, pitch=pitch, disp=disp,
-              theta_sum=theta_sum)
+              theta_sum=theta_sum, theta_term=theta_term)

@@ -37,6 +37,7 @@ PRIMITIVES = ("primitive_a", "primitive_b", "primitive_c", "primitive_d")
   ("det_max_stage", 0.0, "primitive_a", ("reward.det_to_face=1",)),  # 1: r_det also over the top
   ("det_far_edge", 0.0, "primitive_c", ("reward.det_max_stage=1",)),  # 1: r_det on the distance to the far rim
   ("dir_all_from_stage", 2.0, "primitive_d", ()),  # 1: theta_F in r_dir from stage 1
+  ("angle_all_from_stage", 0.0, "primitive_b", ()),  # 1..3: the termination's own stage for theta_F
 ])
 def test_reward_options_are_task_settings(field, default, task_name, alongside):
   """Every primitive's reward carries the option at its Table II default; `--set reward.F=1`

@@ -76,8 +76,10 @@ def test_table_ii_rows_and_overrides():
   assert rw.params_to_dict(rw.params_d(dir_all_from_stage=1.0))["dir_all_from_stage"] == 1.0, \
     msg("dir_all_from_stage override")
   assert rw.params_to_dict(rw.params_d(det_far_edge=1.0))["det_far_edge"] == 1.0, msg("det_far_edge override")
+  assert rw.params_to_dict(rw.params_d(angle_all_from_stage=3.0))["angle_all_from_stage"] == 3.0, \
+    msg("angle_all_from_stage override")
   assert set(rw.ADDED_LATER) == {"det_to_face", "det_far_edge", "det_potential", "det_max_stage",
-                                 "dir_all_from_stage"}, \
+                                 "dir_all_from_stage", "angle_all_from_stage"}, \
     msg(rw.ADDED_LATER)
   for lacking in (("det_max_stage",), ("det_to_face", "det_max_stage"), ("dir_all_from_stage",), ("det_far_edge",),
                   ("det_to_face", "det_max_stage", "dir_all_from_stage")):  # configs from before the fields
@@ -120,7 +122,8 @@ def test_reward_matches_reference_on_random_worlds():
   custom = dict(c_X1=rng.uniform(0, 1), c_X2=rng.uniform(0, 1), c_att=rng.uniform(0, 2), c_term=rng.uniform(0, 1),
                 theta1=rng.uniform(1.4, 2.4), theta2=rng.uniform(0.15, 0.3), w_det=rng.uniform(0, 3),
                 det_to_face=rng.uniform(0, 1), det_far_edge=rng.uniform(0, 1), det_max_stage=float(rng.integers(0, 2)), w_att=rng.uniform(0, 3),
-                w_dir=rng.uniform(0, 1), dir_all_from_stage=float(rng.integers(1, 3)), w_rot=rng.uniform(0, 1),
+                w_dir=rng.uniform(0, 1), dir_all_from_stage=float(rng.integers(1, 3)),
+                angle_all_from_stage=float(rng.integers(0, 4)), w_rot=rng.uniform(0, 1),
                 w_pos=rng.uniform(0, 1), drop_distance=rng.uniform(0.02, 0.045))
   rows.append(("custom", rw.params_abc(**custom), custom))
   for row in ("abc", "d"):  # r_det on the distance to the top face
@@ -132,6 +135,8 @@ def test_reward_matches_reference_on_random_worlds():
                  {**ref.table_params(row), "det_far_edge": 1.0, "det_max_stage": 1.0}))
     rows.append((f"{row}, dir_all_from_stage=1", ROWS[row](dir_all_from_stage=1.0),
                  {**ref.table_params(row), "dir_all_from_stage": 1.0}))
+    rows.append((f"{row}, angle_all_from_stage=3", ROWS[row](angle_all_from_stage=3.0),
+                 {**ref.table_params(row), "angle_all_from_stage": 3.0}))
   causes = np.zeros(3, int)
   alive = success = ambiguous = 0
   for name, params, ref_params in rows:
@@ -141,7 +146,7 @@ def test_reward_matches_reference_on_random_worlds():
       want = reference_reward(ref_params, f, *inputs)
       tag = f"params {name}, crossing finger {f}"
       np.testing.assert_allclose(got["reward"], got["terms"].sum(axis=1), atol=1e-6, err_msg=msg(tag, "reward != sum"))
-      clear = ((np.abs(want["theta_sum"] - ref_params["theta1"]) > 1e-5)
+      clear = ((np.abs(want["theta_term"] - ref_params["theta1"]) > 1e-5)
                & (np.abs(np.abs(want["roll"]) - ref_params["theta2"]) > 1e-5)
                & (np.abs(want["disp"] - ref_params["drop_distance"]) > 1e-6))
       ambiguous += int((~clear).sum())
@@ -251,6 +256,45 @@ def test_det_potential_sums_to_the_change_over_an_episode():
       assert abs(total - (potential[hi - 1, w] - potential[lo, w])) < 1e-5, \
         msg("episode sum", w, lo, hi, total, potential[hi - 1, w] - potential[lo, w])
   assert np.std(potential) > 0.05, msg("potentials did not vary", np.std(potential))
+
+
+@pytest.mark.parametrize("dir_from", [1.0, 2.0])
+def test_angle_all_from_stage_sets_the_termination_alone(dir_from):
+  """angle_all_from_stage = 1, 2, 3: the finger-angle cause sums all four fingers from that
+  stage on and the three others before, whatever dir_all_from_stage is; r_dir and every other
+  term stay as with 0 (which follows dir_all_from_stage). Random worlds at every stage, crossing
+  fingers pointing down, horizontal or curled."""
+  rng = rng_for(f"angle_all_from_stage{dir_from}")
+  nw = 400
+  d32 = lambda v: np.asarray(v, np.float32).astype(np.float64)
+  for row in ("abc", "d"):
+    follow = ROWS[row](dir_all_from_stage=dir_from)
+    for angle_from in (1.0, 2.0, 3.0):
+      params = ROWS[row](dir_all_from_stage=dir_from, angle_all_from_stage=angle_from)
+      P = {**ref.table_params(row), "dir_all_from_stage": dir_from, "angle_all_from_stage": angle_from}
+      t1 = P["theta1"]
+      for f in range(4):
+        inputs = list(random_reward_inputs(rng, nw))
+        stage = inputs[4]
+        theta = rng.uniform(0.0, 0.5, (nw, 4))
+        theta[:, f] = rng.choice([0.0, 1.6, 2.8], nw) + rng.uniform(0.0, 0.3, nw)
+        inputs[9] = theta
+        tag = f"row {row}, dir_all_from_stage {dir_from}, angle_all_from_stage {angle_from}, crossing finger {f}"
+        got, base = launch_reward(params, f, *inputs), launch_reward(follow, f, *inputs)
+        want = reference_reward(P, f, *inputs)
+        th = d32(theta)
+        all_sum, others_sum = th.sum(axis=1), th.sum(axis=1) - th[:, f]
+        term_sum = np.where(stage >= angle_from, all_sum, others_sum)
+        clear = (np.abs(all_sum - t1) > 1e-5) & (np.abs(others_sum - t1) > 1e-5)
+        bit = (got["cause"] & 2) > 0
+        np.testing.assert_array_equal(bit[clear], (term_sum > t1)[clear], err_msg=msg(tag, "finger-angle cause"))
+        np.testing.assert_array_equal(got["cause"][clear], want["cause"][clear], err_msg=msg(tag, "cause vs reference"))
+        np.testing.assert_array_equal(got["terms"][:, :6], base["terms"][:, :6], err_msg=msg(tag, "terms but r_term"))
+        for s in range(4):
+          at = stage == s
+          assert np.sum(at & clear & (all_sum > t1) & (others_sum <= t1)) >= 5, msg(tag, f"stage {s} coverage")
+        if angle_from == dir_from:
+          np.testing.assert_array_equal(got["cause"], base["cause"], err_msg=msg(tag, "same stage as r_dir"))
 
 
 @pytest.mark.parametrize("from_stage", [1.0, 2.0])
