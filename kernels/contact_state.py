@@ -135,7 +135,8 @@ def far_edge_distance(p: wp.vec3, a: wp.vec3, e2: float, start_side: float) -> f
   (-start_side x_edge(y), y, a3) on the side opposite to the finger's start side, at the
   tip's own width y (clamped to the ends, where x_edge = 0):
       sqrt((p_x + start_side x_edge(y))^2 + (p_z - a3)^2 + max(|y| - a2, 0)^2).
-  It falls steadily along a crossing (up the near side, across the top, to the far rim)."""
+  It falls along a crossing (up the near side to the top's height, across the top, down onto
+  the far rim); rising by h above the top to clear the near rim costs only about h^2 / (4 a1)."""
   x_far = -start_side * top_outline_x_edge(p[1], a[0], a[1], e2)
   gx = p[0] - x_far
   gy = wp.max(wp.abs(p[1]) - a[1], 0.0)
