@@ -154,6 +154,18 @@ def _cmd_grasp_search(args) -> None:
   print(f"wrote {args.out}")
 
 
+def _cmd_reach(args) -> None:
+  from apricot.bank import load_bank
+  from apricot.reach import finger_reach, format_reach
+  from apricot.scene import compile_scene
+
+  _, mjm = compile_scene()
+  bank = load_bank(args.bank, mjm.nq, mjm.nv, mjm.nu)
+  rows = np.random.default_rng(args.seed).choice(len(bank.qpos), min(args.states, len(bank.qpos)), replace=False)
+  print(format_reach(finger_reach(bank, sorted(int(r) for r in rows), args.finger, args.points), args.finger,
+                     args.points))
+
+
 def _cmd_tasks(args) -> None:
   from apricot.task import tasks
 
@@ -289,6 +301,14 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--out", type=output_path, required=True)
   p.add_argument("--bank", default=None, help="start the keyframe from this bank's first held grasp of shape 0")
   p.set_defaults(run=_cmd_scene)
+
+  p = sub.add_parser("reach", help="where a crossing finger's tip can go from a bank's grasps (kinematic check, CPU)")
+  p.add_argument("--bank", required=True, help="initial-state bank (.npz)")
+  p.add_argument("--finger", default="R", choices=("I", "M", "R"), help="the crossing finger (default R)")
+  p.add_argument("--states", type=positive_int, default=3, help="bank states drawn at random (default 3)")
+  p.add_argument("--points", type=positive_int, default=10, help="grid values per joint (default 10: 10^4 poses)")
+  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.set_defaults(run=_cmd_reach)
 
   p = sub.add_parser("grasp-search", help="re-derive the initial grasp by a batched CEM search")
   p.add_argument("--out", type=output_path, required=True, help="grasp file to write (.json)")

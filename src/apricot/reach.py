@@ -1,0 +1,129 @@
+"""Where a crossing finger's tip can go from a bank's grasps with only that finger's joints moving.
+
+A kinematic check on the CPU (MuJoCo, no dynamics): a grid over the finger's joint ranges from
+each chosen bank state, the rest of the hand and the object left where the state has them. It
+counts the poses with the tip over the top face (at least a tip radius above it, inside the
+outline) and down the far side (opposite the finger's start side, below the top,
+beside the long face rather than around an end), the ones among
+them in which no link of the finger penetrates the object, and how close to the object the tip
+gets down the far side. It tells a crossing the policy has not found from one the hand cannot
+make from these grasps without moving the others.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import mujoco
+import numpy as np
+
+from apricot.bank import Bank
+from apricot.errors import ApricotError
+from apricot.scene import FINGER_LINKS, OBJECT_BODY, OBJECT_GEOM, build_spec
+from apricot.shapes import shape_params
+
+CROSSING_FINGERS = {"I": "ff", "M": "mf", "R": "rf"}
+"""Fingers with four joints (J4 abduction, J3, J2, J1); the thumb's five are out of scope."""
+
+
+@dataclasses.dataclass
+class RowReach:
+  row: int
+  shape_id: int
+  start_side: float
+  poses: int
+  over_top: int
+  over_top_free: int
+  far_side: int
+  far_side_free: int
+  far_gap_min: float
+  """m: the smallest gap between the tip sphere and the object's far outline over the
+  collision-free far-side poses (nan when there are none)."""
+  far_flexion_min: float
+  """rad: the smallest J3 (proximal flexion) among the far-side poses (nan when there are none)."""
+
+
+def outline_x_edge(y: np.ndarray, a1: float, a2: float, e2: float) -> np.ndarray:
+  """|x| of the superquadric's top outline at width y (0 beyond the ends)."""
+  v = np.abs(y) / a2
+  return np.where(v < 1.0, a1 * np.maximum(1.0 - np.minimum(v, 1.0) ** (2.0 / e2), 0.0) ** (e2 / 2.0), 0.0)
+
+
+def finger_reach(bank: Bank, rows, finger: str = "R", points: int = 10, penetration: float = 1e-3) -> list[RowReach]:
+  """RowReach for each bank row; `points` grid values per joint, `penetration` (m) the depth a
+  contact may have before it counts as the finger passing through the object."""
+  if finger not in CROSSING_FINGERS:
+    raise ApricotError(f"--finger {finger!r}: one of {', '.join(CROSSING_FINGERS)} (the thumb's five joints are "
+                       "not gridded)")
+  if points < 2:
+    raise ApricotError(f"--points {points}: need at least 2 values per joint")
+  prefix = CROSSING_FINGERS[finger]
+  spec = build_spec()
+  models = {}
+  out = []
+  for row in rows:
+    if not 0 <= row < len(bank.qpos):
+      raise ApricotError(f"bank row {row} out of range (the bank has {len(bank.qpos)} states)")
+    shape = int(bank.shape_id[row])
+    if shape not in models:
+      spec.geom(OBJECT_GEOM).meshname = f"shape{shape}"
+      models[shape] = spec.compile()
+    m = models[shape]
+    out.append(_row_reach(m, bank, row, shape, prefix, points, penetration))
+  return out
+
+
+def _row_reach(m, bank: Bank, row: int, shape: int, prefix: str, points: int, penetration: float) -> RowReach:
+  d = mujoco.MjData(m)
+  joints = [m.joint(f"{prefix.upper()}J{k}") for k in (4, 3, 2, 1)]
+  adr = [j.qposadr[0] for j in joints]
+  grids = [np.linspace(*m.jnt_range[j.id], points) for j in joints]
+  obj = m.body(OBJECT_BODY).id
+  links = {m.body(f"{prefix}{link}").id for link in FINGER_LINKS}
+  site = m.site(f"{prefix}tip").id
+  radius = float(m.geom_size[m.geom(f"{prefix}distal").id][0])
+  a1, a2, a3, _, e2 = shape_params([shape])[0]
+
+  d.qpos[:] = bank.qpos[row]
+  mujoco.mj_kinematics(m, d)
+  rot, pos = d.xmat[obj].reshape(3, 3).copy(), d.xpos[obj].copy()
+  start = 1.0 if (rot.T @ (d.site_xpos[site] - pos))[0] >= 0 else -1.0
+  counts = dict(poses=0, over_top=0, over_top_free=0, far_side=0, far_side_free=0)
+  gap_min, flex_min = np.inf, np.inf
+  for q in itertools.product(*grids):
+    d.qpos[:] = bank.qpos[row]
+    d.qpos[adr] = q
+    mujoco.mj_forward(m, d)  # the object stays where the state has it: qpos of the object is unchanged
+    tip = rot.T @ (d.site_xpos[site] - pos)
+    x_edge = float(outline_x_edge(tip[1], a1, a2, e2))
+    over = tip[2] > a3 + radius and abs(tip[0]) < x_edge
+    far = tip[0] * start < 0 and tip[2] < a3 and abs(tip[1]) < a2  # beside the long face, not around an end
+    counts["poses"] += 1
+    if not (over or far):
+      continue
+    free = not any(c.dist < -penetration and {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]} & links
+                   and obj in (m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]) for c in d.contact[: d.ncon])
+    kind = "over_top" if over else "far_side"
+    counts[kind] += 1
+    counts[f"{kind}_free"] += int(free)
+    if far:
+      flex_min = min(flex_min, q[1])
+      if free:
+        gap_min = min(gap_min, abs(tip[0]) - x_edge - radius)
+  nan = float("nan")
+  return RowReach(row=row, shape_id=shape, start_side=start, **counts,
+                  far_gap_min=gap_min if np.isfinite(gap_min) else nan,
+                  far_flexion_min=flex_min if np.isfinite(flex_min) else nan)
+
+
+def format_reach(results: list[RowReach], finger: str, points: int) -> str:
+  lines = [f"finger {finger}, {points}^4 poses per state (only its joints move); counts: all / without penetrating "
+           "the object",
+           "row    shape  over the top   down the far side   closest far-side gap [mm]   smallest J3 there [rad]"]
+  for r in results:
+    gap = "—" if np.isnan(r.far_gap_min) else f"{1000 * r.far_gap_min:.1f}"
+    flex = "—" if np.isnan(r.far_flexion_min) else f"{r.far_flexion_min:.2f}"
+    lines.append(f"{r.row:<6d} {r.shape_id:<6d} {r.over_top:>5d} / {r.over_top_free:<5d}  {r.far_side:>6d} / "
+                 f"{r.far_side_free:<8d}  {gap:>12}                {flex:>8}")
+  return "\n".join(lines)
