@@ -386,12 +386,9 @@ def away_from_the_ends(p_obj, a, margin=1e-3):
   return np.abs(v - 1.0) > margin
 
 
-def test_top_face_distance_matches_reference_on_random_tips():
-  """dtop of every finger against the reference on random shapes (half of them with e2
-  drawn from [0.1, 1]) and poses, with tips inside and outside the outline, above and below
-  the top and beyond the ends; and never below the nearest-point distance to the face."""
-  rng = rng_for("dtop_random")
-  nw = 256
+def tips_around_the_top(rng, nw):
+  """Random shapes (half of them with e2 drawn from [0.1, 1]) and poses, with the four tips
+  within 2 cm of the outline and 3 cm of the top: (a, eps, a as float64, e2 as float64, data)."""
   a, eps = random_shapes(rng, nw)
   eps[: nw // 2, 1] = rng.uniform(0.1, 1.0, nw // 2)
   pos, mat = random_poses(rng, nw)
@@ -399,7 +396,16 @@ def test_top_face_distance_matches_reference_on_random_tips():
   u = rng.uniform(-1.0, 1.0, (nw, 4, 3))
   tips = np.stack([u[..., 0] * (a64[:, None, 0] + 0.02), u[..., 1] * (a64[:, None, 1] + 0.02),
                    a64[:, None, 2] + 0.03 * u[..., 2]], axis=-1)
-  data = world_data(rng, pos, mat, tips, ref.random_rotations(rng, nw * 4).reshape(nw, 4, 3, 3))
+  return a, eps, a64, e2, world_data(rng, pos, mat, tips, ref.random_rotations(rng, nw * 4).reshape(nw, 4, 3, 3))
+
+
+def test_top_face_distance_matches_reference_on_random_tips():
+  """dtop of every finger against the reference on random shapes (half of them with e2
+  drawn from [0.1, 1]) and poses, with tips inside and outside the outline, above and below
+  the top and beyond the ends; and never below the nearest-point distance to the face."""
+  rng = rng_for("dtop_random")
+  nw = 256
+  a, eps, a64, e2, data = tips_around_the_top(rng, nw)
   got = launch_contact_state(data, a, eps, np.full(4, 0.008), np.zeros((nw, 12)), np.ones((nw, 4)),
                              _arr(np.zeros(nw, np.int32), int), 0)["dtop"]
   p = ref.to_object_frame(data["site_xpos"][:, TIP_SITES].astype(np.float64),
@@ -472,14 +478,7 @@ def test_far_edge_distance_matches_reference_on_random_tips():
   beyond the ends; it is never below the distance to the far rim's nearest outline point."""
   rng = rng_for("dfar_random")
   nw = 256
-  a, eps = random_shapes(rng, nw)
-  eps[: nw // 2, 1] = rng.uniform(0.1, 1.0, nw // 2)
-  pos, mat = random_poses(rng, nw)
-  a64, e2 = a.astype(np.float64), eps[:, 1].astype(np.float64)
-  u = rng.uniform(-1.0, 1.0, (nw, 4, 3))
-  tips = np.stack([u[..., 0] * (a64[:, None, 0] + 0.02), u[..., 1] * (a64[:, None, 1] + 0.02),
-                   a64[:, None, 2] + 0.03 * u[..., 2]], axis=-1)
-  data = world_data(rng, pos, mat, tips, ref.random_rotations(rng, nw * 4).reshape(nw, 4, 3, 3))
+  a, eps, a64, e2, data = tips_around_the_top(rng, nw)
   start_side = rng.choice([-1.0, 1.0], (nw, 4)).astype(np.float32)
   got = launch_contact_state(data, a, eps, np.full(4, 0.008), np.zeros((nw, 12)), start_side,
                              _arr(np.zeros(nw, np.int32), int), 0)["dfar"]
