@@ -66,9 +66,9 @@ no loss of grip; angle_all_from_stage = 1, 2 or 3 sets that stage for the termin
 with 3 the crossing finger counts only once attached, the paper's "when finger-surface contact
 cannot be maintained", so that it may come down the far side still turned away, as a finger
 lying across the top face is (theta_F about 90-120 deg, Sigma theta 102-137 deg against
-theta1 = 120 deg in our runs), and r_dir turns it down before it attaches); 4 |roll| > theta2 (pitch only costs reward, as in the paper). All comparisons are
-strict: a value exactly at its threshold is still alive. success = (s == 3) and not
-terminated.
+theta1 = 120 deg in our runs), and r_dir turns it down before it attaches); 4 |roll| > theta2
+(pitch only costs reward, as in the paper). All comparisons are strict: a value exactly at its
+threshold is still alive. success = (s == 3) and not terminated.
 
 terms[w, :] holds the WEIGHTED contributions in TERM_NAMES order, so that
 reward[w] == sum(terms[w, :]) (the kernel adds them in that order).

@@ -91,10 +91,9 @@ def _row_reach(m, bank: Bank, row: int, shape: int, prefix: str, points: int, pe
   start = 1.0 if (rot.T @ (d.site_xpos[site] - pos))[0] >= 0 else -1.0
   counts = dict(poses=0, over_top=0, over_top_free=0, far_side=0, far_side_free=0)
   gap_min, flex_min = np.inf, np.inf
-  for q in itertools.product(*grids):
-    d.qpos[:] = bank.qpos[row]
+  for q in itertools.product(*grids):  # mj_forward leaves qpos as it is: only the finger's joints change
     d.qpos[adr] = q
-    mujoco.mj_forward(m, d)  # the object stays where the state has it: qpos of the object is unchanged
+    mujoco.mj_forward(m, d)
     tip = rot.T @ (d.site_xpos[site] - pos)
     x_edge = float(outline_x_edge(tip[1], a1, a2, e2))
     over = tip[2] > a3 + radius and abs(tip[0]) < x_edge
