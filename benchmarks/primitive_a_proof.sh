@@ -8,13 +8,14 @@
 # Environment: DEVICE (cuda), NUM_ENVS (32768), BANK (a primitive_a bank .npz, else generated),
 # BENCH_ENVS (1024,4096,16384,32768), EVAL_ENVS (4096), TSNE_ITERS (100), GRID (set: also the robustness
 # grid of the teacher, PER_SHAPE (1000) states per shape), TEACHER_SET (space-separated KEY=VALUE changes
-# for the teacher, each passed as --set).
+# for the teacher, each passed as --set), STUDENT_SET (the same for the student: StudentConfig fields).
 set -euo pipefail
 phase=$1; out=$2; run=${3:-runs/primitive_a_proof}; minutes=${4:-8}
 here=$(cd "$(dirname "$0")" && pwd)
 device=${DEVICE:-cuda}; envs=${NUM_ENVS:-32768}; eval_envs=${EVAL_ENVS:-4096}
 bank=(); [ -n "${BANK:-}" ] && bank=(--bank "$BANK")
 teacher_set=(); for kv in ${TEACHER_SET:-}; do teacher_set+=(--set "$kv"); done
+student_set=(); for kv in ${STUDENT_SET:-}; do student_set+=(--set "$kv"); done
 mkdir -p "$out" "$run"
 case $phase in
   bench)
@@ -30,7 +31,7 @@ case $phase in
     resume=(); [ -f "$run/student/model_final.pt" ] && resume=(--resume "$run/student/model_final.pt")
     apricot train --task primitive_a --stage student --teacher "$run/teacher/model_final.pt" --device "$device" \
       --num-envs "$envs" --max-iterations 100000 --max-minutes "$minutes" --log-dir "$run/student" \
-      "${resume[@]}" "${bank[@]}" 2>&1 | tee -a "$out/student.log"
+      "${resume[@]}" "${bank[@]}" "${student_set[@]}" 2>&1 | tee -a "$out/student.log"
     cp "$run/student/model_final.pt" "$out/student.pt"
     tar czf "$out/student_events.tgz" -C "$run/student" $(cd "$run/student" && ls events.out.tfevents.*) ;;
   evaluate)

@@ -18,7 +18,7 @@ from apricot.cli import main
 from apricot.env import ApricotEnv
 from apricot.models import TeacherActor
 from apricot.student import (StudentArgs, StudentConfig, StudentPolicy, TemporalEncoder, build_runner, build_teacher,
-                             load_student, same_start_success, student_env_config)
+                             load_student, same_start_eval, student_env_config)
 from apricot.train import PersistentOverflow, TrainArgs, load_checkpoint, save_checkpoint, train
 
 
@@ -128,8 +128,10 @@ def test_distillation_lowers_the_latent_error(distilled):
   assert all(np.isfinite(r["latent_mse"]) and np.isfinite(r["latent_mse_fit"]) for r in records)
   evals = [r for r in records if "Eval/teacher_success" in r]
   assert [r["iteration"] for r in evals] == [0, 5, ITERATIONS - 1]
-  assert len({r["Eval/teacher_success"] for r in evals}) == 1  # measured once: fixed starts, frozen teacher
-  assert all(0 <= r["Eval/student_success"] <= 1 for r in evals)
+  for key in ("success", "stage", "return"):  # measured once: fixed starts, frozen teacher
+    assert len({r[f"Eval/teacher_{key}"] for r in evals}) == 1, key
+  assert all(0 <= r["Eval/student_success"] <= 1 and 0 <= r["Eval/student_stage"] <= 3 for r in evals)
+  assert all(np.isfinite(r["Eval/student_return"]) for r in evals)
   assert list(distilled.log_dir.glob("events.out.tfevents.*"))
 
 
@@ -151,9 +153,9 @@ def test_same_start_evaluation_is_reproducible(distilled):
   for group in a.keys():
     assert torch.equal(a[group], b[group]), group
   teacher = lambda obs: runner.teacher(obs)  # noqa: E731
-  first = same_start_success(cfg, runner.bank, teacher)
-  assert same_start_success(cfg, runner.bank, teacher) == first
-  assert first == distilled.records[0]["Eval/teacher_success"]
+  first = same_start_eval(cfg, runner.bank, teacher)
+  assert same_start_eval(cfg, runner.bank, teacher) == first
+  assert first == {k: distilled.records[0][f"Eval/teacher_{k}"] for k in ("success", "stage", "return")}
 
 
 def test_env_follows_the_teacher_and_faults_stop_the_run(distilled, teacher_file):

@@ -17,7 +17,8 @@ then fall on the same iteration boundaries as the teacher's.
 episode in a freshly built env with the training env's config, seed and bank. Construction
 draws every world's start (bank state, friction) at RNG counter 0 and the joint noise follows
 the same counter, so every evaluation — of the student or of the teacher — starts from the same
-states. The frozen, deterministic teacher on those fixed starts gives one number, so it is
+states. Each evaluation logs success, the crossing stage at the episode's end and the return.
+The frozen, deterministic teacher on those fixed starts gives one set of numbers, so it is
 measured once per run and logged beside every student evaluation.
 """
 
@@ -201,20 +202,28 @@ def load_student(ckpt: dict, device="cpu") -> StudentPolicy:
 
 # -- same-start evaluation ------------------------------------------------------------------
 
-def same_start_success(env_cfg: EnvConfig, bank, act) -> float:
-  """Success rate of one episode per world from the fixed starts of a fresh env (see the
-  module docstring); a blown-up world counts as a failure. act: TensorDict obs → actions."""
+def same_start_eval(env_cfg: EnvConfig, bank, act) -> dict[str, float]:
+  """One episode per world from the fixed starts of a fresh env (see the module docstring):
+  success rate (a blown-up world counts as a failure), the mean crossing stage at the episode's
+  end (0..3) and the mean undiscounted return. act: TensorDict obs → actions. The stage and the
+  return compare a student with its teacher where neither succeeds yet."""
   env = ApricotEnv(env_cfg, bank)
   obs = env.get_observations()
   finished = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
   success = torch.zeros_like(finished)
+  final_stage = torch.zeros(env.num_envs, device=env.device)
+  returns, total = torch.zeros_like(final_stage), torch.zeros_like(final_stage)
   with torch.inference_mode():
     for _ in range(env.max_episode_length):  # every world times out by then at the latest
-      obs, _, dones, _ = env.step(act(obs))
+      obs, rewards, dones, _ = env.step(act(obs))
       new = dones.bool() & ~finished
+      total += torch.where(finished, 0.0, rewards)
       success |= new & env.success.bool() & ~env.broken.bool()
+      final_stage = torch.where(new, env.stage.float(), final_stage)  # the step's stage is the ended episode's
+      returns = torch.where(new, total, returns)
       finished |= new
-  return success.float().mean().item()
+  return {"success": success.float().mean().item(), "stage": final_stage.mean().item(),
+          "return": returns.mean().item()}
 
 
 # -- the distillation runner ----------------------------------------------------------------
@@ -235,7 +244,7 @@ class StudentRunner:
                                    "logger": "tensorboard"}, meta["env"], env.num_envs, False, 1, 0, str(device))
     self.current_learning_iteration = 0
     self.completed: int | None = None
-    self.teacher_success: float | None = None
+    self.teacher_eval: dict[str, float] | None = None
     self.faults = FaultMonitor(env, cfg.num_steps_per_env)
 
   def rollout(self) -> None:
@@ -277,10 +286,11 @@ class StudentRunner:
 
   def evaluate(self) -> dict[str, float]:
     eval_cfg = self.env.cfg
-    if self.teacher_success is None:
-      self.teacher_success = same_start_success(eval_cfg, self.bank, lambda obs: self.teacher(obs))
-    student = same_start_success(eval_cfg, self.bank, lambda obs: self.policy(obs["student"]))
-    return {"Eval/student_success": student, "Eval/teacher_success": self.teacher_success}
+    if self.teacher_eval is None:
+      self.teacher_eval = same_start_eval(eval_cfg, self.bank, lambda obs: self.teacher(obs))
+    student = same_start_eval(eval_cfg, self.bank, lambda obs: self.policy(obs["student"]))
+    return {**{f"Eval/student_{k}": v for k, v in student.items()},
+            **{f"Eval/teacher_{k}": v for k, v in self.teacher_eval.items()}}
 
   def learn(self, num_iterations: int, deadline: float | None = None) -> list[dict]:
     """Run iterations; returns each one's losses (and evaluation, when there was one)."""
