@@ -46,7 +46,9 @@ Crossing progress of F (stored in `stage`, values 0..2) and reported stage (`sta
   finger lets go, so losing contact drops the reported stage back to 2.
 
 record_start_kernel writes start_side, the initial object pose (for the reward's r_rot,
-r_pos and the drop test) and resets stage to 0, for the worlds whose reset_mask != 0.
+r_pos and the drop test) and the stage, for the worlds whose reset_mask != 0: stage 0 and
+the tips' present sides, except for bank states part-way through a crossing, which carry
+the start sides and the stage of the crossing they are taken from.
 """
 
 import warp as wp
@@ -242,6 +244,9 @@ def record_start_kernel(
   xmat: wp.array2d(dtype=wp.mat33),
   site_xpos: wp.array2d(dtype=wp.vec3),
   reset_mask: wp.array(dtype=int),
+  reset_src: wp.array(dtype=int),
+  bank_start_side: wp.array2d(dtype=float),
+  bank_stage: wp.array(dtype=int),
   # Out:
   start_side: wp.array2d(dtype=float),
   init_pos: wp.array(dtype=wp.vec3),
@@ -249,18 +254,25 @@ def record_start_kernel(
   stage: wp.array(dtype=int),
 ):
   """One tid per world; where reset_mask != 0, records each finger's start side and the
-  object's initial pose, and resets the crossing progress to 0."""
+  object's initial pose, and sets the crossing progress, from the world's bank row
+  reset_src: a stored start side (±1) and stage for states part-way through a crossing,
+  else (start side 0) the side where the tip is now."""
   worldid = wp.tid()
   if reset_mask[worldid] == 0:
     return
+  row = reset_src[worldid]
   obj_pos = xpos[worldid, object_body]
   obj_mat = xmat[worldid, object_body]
   for f in range(NUM_FINGERS):
-    p = to_object_frame(site_xpos[worldid, tip_sites[f]], obj_pos, obj_mat)
-    start_side[worldid, f] = side_of(p[0])
+    stored = bank_start_side[row, f]
+    if stored != 0.0:
+      start_side[worldid, f] = stored
+    else:
+      p = to_object_frame(site_xpos[worldid, tip_sites[f]], obj_pos, obj_mat)
+      start_side[worldid, f] = side_of(p[0])
   init_pos[worldid] = obj_pos
   init_xmat[worldid] = obj_mat
-  stage[worldid] = 0
+  stage[worldid] = bank_stage[row]
 
 
 @wp.kernel

@@ -272,15 +272,17 @@ def side(x: np.ndarray) -> np.ndarray:
   return np.where(np.asarray(x) >= 0.0, 1.0, -1.0)
 
 
-def record_start(object_body, tip_sites, xpos, xmat, site_xpos, reset_mask, start_side, init_pos, init_xmat, stage):
-  """Copies of the outputs with the masked worlds written."""
+def record_start(object_body, tip_sites, xpos, xmat, site_xpos, reset_mask, reset_src, bank_start_side, bank_stage,
+                 start_side, init_pos, init_xmat, stage):
+  """Copies of the outputs with the masked worlds written (a stored start side != 0 wins)."""
   start_side, init_pos, init_xmat, stage = (np.array(v, copy=True) for v in (start_side, init_pos, init_xmat, stage))
   for w in np.nonzero(np.asarray(reset_mask))[0]:
+    row = reset_src[w]
     p = to_object_frame(site_xpos[w, tip_sites], xpos[w, object_body], xmat[w, object_body])
-    start_side[w] = side(p[:, 0])
+    start_side[w] = np.where(bank_start_side[row] != 0, bank_start_side[row], side(p[:, 0]))
     init_pos[w] = xpos[w, object_body]
     init_xmat[w] = xmat[w, object_body]
-    stage[w] = 0
+    stage[w] = bank_stage[row]
   return start_side, init_pos, init_xmat, stage
 
 

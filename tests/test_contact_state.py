@@ -98,14 +98,21 @@ def _arr(v, dtype):
   return wp.array(np.ascontiguousarray(v), dtype=dtype, device=DEVICE)
 
 
-def launch_record_start(data, reset_mask, start_side, init_pos, init_xmat, stage):
-  """Runs record_start_kernel on copies of the given outputs; returns them as NumPy."""
+def launch_record_start(data, reset_mask, start_side, init_pos, init_xmat, stage, reset_src=None,
+                        bank_start_side=None, bank_stage=None):
+  """Runs record_start_kernel on copies of the given outputs; returns them as NumPy. Without a
+  bank, world w takes row w of a bank of fresh starts (start side 0, stage 0)."""
   nw = data["xpos"].shape[0]
+  reset_src = np.arange(nw) if reset_src is None else reset_src
+  bank_start_side = np.zeros((nw, 4)) if bank_start_side is None else bank_start_side
+  bank_stage = np.zeros(nw) if bank_stage is None else bank_stage
   outs = [_arr(np.asarray(start_side, np.float32), float), _arr(np.asarray(init_pos, np.float32), wp.vec3),
           _arr(np.asarray(init_xmat, np.float32), wp.mat33), _arr(np.asarray(stage, np.int32), int)]
   wp.launch(cs.record_start_kernel, dim=nw,
             inputs=[OBJECT_BODY, _arr(TIP_SITES, int), _arr(data["xpos"], wp.vec3), _arr(data["xmat"], wp.mat33),
-                    _arr(data["site_xpos"], wp.vec3), _arr(np.asarray(reset_mask, np.int32), int)],
+                    _arr(data["site_xpos"], wp.vec3), _arr(np.asarray(reset_mask, np.int32), int),
+                    _arr(np.asarray(reset_src, np.int32), int), _arr(np.asarray(bank_start_side, np.float32), float),
+                    _arr(np.asarray(bank_stage, np.int32), int)],
             outputs=outs, device=DEVICE)
   return [o.numpy() for o in outs]
 
@@ -262,7 +269,7 @@ def test_contact_flags_random_buffer():
 
 def test_record_start_masked():
   rng = rng_for("record")
-  nw = 50
+  nw, rows = 50, 20
   a, eps = random_shapes(rng, nw)
   pos, mat = random_poses(rng, nw)
   tips = rng.uniform(-0.06, 0.06, (nw, 4, 3))
@@ -270,15 +277,22 @@ def test_record_start_masked():
   mask = (rng.random(nw) < 0.5).astype(np.int32)
   mask[0], mask[1] = 1, 0
   prev = (np.full((nw, 4), 7.0), rng.normal(size=(nw, 3)), rng.normal(size=(nw, 3, 3)), rng.integers(0, 3, nw))
-  got = launch_record_start(data, mask * rng.integers(1, 5, nw), *prev)
+  src = rng.integers(0, rows, nw)
+  crossing = rng.random(rows) < 0.5  # bank rows part-way through a crossing carry their start side and stage
+  bank_side = np.where(crossing[:, None], rng.choice([-1.0, 1.0], (rows, 4)), 0.0)
+  bank_stage = np.where(crossing, rng.integers(1, 3, rows), 0)
+  got = launch_record_start(data, mask * rng.integers(1, 5, nw), *prev, src, bank_side, bank_stage)
   want = ref.record_start(OBJECT_BODY, TIP_SITES, *(data[k].astype(np.float64) for k in ("xpos", "xmat", "site_xpos")),
-                          mask, *prev)
+                          mask, src, bank_side, bank_stage, *prev)
   for name, g, w in zip(("start_side", "init_pos", "init_xmat", "stage"), got, want):
     np.testing.assert_allclose(g, w, atol=1e-6, err_msg=msg(name))
-  m = mask.astype(bool)
+  m, fresh = mask.astype(bool), ~crossing[src]
   expect_side = np.sign(tips[..., 0])
-  np.testing.assert_array_equal(got[0][m], expect_side[m], err_msg=msg("start side = sign of the tip's depth x"))
-  assert np.all(got[3][m] == 0) and np.all(got[0][~m] == 7.0), msg("mask not respected")
+  np.testing.assert_array_equal(got[0][m & fresh], expect_side[m & fresh],
+                                err_msg=msg("start side = sign of the tip's depth x"))
+  np.testing.assert_array_equal(got[0][m & ~fresh], bank_side[src][m & ~fresh], err_msg=msg("stored start side"))
+  assert np.all(got[3][m] == bank_stage[src][m]) and np.all(got[0][~m] == 7.0), msg("mask not respected")
+  assert (m & fresh).any() and (m & ~fresh).any()
 
 
 # ----------------------------------------------------------------------------- random states

@@ -1,7 +1,8 @@
 """Initial-state banks: generation in the batched simulator, and the file format.
 
-A bank is an .npz of per-state rows (qpos, qvel, ctrl, shape_id, friction, contacts)
-plus a format tag and version; it is written atomically (temp file + rename) and read
+A bank is an .npz of per-state rows (qpos, qvel, ctrl, shape_id, friction, contacts, and
+for states part-way through a crossing the crossing's start sides and stage) plus a format
+tag and version; it is written atomically (temp file + rename) and read
 with allow_pickle=False, so a bank file can never run code.
 """
 
@@ -38,6 +39,18 @@ class Bank:
   contacts: np.ndarray  # (n, 12) per-link contact flags at the stored state
   source: str = "sim"
   """What made the states: 'sim' (generated), or 'task@checkpoint' for chained banks."""
+  start_side: np.ndarray | None = None
+  """(n, 4) float32: each finger's side of the mid-plane when its crossing began (±1), for
+  states part-way through a crossing; 0 (the default) = the side where the state has it."""
+  stage: np.ndarray | None = None
+  """(n,) int8: the crossing progress the state starts with (0, 1 over the top, 2 down the far side)."""
+
+  def __post_init__(self):
+    n = len(self.qpos)
+    if self.start_side is None:
+      self.start_side = np.zeros((n, 4), dtype=np.float32)
+    if self.stage is None:
+      self.stage = np.zeros(n, dtype=np.int8)
 
   def __len__(self) -> int:
     return len(self.qpos)
@@ -46,7 +59,9 @@ class Bank:
     return dataclasses.replace(self, **{k: getattr(self, k)[rows] for k in _ARRAYS})
 
 
-_ARRAYS = ("qpos", "qvel", "ctrl", "shape_id", "friction", "contacts")
+_ARRAYS = ("qpos", "qvel", "ctrl", "shape_id", "friction", "contacts", "start_side", "stage")
+_OPTIONAL = ("start_side", "stage")
+"""Written since crossing starts exist; a bank without them starts every crossing afresh."""
 
 
 def atomic_write(path: str | Path, write) -> None:
@@ -91,22 +106,26 @@ def load_bank(path: str | Path, nq: int | None = None, nv: int | None = None, nu
     raise BankError(f"{path} is not an apricot bank (format tag missing or wrong)")
   if int(data.get("version", -1)) != BANK_VERSION:
     raise BankError(f"{path} has bank version {int(data.get('version', -1))}; this apricot reads version {BANK_VERSION}")
-  missing = [k for k in _ARRAYS if k not in data]
+  missing = [k for k in _ARRAYS if k not in data and k not in _OPTIONAL]
   if missing:
     raise BankError(f"{path} lacks {', '.join(missing)}")
   n = len(data["qpos"])
   for k in _ARRAYS:
-    if len(data[k]) != n:
+    if k in data and len(data[k]) != n:
       raise BankError(f"{path}: {k} has {len(data[k])} rows, qpos has {n}")
   for k, want in (("qpos", nq), ("qvel", nv), ("ctrl", nu), ("contacts", NLINKS)):
     if want is not None and (data[k].ndim != 2 or data[k].shape[1] != want):
       raise BankError(f"{path}: {k} has shape {data[k].shape}, the model needs (n, {want})")
+  if "start_side" in data and (data["start_side"].shape != (n, 4) or not np.isin(data["start_side"], (-1, 0, 1)).all()):
+    raise BankError(f"{path}: start_side must be (n, 4) with values -1, 0 or 1")
+  if "stage" in data and (data["stage"].shape != (n,) or not np.isin(data["stage"], (0, 1, 2)).all()):
+    raise BankError(f"{path}: stage must be (n,) with values 0, 1 or 2")
   sid = data["shape_id"]
   if n and (sid.min() < 0 or sid.max() >= len(ALL_SHAPES)):
     raise BankError(f"{path}: shape ids outside 0..{len(ALL_SHAPES) - 1}")
   if n == 0:
     raise BankError(f"{path} holds no states")
-  return Bank(**{k: data[k] for k in _ARRAYS}, source=str(data.get("source", "sim")))
+  return Bank(**{k: data[k] for k in _ARRAYS if k in data}, source=str(data.get("source", "sim")))
 
 
 @dataclasses.dataclass(frozen=True)

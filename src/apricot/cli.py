@@ -166,6 +166,27 @@ def _cmd_reach(args) -> None:
                      args.points))
 
 
+def _cmd_crossing_starts(args) -> None:
+  from apricot.bank import load_bank, save_bank
+  from apricot.crossing import crossing_starts, format_crossing
+  from apricot.scene import compile_scene
+
+  _, mjm = compile_scene()
+  bank = load_bank(args.bank, mjm.nq, mjm.nv, mjm.nu)
+  if (bank.stage != 0).any():
+    raise UsageError(f"{args.bank} already holds crossing starts; start from a bank of grasps")
+  rows = np.random.default_rng(args.seed).choice(len(bank), min(args.states, len(bank)), replace=False)
+  print(f"apricot crossing-starts: gridding finger {args.finger} ({args.points}^4 poses) from {len(rows)} of "
+        f"{len(bank)} states, then {args.settle_steps} control steps of settling ...", flush=True)
+  report = crossing_starts(bank, sorted(int(r) for r in rows), args.finger, args.points, args.settle_steps,
+                           args.seed, args.device, log=lambda s: print(s, flush=True))
+  print(format_crossing(report))
+  if len(report.bank) == len(bank):
+    raise UsageError("no crossing state held after settling; nothing written")
+  save_bank(args.out, report.bank)
+  print(f"wrote {len(report.bank)} states to {args.out}")
+
+
 def _cmd_tasks(args) -> None:
   from apricot.task import tasks
 
@@ -309,6 +330,19 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--points", type=positive_int, default=10, help="grid values per joint (default 10: 10^4 poses)")
   p.add_argument("--seed", type=non_negative_int, default=0)
   p.set_defaults(run=_cmd_reach)
+
+  p = sub.add_parser("crossing-starts", help="add start states part-way through a crossing to a bank (for training)")
+  p.add_argument("--bank", required=True, help="initial-state bank of grasps (.npz)")
+  p.add_argument("--out", type=output_path, required=True, help="bank file to write: the input's states plus the new")
+  p.add_argument("--finger", default="R", choices=("I", "M", "R"), help="the crossing finger (default R)")
+  p.add_argument("--states", type=positive_int, default=500,
+                 help="bank states gridded; each gives up to one state over the top and one down the far side "
+                      "(default 500)")
+  p.add_argument("--points", type=positive_int, default=10, help="grid values per joint (default 10)")
+  p.add_argument("--settle-steps", type=positive_int, default=10, help="control steps under constant targets")
+  p.add_argument("--seed", type=non_negative_int, default=0)
+  _add_device(p)
+  p.set_defaults(run=_cmd_crossing_starts)
 
   p = sub.add_parser("grasp-search", help="re-derive the initial grasp by a batched CEM search")
   p.add_argument("--out", type=output_path, required=True, help="grasp file to write (.json)")

@@ -109,6 +109,8 @@ class ApricotEnv:
     sq = shape_params(world_shapes)
     with wp.ScopedDevice(sim.device):
       self.bank = DeviceBank.from_numpy(bank.qpos, bank.qvel, bank.ctrl, sim.device, contacts=bank.contacts)
+      self._bank_start_side = wp.array(np.ascontiguousarray(bank.start_side, dtype=np.float32), dtype=float)
+      self._bank_stage = wp.array(np.ascontiguousarray(bank.stage, dtype=np.int32), dtype=int)
       self._bank_order, self._bank_start, self._bank_count = (wp.array(a, dtype=int) for a in (order, starts, counts))
       self._world_shape = wp.array(world_shapes.astype(np.int32), dtype=int)
       self._half_extents = wp.array(sq[:, :3], dtype=wp.vec3)
@@ -187,7 +189,8 @@ class ApricotEnv:
                    [s.model.geom_friction])
     s.reset_wp(self._done, self._reset_src, self.bank)
     mjw.kinematics(s.model, d)  # restarted worlds; the others' poses are unchanged by it
-    self._launch(cs.record_start_kernel, [s.object_body, self._tip_sites, d.xpos, d.xmat, d.site_xpos, self._done],
+    self._launch(cs.record_start_kernel, [s.object_body, self._tip_sites, d.xpos, d.xmat, d.site_xpos, self._done,
+                                          self._reset_src, self._bank_start_side, self._bank_stage],
                  [self._start_side, self._init_pos, self._init_xmat, self._stage])
     if self.rotation:
       self._launch(rw.rotation_start_kernel, [self._done, d.qpos, s.nhand],

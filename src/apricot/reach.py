@@ -74,10 +74,35 @@ def finger_reach(bank: Bank, rows, finger: str = "R", points: int = 10, penetrat
   return out
 
 
-def _row_reach(m, bank: Bank, row: int, shape: int, prefix: str, points: int, penetration: float) -> RowReach:
+@dataclasses.dataclass
+class GridPose:
+  kind: str
+  """'over_top' or 'far_side'."""
+  q: np.ndarray
+  """(4,) the finger's J4, J3, J2, J1."""
+  free: bool
+  """No link of the finger enters the object by more than the penetration allowance."""
+  gap: float
+  """m, far-side poses: the tip sphere's gap to the object's far outline (nan over the top)."""
+
+
+@dataclasses.dataclass
+class FingerGrid:
+  start_side: float
+  """the finger's side of the mid-plane in the bank state (±1)."""
+  joint_adr: list[int]
+  """qpos addresses of J4, J3, J2, J1."""
+  poses: int
+  """grid poses tried."""
+  found: list[GridPose]
+  """the ones with the tip over the top or down the far side."""
+
+
+def finger_grid(m, qpos: np.ndarray, shape: int, prefix: str, points: int, penetration: float) -> FingerGrid:
+  """Grid the finger's joints from one state (`m` compiled with that state's shape)."""
   d = mujoco.MjData(m)
   joints = [m.joint(f"{prefix.upper()}J{k}") for k in (4, 3, 2, 1)]
-  adr = [j.qposadr[0] for j in joints]
+  adr = [int(j.qposadr[0]) for j in joints]
   grids = [np.linspace(*m.jnt_range[j.id], points) for j in joints]
   obj = m.body(OBJECT_BODY).id
   links = {m.body(f"{prefix}{link}").id for link in FINGER_LINKS}
@@ -85,35 +110,41 @@ def _row_reach(m, bank: Bank, row: int, shape: int, prefix: str, points: int, pe
   radius = float(m.geom_size[m.geom(f"{prefix}distal").id][0])
   a1, a2, a3, _, e2 = shape_params([shape])[0]
 
-  d.qpos[:] = bank.qpos[row]
+  d.qpos[:] = qpos
   mujoco.mj_kinematics(m, d)
   rot, pos = d.xmat[obj].reshape(3, 3).copy(), d.xpos[obj].copy()
   start = 1.0 if (rot.T @ (d.site_xpos[site] - pos))[0] >= 0 else -1.0
-  counts = dict(poses=0, over_top=0, over_top_free=0, far_side=0, far_side_free=0)
-  gap_min, flex_min = np.inf, np.inf
-  for q in itertools.product(*grids):  # mj_forward leaves qpos as it is: only the finger's joints change
+  found, poses = [], 0
+  for q in itertools.product(*grids):  # kinematics leaves qpos as it is: only the finger's joints change
     d.qpos[adr] = q
-    mujoco.mj_forward(m, d)
+    mujoco.mj_kinematics(m, d)
+    poses += 1
     tip = rot.T @ (d.site_xpos[site] - pos)
     x_edge = float(outline_x_edge(tip[1], a1, a2, e2))
     over = tip[2] > a3 + radius and abs(tip[0]) < x_edge
     far = tip[0] * start < 0 and tip[2] < a3 and abs(tip[1]) < a2  # beside the long face, not around an end
-    counts["poses"] += 1
     if not (over or far):
       continue
+    mujoco.mj_forward(m, d)  # the contacts, only for the poses that count
     free = not any(c.dist < -penetration and {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]} & links
                    and obj in (m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]) for c in d.contact[: d.ncon])
-    kind = "over_top" if over else "far_side"
-    counts[kind] += 1
-    counts[f"{kind}_free"] += int(free)
-    if far:
-      flex_min = min(flex_min, q[1])
-      if free:
-        gap_min = min(gap_min, abs(tip[0]) - x_edge - radius)
+    gap = abs(tip[0]) - x_edge - radius if far else float("nan")
+    found.append(GridPose("over_top" if over else "far_side", np.array(q), free, gap))
+  return FingerGrid(start_side=start, joint_adr=adr, poses=poses, found=found)
+
+
+def _row_reach(m, bank: Bank, row: int, shape: int, prefix: str, points: int, penetration: float) -> RowReach:
+  grid = finger_grid(m, bank.qpos[row], shape, prefix, points, penetration)
+  counts = dict(poses=grid.poses, over_top=0, over_top_free=0, far_side=0, far_side_free=0)
+  for g in grid.found:
+    counts[g.kind] += 1
+    counts[f"{g.kind}_free"] += int(g.free)
+  far = [g for g in grid.found if g.kind == "far_side"]
+  gaps = [g.gap for g in far if g.free]
   nan = float("nan")
-  return RowReach(row=row, shape_id=shape, start_side=start, **counts,
-                  far_gap_min=gap_min if np.isfinite(gap_min) else nan,
-                  far_flexion_min=flex_min if np.isfinite(flex_min) else nan)
+  return RowReach(row=row, shape_id=shape, start_side=grid.start_side, **counts,
+                  far_gap_min=min(gaps) if gaps else nan,
+                  far_flexion_min=min(g.q[1] for g in far) if far else nan)
 
 
 def format_reach(results: list[RowReach], finger: str, points: int) -> str:

@@ -1,0 +1,154 @@
+"""Start states part-way through a crossing: the crossing finger over the top or down the far side.
+
+From bank grasps, the crossing finger's four joints are set to a collision-free pose of
+apricot.reach's grid (the tip over the top face, or below the top beside the far long face)
+and its targets to hold that pose; the other fingers keep the grasp's targets. The worlds are
+then simulated under constant targets and kept where the object is still held (it moved less
+than the hold criteria allow, the other three fingers touch it) and the tip is still over the
+top or down the far side. Each kept state carries the finger's start side and its stage (1 or
+2), so that an env starts those worlds mid-crossing: a training bank with them shows the policy
+the far side and the attach from the first iteration, which a policy that has to find them from
+the grasp alone has not (docs/training.md). Evaluate on a plain bank: success from mid-crossing
+starts is not the task's success.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from apricot.bank import Bank
+from apricot.errors import ApricotError
+from apricot.grasp import HoldCriteria, ctrl_from_qpos, tilt_angle
+from apricot.reach import CROSSING_FINGERS, finger_grid, outline_x_edge
+from apricot.scene import OBJECT_GEOM, build_spec
+from apricot.shapes import shape_params
+
+KINDS = ("over_top", "far_side")
+STAGE_OF = {"over_top": 1, "far_side": 2}
+FINGER_INDEX = {"I": 1, "M": 2, "R": 3}
+
+
+@dataclasses.dataclass
+class CrossingReport:
+  bank: Bank
+  """the input bank's states, then the kept crossing states."""
+  tried: int
+  """bank rows gridded."""
+  posed: dict
+  """per kind: rows with a collision-free pose of that kind."""
+  kept: dict
+  """per stage (1, 2): settled states kept with that stage."""
+
+
+def crossing_stage(tip: np.ndarray, start_side: float, a: np.ndarray, e2: float) -> int:
+  """The env's crossing progress of a tip (object frame): 1 above the top inside the outline,
+  2 below the top on the side opposite to start_side, else 0 (kernels/contact_state.py)."""
+  dz = a[2] - tip[2]
+  if dz < 0 and abs(tip[0]) <= float(outline_x_edge(tip[1], a[0], a[1], e2)):
+    return 1
+  if tip[0] * start_side < 0 and dz > 0:
+    return 2
+  return 0
+
+
+def crossing_starts(bank: Bank, rows, finger: str = "R", points: int = 10, settle_steps: int = 10,
+                    seed: int = 0, device: str | None = None, criteria: HoldCriteria = HoldCriteria(),
+                    penetration: float = 1e-3, log=None) -> CrossingReport:
+  """For each bank row, one random collision-free pose of each kind; settle them all in one batch."""
+  if finger not in CROSSING_FINGERS:
+    raise ApricotError(f"--finger {finger!r}: one of {', '.join(CROSSING_FINGERS)}")
+  if settle_steps < 1:
+    raise ApricotError(f"--settle-steps {settle_steps}: need at least 1 control step")
+  rows = [int(r) for r in rows]
+  bad = [r for r in rows if not 0 <= r < len(bank)]
+  if bad:
+    raise ApricotError(f"bank row {bad[0]} out of range (the bank has {len(bank)} states)")
+  prefix, fi = CROSSING_FINGERS[finger], FINGER_INDEX[finger]
+  rng = np.random.default_rng(seed)
+  spec, models = build_spec(), {}
+  qpos, ctrl, src, side = [], [], [], []
+  posed = {k: 0 for k in KINDS}
+  for i, row in enumerate(rows):
+    shape = int(bank.shape_id[row])
+    if shape not in models:
+      spec.geom(OBJECT_GEOM).meshname = f"shape{shape}"
+      models[shape] = spec.compile()
+    m = models[shape]
+    grid = finger_grid(m, bank.qpos[row], shape, prefix, points, penetration)
+    base_ctrl = ctrl_from_qpos(m, bank.qpos[row])
+    for kind in KINDS:
+      free = [g for g in grid.found if g.kind == kind and g.free]
+      if not free:
+        continue
+      posed[kind] += 1
+      q = bank.qpos[row].astype(np.float64).copy()
+      q[grid.joint_adr] = free[rng.integers(len(free))].q
+      # the finger's targets hold the new pose; the others keep the grasp's squeeze
+      c = bank.ctrl[row] + ctrl_from_qpos(m, q) - base_ctrl
+      qpos.append(q)
+      ctrl.append(np.clip(c, m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]))
+      src.append(row)
+      side.append(grid.start_side)
+    if log and (i + 1) % 100 == 0:
+      log(f"gridded {i + 1}/{len(rows)} states: {posed['over_top']} over the top, {posed['far_side']} down the far side")
+  if not qpos:
+    raise ApricotError("no collision-free crossing pose in the chosen states; try more --states or --points")
+  stage, held, settled = _settle(bank, np.array(qpos), np.array(ctrl), np.array(src), np.array(side), fi,
+                                 settle_steps, seed, device, criteria)
+  start_side = np.zeros((len(src), 4), dtype=np.float32)
+  start_side[:, fi] = side
+  keep = held & (stage > 0)
+  new = Bank(qpos=settled["qpos"][keep], qvel=settled["qvel"][keep], ctrl=settled["ctrl"][keep],
+             shape_id=bank.shape_id[src][keep], friction=settled["friction"][keep],
+             contacts=settled["contacts"][keep].astype(np.int8), start_side=start_side[keep],
+             stage=stage[keep].astype(np.int8))
+  out = Bank(**{k: np.concatenate([getattr(bank, k), getattr(new, k)]) for k in
+                ("qpos", "qvel", "ctrl", "shape_id", "friction", "contacts", "start_side", "stage")},
+             source=f"{bank.source}+crossing")
+  return CrossingReport(bank=out, tried=len(rows), posed=posed,
+                        kept={s: int((stage[keep] == s).sum()) for s in (1, 2)})
+
+
+def _settle(bank: Bank, qpos, ctrl, src, side, fi: int, steps: int, seed: int, device, criteria: HoldCriteria):
+  """Simulate the posed states under constant targets; the stage and the hold test at the end."""
+  import torch
+
+  from apricot.sim import Sim, SimConfig
+
+  n = len(qpos)
+  sim = Sim(SimConfig(num_envs=n, device=device, seed=seed), world_shapes=bank.shape_id[src],
+            world_friction=bank.friction[src])
+  dev, oq = sim.torch_device, sim.object_qpos
+  sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32, device=dev))
+  sim.qvel.zero_()
+  sim.ctrl.copy_(torch.as_tensor(ctrl, dtype=torch.float32, device=dev))
+  for _ in range(steps):
+    sim.step(graph=False)
+  sim.forward()
+  sim.synchronize()
+  q = sim.qpos.cpu().numpy().astype(np.float64)
+  finite = np.isfinite(q).all(axis=1) & np.isfinite(sim.qvel.cpu().numpy()).all(axis=1)
+  drop = np.linalg.norm(q[:, oq:oq + 3] - qpos[:, oq:oq + 3], axis=1)
+  tilt = tilt_angle(q[:, oq + 3:oq + 7])
+  touch = sim.contacts.cpu().numpy().reshape(n, 4, 3).any(axis=2)
+  others = np.delete(touch, fi, axis=1).all(axis=1)
+  held = finite & (drop < criteria.max_drop) & (tilt < criteria.max_tilt) & others
+  tips, obj_pos = sim.site_xpos.cpu().numpy(), sim.xpos.cpu().numpy()[:, sim.object_body]
+  obj_mat = sim.xmat.cpu().numpy()[:, sim.object_body].reshape(n, 3, 3)
+  params = shape_params(bank.shape_id[src])
+  stage = np.zeros(n, dtype=np.int64)
+  for w in np.nonzero(finite)[0]:
+    tip = obj_mat[w].T @ (tips[w, sim.tip_sites[fi]] - obj_pos[w])
+    stage[w] = crossing_stage(tip, side[w], params[w, :3], params[w, 4])
+  settled = dict(qpos=q, qvel=sim.qvel.cpu().numpy(), ctrl=sim.ctrl.cpu().numpy(),
+                 contacts=sim.contacts.cpu().numpy(), friction=sim.world_friction)
+  return stage, held, settled
+
+
+def format_crossing(report: CrossingReport) -> str:
+  p, k = report.posed, report.kept
+  return (f"{report.tried} bank states gridded: a collision-free pose over the top in {p['over_top']}, down the far "
+          f"side in {p['far_side']}; kept after settling: {k[1]} at stage 1 (over the top), {k[2]} at stage 2 "
+          f"(down the far side); the bank now holds {len(report.bank)} states")

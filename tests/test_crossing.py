@@ -1,0 +1,95 @@
+"""`apricot crossing-starts`: bank states part-way through a crossing, and envs that start from them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+import reference as ref
+from apricot.bank import BankError, load_bank, save_bank
+from apricot.cli import main
+from apricot.crossing import crossing_stage, crossing_starts
+from apricot.env import ApricotEnv, EnvConfig
+from apricot.errors import ApricotError
+
+R = 3  # the ring finger, primitive_a's crossing finger
+
+
+@pytest.fixture(scope="module")
+def crossing(bank_report):
+  return crossing_starts(bank_report.bank, [0, 1, 2, 3, 4, 5], "R", points=7, settle_steps=3, device="cpu")
+
+
+def test_crossing_stage_matches_the_reference(test_seed):
+  """The stage of a tip from scratch: over the top (from 0) is 1, down the far side (from 1) is 2."""
+  rng = np.random.default_rng(test_seed)
+  n = 400
+  a = np.stack([rng.uniform(0.005, 0.02, n), rng.uniform(0.03, 0.06, n), rng.uniform(0.02, 0.04, n)], axis=1)
+  e2 = rng.uniform(0.1, 1.0, n)
+  tips = rng.uniform(-1.3, 1.3, (n, 3)) * a
+  start = rng.choice([-1.0, 1.0], n)
+  over = (tips[:, 2] > a[:, 2]) & (ref.top_outline_value(tips[:, 0], tips[:, 1], a[:, 0], a[:, 1], e2) <= 1.0)
+  far = (ref.side(tips[:, 0]) * start < 0) & (tips[:, 2] < a[:, 2])
+  want = np.where(over, 1, np.where(far, 2, 0))
+  got = np.array([crossing_stage(tips[i], start[i], a[i], e2[i]) for i in range(n)])
+  np.testing.assert_array_equal(got, want, err_msg=f"APRICOT_TEST_SEED={test_seed}")
+  assert {0, 1, 2} <= set(got.tolist())
+
+
+def test_crossing_states_extend_the_bank(crossing, bank_report):
+  bank, old = crossing.bank, bank_report.bank
+  n = len(old)
+  new = slice(n, None)
+  assert len(bank) == n + crossing.kept[1] + crossing.kept[2] and len(bank) > n, crossing
+  assert crossing.posed["over_top"] > 0 and crossing.tried == 6
+  for k in ("qpos", "qvel", "ctrl", "shape_id", "contacts"):
+    np.testing.assert_array_equal(getattr(bank, k)[:n], getattr(old, k), err_msg=k)
+  assert np.all(bank.stage[:n] == 0) and np.all(bank.start_side[:n] == 0)
+  assert set(bank.stage[new].tolist()) <= {1, 2}
+  assert np.all(np.abs(bank.start_side[new, R]) == 1) and np.all(np.delete(bank.start_side[new], R, axis=1) == 0)
+  assert np.isfinite(bank.qpos[new]).all() and bank.source.endswith("+crossing")
+
+
+def test_an_env_starts_the_crossing_where_the_bank_has_it(crossing, tmp_path):
+  path = tmp_path / "cross.npz"
+  save_bank(path, crossing.bank)
+  bank = load_bank(path)
+  np.testing.assert_array_equal(bank.stage, crossing.bank.stage)
+  np.testing.assert_array_equal(bank.start_side, crossing.bank.start_side)
+  rows = np.arange(len(bank))[-4:]  # crossing states; the first world a fresh grasp
+  rows[0] = 0
+  env = ApricotEnv(EnvConfig(num_envs=4, device="cpu", crossing_finger=R), bank, start_rows=rows)
+  stage, side = wp.to_torch(env._stage).numpy(), wp.to_torch(env._start_side).numpy()
+  np.testing.assert_array_equal(stage, bank.stage[rows])
+  np.testing.assert_array_equal(side[1:, R], bank.start_side[rows[1:], R])
+  assert side[0, R] in (-1.0, 1.0)
+  env.step(torch.zeros(4, env.num_actions))
+  assert np.all(env.stage.numpy()[1:] >= bank.stage[rows[1:]])  # progress only moves forward
+
+
+def test_banks_without_crossing_fields_load_and_bad_ones_do_not(bank_report, tmp_path):
+  b = bank_report.bank
+  old = tmp_path / "old.npz"
+  np.savez(old, format=np.array("apricot-bank"), version=np.array(1), source=np.array("sim"),
+           **{k: getattr(b, k) for k in ("qpos", "qvel", "ctrl", "shape_id", "friction", "contacts")})
+  loaded = load_bank(old)
+  assert loaded.stage.shape == (len(b),) and not loaded.stage.any() and not loaded.start_side.any()
+  bad = tmp_path / "bad.npz"
+  np.savez(bad, format=np.array("apricot-bank"), version=np.array(1), source=np.array("sim"),
+           stage=np.full(len(b), 3), **{k: getattr(b, k) for k in ("qpos", "qvel", "ctrl", "shape_id", "friction",
+                                                                   "contacts")})
+  with pytest.raises(BankError, match="stage must be"):
+    load_bank(bad)
+
+
+def test_crossing_starts_cli(bank_file, tmp_path, capsys):
+  out = tmp_path / "cross.npz"
+  assert main(["crossing-starts", "--bank", str(bank_file), "--out", str(out), "--states", "2", "--points", "6",
+               "--settle-steps", "2", "--device", "cpu"]) == 0
+  assert "2 bank states gridded" in capsys.readouterr().out and out.is_file()
+  assert main(["crossing-starts", "--bank", str(out), "--out", str(tmp_path / "again.npz")]) == 2
+  assert "already holds crossing starts" in capsys.readouterr().err
+  with pytest.raises(ApricotError, match="out of range"):
+    crossing_starts(load_bank(bank_file), [10_000])
