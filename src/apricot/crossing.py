@@ -1,8 +1,9 @@
 """Start states part-way through a crossing: the crossing finger over the top or down the far side.
 
 From bank grasps, the crossing finger's four joints are set to a collision-free pose of
-apricot.reach's grid (the tip over the top face, or below the top beside the far long face)
-and its targets to hold that pose; the other fingers keep the grasp's targets. The worlds are
+apricot.reach's grid (the tip over the top face, at random, or below the top beside the far
+long face, among the ones pointing most downward, since from stage 2 on θ_F counts towards
+the finger-angle termination) and its targets to hold that pose; the other fingers keep the grasp's targets. The worlds are
 then simulated under constant targets and kept where the object is still held (it moved less
 than the hold criteria allow, the other three fingers touch it) and the tip is still over the
 top or down the far side. Each kept state carries the finger's start side and its stage (1 or
@@ -28,6 +29,8 @@ from apricot.shapes import shape_params
 KINDS = ("over_top", "far_side")
 STAGE_OF = {"over_top": 1, "far_side": 2}
 FINGER_INDEX = {"I": 1, "M": 2, "R": 3}
+FAR_SIDE_CHOICES = 5
+"""Down the far side, a state takes one of the grid's this many poses with the smallest θ_F."""
 
 
 @dataclasses.dataclass
@@ -83,6 +86,8 @@ def crossing_starts(bank: Bank, rows, finger: str = "R", points: int = 10, settl
       if not free:
         continue
       posed[kind] += 1
+      if kind == "far_side":  # θ_F counts from stage 2 on: the most downward-pointing poses survive Θ1
+        free = sorted(free, key=lambda g: g.theta)[:FAR_SIDE_CHOICES]
       q = bank.qpos[row].astype(np.float64).copy()
       q[grid.joint_adr] = free[rng.integers(len(free))].q
       # the finger's targets hold the new pose; the others keep the grasp's squeeze

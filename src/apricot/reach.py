@@ -84,6 +84,8 @@ class GridPose:
   """No link of the finger enters the object by more than the penetration allowance."""
   gap: float
   """m, far-side poses: the tip sphere's gap to the object's far outline (nan over the top)."""
+  theta: float
+  """rad: the finger's pointing angle from the object's −z (θ_F of the reward and termination)."""
 
 
 @dataclasses.dataclass
@@ -129,7 +131,9 @@ def finger_grid(m, qpos: np.ndarray, shape: int, prefix: str, points: int, penet
     free = not any(c.dist < -penetration and {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]} & links
                    and obj in (m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]) for c in d.contact[: d.ncon])
     gap = abs(tip[0]) - x_edge - radius if far else float("nan")
-    found.append(GridPose("over_top" if over else "far_side", np.array(q), free, gap))
+    point = d.site_xmat[site].reshape(3, 3)[:, 2]
+    theta = float(np.arctan2(np.linalg.norm(np.cross(point, -rot[:, 2])), point @ -rot[:, 2]))
+    found.append(GridPose("over_top" if over else "far_side", np.array(q), free, gap, theta))
   return FingerGrid(start_side=start, joint_adr=adr, poses=poses, found=found)
 
 
