@@ -13,6 +13,7 @@ from apricot.cli import main
 from apricot.crossing import crossing_stage, crossing_starts
 from apricot.env import ApricotEnv, EnvConfig
 from apricot.errors import ApricotError
+from apricot.evaluate import bank_worlds
 
 R = 3  # the ring finger, primitive_a's crossing finger
 
@@ -91,5 +92,7 @@ def test_crossing_starts_cli(bank_file, tmp_path, capsys):
   assert "2 bank states gridded" in capsys.readouterr().out and out.is_file()
   assert main(["crossing-starts", "--bank", str(out), "--out", str(tmp_path / "again.npz")]) == 2
   assert "already holds crossing starts" in capsys.readouterr().err
+  with pytest.raises(ApricotError, match="for training; evaluate on a bank of grasps"):
+    bank_worlds(str(out), 4, 0)
   with pytest.raises(ApricotError, match="out of range"):
     crossing_starts(load_bank(bank_file), [10_000])

@@ -208,6 +208,9 @@ def grasp_states(shape_set: str, per_shape: int, device, seed: int, batch: int, 
 
 def bank_worlds(path: str, num_envs: int, seed: int, log=None) -> Bank:
   bank = load_bank(path)
+  if bank.stage.any():
+    raise ApricotError(f"{path} holds start states part-way through a crossing (apricot crossing-starts), which are "
+                       "for training; evaluate on a bank of grasps")
   rows = np.random.default_rng(seed).permutation(len(bank))[:num_envs]
   if len(rows) < num_envs and log:
     log(f"note: {path} holds {len(bank)} states: evaluating {len(rows)} worlds")
