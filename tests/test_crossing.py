@@ -10,7 +10,7 @@ import warp as wp
 import reference as ref
 from apricot.bank import BankError, load_bank, save_bank
 from apricot.cli import main
-from apricot.crossing import crossing_stage, crossing_starts
+from apricot.crossing import crossing_stage, crossing_starts, policy_states, with_crossing_starts
 from apricot.env import ApricotEnv, EnvConfig
 from apricot.errors import ApricotError
 from apricot.evaluate import bank_worlds
@@ -40,11 +40,12 @@ def test_crossing_stage_matches_the_reference(test_seed):
 
 
 def test_crossing_states_extend_the_bank(crossing, bank_report):
-  bank, old = crossing.bank, bank_report.bank
+  old, states = bank_report.bank, crossing.states
+  bank = with_crossing_starts(old, states)
   n = len(old)
   new = slice(n, None)
-  assert len(bank) == n + crossing.kept[1] + crossing.kept[2] and len(bank) > n, crossing
-  assert crossing.posed["over_top"] > 0 and crossing.tried == 6
+  assert len(states) == crossing.kept[1] + crossing.kept[2] > 0, crossing
+  assert len(bank) == n + len(states) and crossing.posed["over_top"] > 0 and crossing.tried == 6
   for k in ("qpos", "qvel", "ctrl", "shape_id", "contacts"):
     np.testing.assert_array_equal(getattr(bank, k)[:n], getattr(old, k), err_msg=k)
   assert np.all(bank.stage[:n] == 0) and np.all(bank.start_side[:n] == 0)
@@ -53,12 +54,13 @@ def test_crossing_states_extend_the_bank(crossing, bank_report):
   assert np.isfinite(bank.qpos[new]).all() and bank.source.endswith("+crossing")
 
 
-def test_an_env_starts_the_crossing_where_the_bank_has_it(crossing, tmp_path):
+def test_an_env_starts_the_crossing_where_the_bank_has_it(crossing, bank_report, tmp_path):
   path = tmp_path / "cross.npz"
-  save_bank(path, crossing.bank)
+  built = with_crossing_starts(bank_report.bank, crossing.states)
+  save_bank(path, built)
   bank = load_bank(path)
-  np.testing.assert_array_equal(bank.stage, crossing.bank.stage)
-  np.testing.assert_array_equal(bank.start_side, crossing.bank.start_side)
+  np.testing.assert_array_equal(bank.stage, built.stage)
+  np.testing.assert_array_equal(bank.start_side, built.start_side)
   rows = np.arange(len(bank))[-4:]  # crossing states; the first world a fresh grasp
   rows[0] = 0
   env = ApricotEnv(EnvConfig(num_envs=4, device="cpu", crossing_finger=R), bank, start_rows=rows)
@@ -96,3 +98,21 @@ def test_crossing_starts_cli(bank_file, tmp_path, capsys):
     bank_worlds(str(out), 4, 0)
   with pytest.raises(ApricotError, match="out of range"):
     crossing_starts(load_bank(bank_file), [10_000])
+
+
+def test_crossing_starts_from_a_policy_carry_its_start_sides(bank_file, bank_report, tmp_path):
+  from apricot.train import TrainArgs, train
+
+  ckpt = train(TrainArgs(task="primitive_a", num_envs=4, device="cpu", max_iterations=1, log_dir=str(tmp_path / "t"),
+                         bank=str(bank_file)), log=lambda s: None)
+  states = policy_states(ckpt, bank_report.bank, 6, 3, "cpu")
+  assert 0 < len(states) <= 6 and not states.stage.any() and set(np.unique(states.start_side)) <= {-1.0, 1.0}
+  flipped = states.select(np.arange(len(states)))
+  flipped.start_side = -flipped.start_side  # the carried side wins over where the tip is
+  report = crossing_starts(flipped, range(len(flipped)), "R", points=6, settle_steps=2, device="cpu")
+  if len(report.states):
+    assert set(np.unique(report.states.start_side[:, R])) <= set(np.unique(flipped.start_side[:, R]))
+  with pytest.raises(ApricotError, match="policy-steps"):
+    policy_states(ckpt, bank_report.bank, 2, 100, "cpu")
+  assert main(["crossing-starts", "--bank", str(bank_file), "--out", str(tmp_path / "x.npz"), "--finger", "M",
+               "--from-checkpoint", str(ckpt)]) == 2

@@ -168,23 +168,36 @@ def _cmd_reach(args) -> None:
 
 def _cmd_crossing_starts(args) -> None:
   from apricot.bank import load_bank, save_bank
-  from apricot.crossing import crossing_starts, format_crossing
+  from apricot.crossing import (FINGER_INDEX, crossing_starts, format_crossing, policy_states,
+                                with_crossing_starts)
   from apricot.scene import compile_scene
+  from apricot.rollout import checkpoint_meta
+  from apricot.train import load_checkpoint
 
   _, mjm = compile_scene()
   bank = load_bank(args.bank, mjm.nq, mjm.nv, mjm.nu)
   if (bank.stage != 0).any():
     raise UsageError(f"{args.bank} already holds crossing starts; start from a bank of grasps")
-  rows = np.random.default_rng(args.seed).choice(len(bank), min(args.states, len(bank)), replace=False)
+  source = bank
+  if args.from_checkpoint:
+    crossing = checkpoint_meta(load_checkpoint(args.from_checkpoint))["env"].get("crossing_finger")
+    if crossing != FINGER_INDEX[args.finger]:
+      raise UsageError(f"{args.from_checkpoint} crosses finger {crossing}, not {args.finger}")
+    print(f"apricot crossing-starts: {args.states} worlds of {args.from_checkpoint} for {args.policy_steps} steps "
+          "...", flush=True)
+    source = policy_states(args.from_checkpoint, bank, args.states, args.policy_steps, args.device, args.seed)
+  rows = np.random.default_rng(args.seed).choice(len(source), min(args.states, len(source)), replace=False)
   print(f"apricot crossing-starts: gridding finger {args.finger} ({args.points}^4 poses) from {len(rows)} of "
-        f"{len(bank)} states, then {args.settle_steps} control steps of settling ...", flush=True)
-  report = crossing_starts(bank, sorted(int(r) for r in rows), args.finger, args.points, args.settle_steps,
+        f"{len(source)} states, then {args.settle_steps} control steps of settling ...", flush=True)
+  report = crossing_starts(source, sorted(int(r) for r in rows), args.finger, args.points, args.settle_steps,
                            args.seed, args.device, log=lambda s: print(s, flush=True))
   print(format_crossing(report))
-  if len(report.bank) == len(bank):
+  if len(report.states) == 0:
     raise UsageError("no crossing state held after settling; nothing written")
-  save_bank(args.out, report.bank)
-  print(f"wrote {len(report.bank)} states to {args.out}")
+  out = with_crossing_starts(bank, report.states)
+  save_bank(args.out, out)
+  print(f"wrote {len(out)} states to {args.out}: the {len(bank)} of {args.bank}, then {len(report.states)} "
+        "crossing starts")
 
 
 def _cmd_tasks(args) -> None:
@@ -340,6 +353,10 @@ def build_parser() -> argparse.ArgumentParser:
                       "(default 500)")
   p.add_argument("--points", type=positive_int, default=10, help="grid values per joint (default 10)")
   p.add_argument("--settle-steps", type=positive_int, default=10, help="control steps under constant targets")
+  p.add_argument("--from-checkpoint", default=None,
+                 help="pose from where this teacher has the hand after --policy-steps steps from the bank's grasps "
+                      "(--states worlds) instead of from the grasps")
+  p.add_argument("--policy-steps", type=positive_int, default=30, help="with --from-checkpoint (default 30)")
   p.add_argument("--seed", type=non_negative_int, default=0)
   _add_device(p)
   p.set_defaults(run=_cmd_crossing_starts)

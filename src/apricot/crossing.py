@@ -11,11 +11,16 @@ top or down the far side. Each kept state carries the finger's start side and it
 the far side and the attach from the first iteration, which a policy that has to find them from
 the grasp alone has not (docs/training.md). Evaluate on a plain bank: success from mid-crossing
 starts is not the task's success.
+
+The states to pose from are the bank's grasps, or (policy_states) where a trained policy has
+the hand a few steps into its episodes: a policy's holding fingers point more nearly down than
+the grasp's, which leaves the crossing finger more of the finger-angle budget Θ1 down the far side.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 
@@ -35,8 +40,8 @@ FAR_SIDE_CHOICES = 5
 
 @dataclasses.dataclass
 class CrossingReport:
-  bank: Bank
-  """the input bank's states, then the kept crossing states."""
+  states: Bank
+  """the kept crossing states."""
   tried: int
   """bank rows gridded."""
   posed: dict
@@ -59,7 +64,8 @@ def crossing_stage(tip: np.ndarray, start_side: float, a: np.ndarray, e2: float)
 def crossing_starts(bank: Bank, rows, finger: str = "R", points: int = 10, settle_steps: int = 10,
                     seed: int = 0, device: str | None = None, criteria: HoldCriteria = HoldCriteria(),
                     penetration: float = 1e-3, log=None) -> CrossingReport:
-  """For each bank row, one random collision-free pose of each kind; settle them all in one batch."""
+  """For each bank row, one collision-free pose of each kind; settle them all in one batch; the
+  kept states (append them to a training bank with with_crossing_starts)."""
   if finger not in CROSSING_FINGERS:
     raise ApricotError(f"--finger {finger!r}: one of {', '.join(CROSSING_FINGERS)}")
   if settle_steps < 1:
@@ -80,6 +86,8 @@ def crossing_starts(bank: Bank, rows, finger: str = "R", points: int = 10, settl
       models[shape] = spec.compile()
     m = models[shape]
     grid = finger_grid(m, bank.qpos[row], shape, prefix, points, penetration)
+    if bank.start_side[row, fi] != 0:  # a policy's state: the crossing began on this side
+      grid.start_side = float(bank.start_side[row, fi])
     base_ctrl = ctrl_from_qpos(m, bank.qpos[row])
     for kind in KINDS:
       free = [g for g in grid.found if g.kind == kind and g.free]
@@ -108,12 +116,51 @@ def crossing_starts(bank: Bank, rows, finger: str = "R", points: int = 10, settl
   new = Bank(qpos=settled["qpos"][keep], qvel=settled["qvel"][keep], ctrl=settled["ctrl"][keep],
              shape_id=bank.shape_id[src][keep], friction=settled["friction"][keep],
              contacts=settled["contacts"][keep].astype(np.int8), start_side=start_side[keep],
-             stage=stage[keep].astype(np.int8))
-  out = Bank(**{k: np.concatenate([getattr(bank, k), getattr(new, k)]) for k in
-                ("qpos", "qvel", "ctrl", "shape_id", "friction", "contacts", "start_side", "stage")},
-             source=f"{bank.source}+crossing")
-  return CrossingReport(bank=out, tried=len(rows), posed=posed,
+             stage=stage[keep].astype(np.int8), source=f"{bank.source}+crossing")
+  return CrossingReport(states=new, tried=len(rows), posed=posed,
                         kept={s: int((stage[keep] == s).sum()) for s in (1, 2)})
+
+
+def with_crossing_starts(bank: Bank, states: Bank) -> Bank:
+  """A training bank: the bank's own states, then the crossing starts."""
+  return Bank(**{k: np.concatenate([getattr(bank, k), getattr(states, k)]) for k in
+                 ("qpos", "qvel", "ctrl", "shape_id", "friction", "contacts", "start_side", "stage")},
+              source=f"{bank.source}+crossing")
+
+
+def policy_states(checkpoint, bank: Bank, num_envs: int, steps: int, device: str | None = None,
+                  seed: int = 0) -> Bank:
+  """Where the checkpoint's policy has the hand after `steps` control steps from the bank's grasps,
+  for the worlds whose first episode is still running (stage 0: states to pose from, carrying each
+  finger's start side)."""
+  import torch
+  import warp as wp
+
+  from apricot.env import ApricotEnv
+  from apricot.rollout import build_actor, env_config_from
+  from apricot.train import load_checkpoint
+
+  ckpt = load_checkpoint(checkpoint)
+  if ckpt.get("stage") != "teacher":
+    raise ApricotError(f"{checkpoint} is not a teacher checkpoint (stage {ckpt.get('stage')!r})")
+  env = ApricotEnv(env_config_from(ckpt, num_envs=num_envs, device=device, seed=seed), bank)
+  if not 0 < steps < env.max_episode_length:
+    raise ApricotError(f"--policy-steps {steps}: must be in 1..{env.max_episode_length - 1}")
+  actor = build_actor(ckpt, env)
+  alive = torch.ones(num_envs, dtype=torch.bool, device=env.device)
+  obs = env.get_observations()
+  with torch.inference_mode():
+    for _ in range(steps):
+      obs, _, dones, _ = env.step(actor(obs))
+      alive &= ~dones.bool()
+  keep = alive.cpu().numpy()
+  if not keep.any():
+    raise ApricotError(f"no episode of {checkpoint} lasted {steps} steps")
+  s = env.sim
+  return Bank(qpos=s.qpos.cpu().numpy()[keep], qvel=s.qvel.cpu().numpy()[keep], ctrl=s.ctrl.cpu().numpy()[keep],
+              shape_id=s.world_shapes[keep], friction=s.world_friction[keep],
+              contacts=s.contacts.cpu().numpy()[keep].astype(np.int8),
+              start_side=wp.to_torch(env._start_side).cpu().numpy()[keep], source=f"{Path(checkpoint).name}")
 
 
 def _settle(bank: Bank, qpos, ctrl, src, side, fi: int, steps: int, seed: int, device, criteria: HoldCriteria):
@@ -156,4 +203,4 @@ def format_crossing(report: CrossingReport) -> str:
   p, k = report.posed, report.kept
   return (f"{report.tried} bank states gridded: a collision-free pose over the top in {p['over_top']}, down the far "
           f"side in {p['far_side']}; kept after settling: {k[1]} at stage 1 (over the top), {k[2]} at stage 2 "
-          f"(down the far side); the bank now holds {len(report.bank)} states")
+          f"(down the far side)")
