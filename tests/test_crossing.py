@@ -112,6 +112,9 @@ def test_crossing_starts_from_a_policy_carry_its_start_sides(bank_file, bank_rep
   report = crossing_starts(flipped, range(len(flipped)), "R", points=6, settle_steps=2, device="cpu")
   if len(report.states):
     assert set(np.unique(report.states.start_side[:, R])) <= set(np.unique(flipped.start_side[:, R]))
+  again = crossing_starts(flipped, range(len(flipped)), "R", points=6, settle_steps=2, device="cpu", workers=2)
+  assert again.posed == report.posed and again.kept == report.kept
+  np.testing.assert_array_equal(again.states.qpos, report.states.qpos)  # the same poses on 2 processes
   with pytest.raises(ApricotError, match="policy-steps"):
     policy_states(ckpt, bank_report.bank, 2, 100, "cpu")
   assert main(["crossing-starts", "--bank", str(bank_file), "--out", str(tmp_path / "x.npz"), "--finger", "M",

@@ -190,7 +190,7 @@ def _cmd_crossing_starts(args) -> None:
   print(f"apricot crossing-starts: gridding finger {args.finger} ({args.points}^4 poses) from {len(rows)} of "
         f"{len(source)} states, then {args.settle_steps} control steps of settling ...", flush=True)
   report = crossing_starts(source, sorted(int(r) for r in rows), args.finger, args.points, args.settle_steps,
-                           args.seed, args.device, log=lambda s: print(s, flush=True))
+                           args.seed, args.device, workers=args.workers, log=lambda s: print(s, flush=True))
   print(format_crossing(report))
   if len(report.states) == 0:
     raise UsageError("no crossing state held after settling; nothing written")
@@ -357,6 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
                  help="pose from where this teacher has the hand after --policy-steps steps from the bank's grasps "
                       "(--states worlds) instead of from the grasps")
   p.add_argument("--policy-steps", type=positive_int, default=30, help="with --from-checkpoint (default 30)")
+  p.add_argument("--workers", type=positive_int, default=1, help="processes for the grids (default 1)")
   p.add_argument("--seed", type=non_negative_int, default=0)
   _add_device(p)
   p.set_defaults(run=_cmd_crossing_starts)

@@ -4,9 +4,9 @@ From bank grasps, the crossing finger's four joints are set to a collision-free 
 apricot.reach's grid (the tip over the top face, at random, or below the top beside the far
 long face, among the ones pointing most downward, since from stage 2 on θ_F counts towards
 the finger-angle termination) and its targets to hold that pose; the other fingers keep the grasp's targets. The worlds are
-then simulated under constant targets and kept where the object is still held (it moved less
-than the hold criteria allow, the other three fingers touch it) and the tip is still over the
-top or down the far side. Each kept state carries the finger's start side and its stage (1 or
+then simulated under constant targets and kept where the object is still held (it moved and
+tilted less than the hold criteria allow, and each of the other three fingers that touched it
+before still does) and the tip is still over the top or down the far side. Each kept state carries the finger's start side and its stage (1 or
 2), so that an env starts those worlds mid-crossing: a training bank with them shows the policy
 the far side and the attach from the first iteration, which a policy that has to find them from
 the grasp alone has not (docs/training.md). Evaluate on a plain bank: success from mid-crossing
@@ -63,9 +63,10 @@ def crossing_stage(tip: np.ndarray, start_side: float, a: np.ndarray, e2: float)
 
 def crossing_starts(bank: Bank, rows, finger: str = "R", points: int = 10, settle_steps: int = 10,
                     seed: int = 0, device: str | None = None, criteria: HoldCriteria = HoldCriteria(),
-                    penetration: float = 1e-3, log=None) -> CrossingReport:
-  """For each bank row, one collision-free pose of each kind; settle them all in one batch; the
-  kept states (append them to a training bank with with_crossing_starts)."""
+                    penetration: float = 1e-3, workers: int = 1, log=None) -> CrossingReport:
+  """For each bank row, one collision-free pose of each kind (the grids on `workers` processes);
+  settle them all in one batch; the kept states (append them to a training bank with
+  with_crossing_starts)."""
   if finger not in CROSSING_FINGERS:
     raise ApricotError(f"--finger {finger!r}: one of {', '.join(CROSSING_FINGERS)}")
   if settle_steps < 1:
@@ -75,37 +76,21 @@ def crossing_starts(bank: Bank, rows, finger: str = "R", points: int = 10, settl
   if bad:
     raise ApricotError(f"bank row {bad[0]} out of range (the bank has {len(bank)} states)")
   prefix, fi = CROSSING_FINGERS[finger], FINGER_INDEX[finger]
-  rng = np.random.default_rng(seed)
-  spec, models = build_spec(), {}
+  jobs = [(bank.qpos[r], bank.ctrl[r], int(bank.shape_id[r]), float(bank.start_side[r, fi]), prefix, points,
+           penetration, (seed, r)) for r in rows]
   qpos, ctrl, src, side = [], [], [], []
   posed = {k: 0 for k in KINDS}
-  for i, row in enumerate(rows):
-    shape = int(bank.shape_id[row])
-    if shape not in models:
-      spec.geom(OBJECT_GEOM).meshname = f"shape{shape}"
-      models[shape] = spec.compile()
-    m = models[shape]
-    grid = finger_grid(m, bank.qpos[row], shape, prefix, points, penetration)
-    if bank.start_side[row, fi] != 0:  # a policy's state: the crossing began on this side
-      grid.start_side = float(bank.start_side[row, fi])
-    base_ctrl = ctrl_from_qpos(m, bank.qpos[row])
-    for kind in KINDS:
-      free = [g for g in grid.found if g.kind == kind and g.free]
-      if not free:
-        continue
-      posed[kind] += 1
-      if kind == "far_side":  # θ_F counts from stage 2 on: the most downward-pointing poses survive Θ1
-        free = sorted(free, key=lambda g: g.theta)[:FAR_SIDE_CHOICES]
-      q = bank.qpos[row].astype(np.float64).copy()
-      q[grid.joint_adr] = free[rng.integers(len(free))].q
-      # the finger's targets hold the new pose; the others keep the grasp's squeeze
-      c = bank.ctrl[row] + ctrl_from_qpos(m, q) - base_ctrl
-      qpos.append(q)
-      ctrl.append(np.clip(c, m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]))
-      src.append(row)
-      side.append(grid.start_side)
-    if log and (i + 1) % 100 == 0:
-      log(f"gridded {i + 1}/{len(rows)} states: {posed['over_top']} over the top, {posed['far_side']} down the far side")
+  with _pool(workers) as pool:
+    for i, (row, (poses, start)) in enumerate(zip(rows, pool(_pose_row, jobs))):
+      for kind, q, c in poses:
+        posed[kind] += 1
+        qpos.append(q)
+        ctrl.append(c)
+        src.append(row)
+        side.append(start)
+      if log and (i + 1) % 100 == 0:
+        log(f"gridded {i + 1}/{len(rows)} states: {posed['over_top']} over the top, {posed['far_side']} down the far "
+            "side")
   if not qpos:
     raise ApricotError("no collision-free crossing pose in the chosen states; try more --states or --points")
   stage, held, settled = _settle(bank, np.array(qpos), np.array(ctrl), np.array(src), np.array(side), fi,
@@ -119,6 +104,59 @@ def crossing_starts(bank: Bank, rows, finger: str = "R", points: int = 10, settl
              stage=stage[keep].astype(np.int8), source=f"{bank.source}+crossing")
   return CrossingReport(states=new, tried=len(rows), posed=posed,
                         kept={s: int((stage[keep] == s).sum()) for s in (1, 2)})
+
+
+_MODELS: dict = {}
+"""Per process: the scene compiled with each shape (the grid's MuJoCo models)."""
+
+
+def _pose_row(job):
+  """One bank row's poses: [(kind, qpos, ctrl)] (at most one per kind) and the finger's start side."""
+  qpos, ctrl, shape, stored_side, prefix, points, penetration, seed = job
+  if shape not in _MODELS:
+    spec = build_spec()
+    spec.geom(OBJECT_GEOM).meshname = f"shape{shape}"
+    _MODELS[shape] = spec.compile()
+  m = _MODELS[shape]
+  rng = np.random.default_rng(seed)
+  # a policy's state carries the side its crossing began on (0: where the tip is)
+  grid = finger_grid(m, qpos, shape, prefix, points, penetration, start_side=stored_side or None)
+  base_ctrl = ctrl_from_qpos(m, qpos)
+  out = []
+  for kind in KINDS:
+    free = [g for g in grid.found if g.kind == kind and g.free]
+    if not free:
+      continue
+    if kind == "far_side":  # θ_F counts from stage 2 on: the most downward-pointing poses survive Θ1
+      free = sorted(free, key=lambda g: g.theta)[:FAR_SIDE_CHOICES]
+    q = qpos.astype(np.float64).copy()
+    q[grid.joint_adr] = free[rng.integers(len(free))].q
+    # the finger's targets hold the new pose; the others keep the state's
+    c = ctrl + ctrl_from_qpos(m, q) - base_ctrl
+    out.append((kind, q, np.clip(c, m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1])))
+  return out, grid.start_side
+
+
+class _pool:
+  """`with _pool(n) as map_:` the builtin map for n = 1, else a map over n spawned processes."""
+
+  def __init__(self, workers: int):
+    if workers < 1:
+      raise ApricotError(f"--workers {workers}: need at least 1")
+    self.workers, self.executor = workers, None
+
+  def __enter__(self):
+    if self.workers == 1:
+      return map
+    import concurrent.futures
+    import multiprocessing
+
+    self.executor = concurrent.futures.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+    return lambda fn, jobs: self.executor.map(fn, jobs, chunksize=4)
+
+  def __exit__(self, *exc):
+    if self.executor is not None:
+      self.executor.shutdown(cancel_futures=True)
 
 
 def with_crossing_starts(bank: Bank, states: Bank) -> Bank:
@@ -183,9 +221,11 @@ def _settle(bank: Bank, qpos, ctrl, src, side, fi: int, steps: int, seed: int, d
   q = sim.qpos.cpu().numpy().astype(np.float64)
   finite = np.isfinite(q).all(axis=1) & np.isfinite(sim.qvel.cpu().numpy()).all(axis=1)
   drop = np.linalg.norm(q[:, oq:oq + 3] - qpos[:, oq:oq + 3], axis=1)
-  tilt = tilt_angle(q[:, oq + 3:oq + 7])
+  tilt = np.abs(tilt_angle(q[:, oq + 3:oq + 7]) - tilt_angle(qpos[:, oq + 3:oq + 7]))
   touch = sim.contacts.cpu().numpy().reshape(n, 4, 3).any(axis=2)
-  others = np.delete(touch, fi, axis=1).all(axis=1)
+  touched = bank.contacts[src].reshape(n, 4, 3).any(axis=2)
+  # the other fingers still touch wherever they touched before the finger was posed
+  others = np.delete(touch | ~touched, fi, axis=1).all(axis=1)
   held = finite & (drop < criteria.max_drop) & (tilt < criteria.max_tilt) & others
   tips, obj_pos = sim.site_xpos.cpu().numpy(), sim.xpos.cpu().numpy()[:, sim.object_body]
   obj_mat = sim.xmat.cpu().numpy()[:, sim.object_body].reshape(n, 3, 3)

@@ -100,8 +100,10 @@ class FingerGrid:
   """the ones with the tip over the top or down the far side."""
 
 
-def finger_grid(m, qpos: np.ndarray, shape: int, prefix: str, points: int, penetration: float) -> FingerGrid:
-  """Grid the finger's joints from one state (`m` compiled with that state's shape)."""
+def finger_grid(m, qpos: np.ndarray, shape: int, prefix: str, points: int, penetration: float,
+                start_side: float | None = None) -> FingerGrid:
+  """Grid the finger's joints from one state (`m` compiled with that state's shape); the far side
+  is the one opposite to start_side, by default the side the tip is on in the state."""
   d = mujoco.MjData(m)
   joints = [m.joint(f"{prefix.upper()}J{k}") for k in (4, 3, 2, 1)]
   adr = [int(j.qposadr[0]) for j in joints]
@@ -115,7 +117,7 @@ def finger_grid(m, qpos: np.ndarray, shape: int, prefix: str, points: int, penet
   d.qpos[:] = qpos
   mujoco.mj_kinematics(m, d)
   rot, pos = d.xmat[obj].reshape(3, 3).copy(), d.xpos[obj].copy()
-  start = 1.0 if (rot.T @ (d.site_xpos[site] - pos))[0] >= 0 else -1.0
+  start = start_side or (1.0 if (rot.T @ (d.site_xpos[site] - pos))[0] >= 0 else -1.0)
   found, poses = [], 0
   for q in itertools.product(*grids):  # kinematics leaves qpos as it is: only the finger's joints change
     d.qpos[adr] = q
