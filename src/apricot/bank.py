@@ -64,6 +64,11 @@ _OPTIONAL = ("start_side", "stage")
 """Written since crossing starts exist; a bank without them starts every crossing afresh."""
 
 
+def concat_banks(banks: list[Bank], source: str) -> Bank:
+  """The banks' rows one after the other."""
+  return Bank(**{k: np.concatenate([getattr(b, k) for b in banks]) for k in _ARRAYS}, source=source)
+
+
 def atomic_write(path: str | Path, write) -> None:
   """Call write(tmp_path), then rename over `path`: a crash leaves the old file intact."""
   path = Path(path)

@@ -1,16 +1,17 @@
 """Start states part-way through a crossing: the crossing finger over the top or down the far side.
 
-From bank grasps, the crossing finger's four joints are set to a collision-free pose of
+From bank states, the crossing finger's four joints are set to a collision-free pose of
 apricot.reach's grid (the tip over the top face, at random, or below the top beside the far
-long face, among the ones pointing most downward, since from stage 2 on θ_F counts towards
-the finger-angle termination) and its targets to hold that pose; the other fingers keep the grasp's targets. The worlds are
-then simulated under constant targets and kept where the object is still held (it moved and
-tilted less than the hold criteria allow, and each of the other three fingers that touched it
-before still does) and the tip is still over the top or down the far side. Each kept state carries the finger's start side and its stage (1 or
-2), so that an env starts those worlds mid-crossing: a training bank with them shows the policy
-the far side and the attach from the first iteration, which a policy that has to find them from
-the grasp alone has not (docs/training.md). Evaluate on a plain bank: success from mid-crossing
-starts is not the task's success.
+long face, among the ones pointing most downward, since from stage 2 on θ_F counts towards the
+finger-angle termination) and its targets to hold that pose; the other fingers keep the state's
+targets. The worlds are then simulated under constant targets and kept where the object is
+still held (it moved and tilted less than the hold criteria allow, and each of the other three
+fingers that touched it before still does) and the tip is still over the top or down the far
+side. Each kept state carries the finger's start side and its stage (1 or 2), so that an env
+starts those worlds mid-crossing: a training bank with them shows the policy the far side and
+the attach from the first iteration, which a policy that has to find them from the grasp alone
+has not (docs/training.md). Evaluate on a plain bank: success from mid-crossing starts is not
+the task's success.
 
 The states to pose from are the bank's grasps, or (policy_states) where a trained policy has
 the hand a few steps into its episodes: a policy's holding fingers point more nearly down than
@@ -24,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apricot.bank import Bank
+from apricot.bank import Bank, concat_banks
 from apricot.errors import ApricotError
 from apricot.grasp import HoldCriteria, ctrl_from_qpos, tilt_angle
 from apricot.reach import CROSSING_FINGERS, finger_grid, outline_x_edge
@@ -32,7 +33,6 @@ from apricot.scene import OBJECT_GEOM, build_spec
 from apricot.shapes import shape_params
 
 KINDS = ("over_top", "far_side")
-STAGE_OF = {"over_top": 1, "far_side": 2}
 FINGER_INDEX = {"I": 1, "M": 2, "R": 3}
 FAR_SIDE_CHOICES = 5
 """Down the far side, a state takes one of the grid's this many poses with the smallest θ_F."""
@@ -161,9 +161,7 @@ class _pool:
 
 def with_crossing_starts(bank: Bank, states: Bank) -> Bank:
   """A training bank: the bank's own states, then the crossing starts."""
-  return Bank(**{k: np.concatenate([getattr(bank, k), getattr(states, k)]) for k in
-                 ("qpos", "qvel", "ctrl", "shape_id", "friction", "contacts", "start_side", "stage")},
-              source=f"{bank.source}+crossing")
+  return concat_banks([bank, states], source=f"{bank.source}+crossing")
 
 
 def policy_states(checkpoint, bank: Bank, num_envs: int, steps: int, device: str | None = None,
@@ -198,7 +196,7 @@ def policy_states(checkpoint, bank: Bank, num_envs: int, steps: int, device: str
   return Bank(qpos=s.qpos.cpu().numpy()[keep], qvel=s.qvel.cpu().numpy()[keep], ctrl=s.ctrl.cpu().numpy()[keep],
               shape_id=s.world_shapes[keep], friction=s.world_friction[keep],
               contacts=s.contacts.cpu().numpy()[keep].astype(np.int8),
-              start_side=wp.to_torch(env._start_side).cpu().numpy()[keep], source=f"{Path(checkpoint).name}")
+              start_side=wp.to_torch(env._start_side).cpu().numpy()[keep], source=Path(checkpoint).name)
 
 
 def _settle(bank: Bank, qpos, ctrl, src, side, fi: int, steps: int, seed: int, device, criteria: HoldCriteria):

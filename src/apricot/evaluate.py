@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from apricot.bank import Bank, BankConfig, atomic_write, generate_bank, load_bank
+from apricot.bank import Bank, BankConfig, atomic_write, concat_banks, generate_bank, load_bank
 from apricot.errors import ApricotError
 from apricot.halfturn import HalfTurnConfig, finger_touch, half_turn_success, tips_in_object_frame
 from apricot.shapes import ALL_SHAPES, SHAPE_SETS, shape_ids
@@ -198,8 +198,7 @@ def grasp_states(shape_set: str, per_shape: int, device, seed: int, batch: int, 
     have += report.kept
   if not found or sum(len(b) for b in found) == 0:
     raise ApricotError(f"no grasp of the {shape_set} shapes held; nothing to evaluate")
-  merged = Bank(**{f: np.concatenate([getattr(b, f) for b in found]) for f in
-                   ("qpos", "qvel", "ctrl", "shape_id", "friction", "contacts")}, source="sim")
+  merged = concat_banks(found, source="sim")
   short = [ALL_SHAPES[s].name for s, h in zip(ids, have) if h < per_shape]
   if short and log:
     log(f"note: fewer than {per_shape} held grasps for {', '.join(short)}; those shapes get fewer trials")
