@@ -119,3 +119,19 @@ def test_crossing_starts_from_a_policy_carry_its_start_sides(bank_file, bank_rep
     policy_states(ckpt, bank_report.bank, 2, 100, "cpu")
   assert main(["crossing-starts", "--bank", str(bank_file), "--out", str(tmp_path / "x.npz"), "--finger", "M",
                "--from-checkpoint", str(ckpt)]) == 2
+
+
+def test_over_the_top_poses_past_the_mid_plane(crossing, bank_report, bank_file, tmp_path):
+  from apricot.reach import finger_grid
+  from apricot.scene import compile_scene
+
+  _, m = compile_scene()  # shape 0's scene
+  row = int(np.nonzero(bank_report.bank.shape_id == 0)[0][0])
+  grid = finger_grid(m, bank_report.bank.qpos[row], 0, "rf", 7, 1e-3)
+  across = np.array([g.across for g in grid.found if g.kind == "over_top"])
+  assert len(across) and np.all(np.abs(across) <= 1.0) and (across > 0).any() and (across < 0).any()
+  assert all(np.isnan(g.across) for g in grid.found if g.kind == "far_side")
+  past = crossing_starts(bank_report.bank, [0, 1, 2, 3, 4, 5], "R", points=7, settle_steps=3, device="cpu",
+                         min_across=0.0)
+  assert past.posed["over_top"] <= crossing.posed["over_top"] and past.posed["far_side"] == crossing.posed["far_side"]
+  assert main(["crossing-starts", "--bank", str(bank_file), "--out", str(tmp_path / "y.npz"), "--min-across", "1"]) == 2

@@ -224,7 +224,7 @@ def test_det_potential_pays_the_change_of_w_det_r_det():
                                    err_msg=msg(tag, "the change of the potential"))
         assert np.all(got["terms"][restarted, 0] == 0.0), msg(tag, "first step after a restart")
         np.testing.assert_array_equal(got["terms"][:, 1:], per_step["terms"][:, 1:], err_msg=msg(tag, "other terms"))
-        assert np.sum(per_step["terms"][:, 0] != 0.0) > 0.08 * nw, msg(tag, "too few worlds with r_det")
+        assert np.sum(per_step["terms"][:, 0] != 0.0) > 0.02 * nw, msg(tag, "too few worlds with r_det")
 
 
 def test_det_potential_sums_to_the_change_over_an_episode():

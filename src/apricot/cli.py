@@ -178,6 +178,8 @@ def _cmd_crossing_starts(args) -> None:
   bank = load_bank(args.bank, mjm.nq, mjm.nv, mjm.nu)
   if (bank.stage != 0).any():
     raise UsageError(f"{args.bank} already holds crossing starts; start from a bank of grasps")
+  if args.min_across is not None and not -1.0 <= args.min_across < 1.0:
+    raise UsageError(f"--min-across {args.min_across:g}: must be in [-1, 1)")
   source = bank
   if args.from_checkpoint:
     crossing = checkpoint_meta(load_checkpoint(args.from_checkpoint))["env"].get("crossing_finger")
@@ -190,7 +192,8 @@ def _cmd_crossing_starts(args) -> None:
   print(f"apricot crossing-starts: gridding finger {args.finger} ({args.points}^4 poses) from {len(rows)} of "
         f"{len(source)} states, then {args.settle_steps} control steps of settling ...", flush=True)
   report = crossing_starts(source, sorted(int(r) for r in rows), args.finger, args.points, args.settle_steps,
-                           args.seed, args.device, workers=args.workers, log=lambda s: print(s, flush=True))
+                           args.seed, args.device, workers=args.workers, min_across=args.min_across,
+                           log=lambda s: print(s, flush=True))
   print(format_crossing(report))
   if len(report.states) == 0:
     raise UsageError("no crossing state held after settling; nothing written")
@@ -358,6 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
                       "(--states worlds) instead of from the grasps")
   p.add_argument("--policy-steps", type=positive_int, default=30, help="with --from-checkpoint (default 30)")
   p.add_argument("--workers", type=positive_int, default=1, help="processes for the grids (default 1)")
+  p.add_argument("--min-across", type=float, default=None,
+                 help="over the top, only poses with the tip at least this far across: -1 the near rim, 0 the "
+                      "mid-plane, 1 the far rim (default: any)")
   p.add_argument("--seed", type=non_negative_int, default=0)
   _add_device(p)
   p.set_defaults(run=_cmd_crossing_starts)

@@ -63,10 +63,12 @@ def crossing_stage(tip: np.ndarray, start_side: float, a: np.ndarray, e2: float)
 
 def crossing_starts(bank: Bank, rows, finger: str = "R", points: int = 10, settle_steps: int = 10,
                     seed: int = 0, device: str | None = None, criteria: HoldCriteria = HoldCriteria(),
-                    penetration: float = 1e-3, workers: int = 1, log=None) -> CrossingReport:
-  """For each bank row, one collision-free pose of each kind (the grids on `workers` processes);
-  settle them all in one batch; the kept states (append them to a training bank with
-  with_crossing_starts)."""
+                    penetration: float = 1e-3, workers: int = 1, min_across: float | None = None,
+                    log=None) -> CrossingReport:
+  """For each bank row, one collision-free pose of each kind (the grids on `workers` processes),
+  over the top at least `min_across` of the way across when given (GridPose.across: 0 the
+  mid-plane, 1 the far rim); settle them all in one batch; the kept states (append them to a
+  training bank with with_crossing_starts)."""
   if finger not in CROSSING_FINGERS:
     raise ApricotError(f"--finger {finger!r}: one of {', '.join(CROSSING_FINGERS)}")
   if settle_steps < 1:
@@ -77,7 +79,7 @@ def crossing_starts(bank: Bank, rows, finger: str = "R", points: int = 10, settl
     raise ApricotError(f"bank row {bad[0]} out of range (the bank has {len(bank)} states)")
   prefix, fi = CROSSING_FINGERS[finger], FINGER_INDEX[finger]
   jobs = [(bank.qpos[r], bank.ctrl[r], int(bank.shape_id[r]), float(bank.start_side[r, fi]), prefix, points,
-           penetration, (seed, r)) for r in rows]
+           penetration, min_across, (seed, r)) for r in rows]
   qpos, ctrl, src, side = [], [], [], []
   posed = {k: 0 for k in KINDS}
   with _pool(workers) as pool:
@@ -112,7 +114,7 @@ _MODELS: dict = {}
 
 def _pose_row(job):
   """One bank row's poses: [(kind, qpos, ctrl)] (at most one per kind) and the finger's start side."""
-  qpos, ctrl, shape, stored_side, prefix, points, penetration, seed = job
+  qpos, ctrl, shape, stored_side, prefix, points, penetration, min_across, seed = job
   if shape not in _MODELS:
     spec = build_spec()
     spec.geom(OBJECT_GEOM).meshname = f"shape{shape}"
@@ -129,6 +131,10 @@ def _pose_row(job):
       continue
     if kind == "far_side":  # θ_F counts from stage 2 on: the most downward-pointing poses survive Θ1
       free = sorted(free, key=lambda g: g.theta)[:FAR_SIDE_CHOICES]
+    elif min_across is not None:
+      free = [g for g in free if g.across >= min_across]
+      if not free:
+        continue
     q = qpos.astype(np.float64).copy()
     q[grid.joint_adr] = free[rng.integers(len(free))].q
     # the finger's targets hold the new pose; the others keep the state's

@@ -86,6 +86,9 @@ class GridPose:
   """m, far-side poses: the tip sphere's gap to the object's far outline (nan over the top)."""
   theta: float
   """rad: the finger's pointing angle from the object's −z (θ_F of the reward and termination)."""
+  across: float
+  """how far across the top the tip is: -x·start_side / x_edge at its width, −1 at the near rim,
+  0 at the mid-plane, +1 at the far rim (nan down the far side)."""
 
 
 @dataclasses.dataclass
@@ -135,7 +138,8 @@ def finger_grid(m, qpos: np.ndarray, shape: int, prefix: str, points: int, penet
     gap = abs(tip[0]) - x_edge - radius if far else float("nan")
     point = d.site_xmat[site].reshape(3, 3)[:, 2]
     theta = float(np.arctan2(np.linalg.norm(np.cross(point, -rot[:, 2])), point @ -rot[:, 2]))
-    found.append(GridPose("over_top" if over else "far_side", np.array(q), free, gap, theta))
+    across = -tip[0] * start / x_edge if over else float("nan")
+    found.append(GridPose("over_top" if over else "far_side", np.array(q), free, gap, theta, across))
   return FingerGrid(start_side=start, joint_adr=adr, poses=poses, found=found)
 
 
