@@ -121,7 +121,8 @@ def load_bank(path: str | Path, nq: int | None = None, nv: int | None = None, nu
   for k, want in (("qpos", nq), ("qvel", nv), ("ctrl", nu), ("contacts", NLINKS)):
     if want is not None and (data[k].ndim != 2 or data[k].shape[1] != want):
       raise BankError(f"{path}: {k} has shape {data[k].shape}, the model needs (n, {want})")
-  if "start_side" in data and (data["start_side"].shape != (n, 4) or not np.isin(data["start_side"], (-1, 0, 1)).all()):
+  side = data.get("start_side")
+  if side is not None and (side.shape != (n, 4) or not np.isin(side, (-1, 0, 1)).all()):
     raise BankError(f"{path}: start_side must be (n, 4) with values -1, 0 or 1")
   if "stage" in data and (data["stage"].shape != (n,) or not np.isin(data["stage"], (0, 1, 2)).all()):
     raise BankError(f"{path}: stage must be (n,) with values 0, 1 or 2")

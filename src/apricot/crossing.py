@@ -157,7 +157,8 @@ class _pool:
     import concurrent.futures
     import multiprocessing
 
-    self.executor = concurrent.futures.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+    spawn = multiprocessing.get_context("spawn")  # no fork of a process that may hold warp/torch threads
+    self.executor = concurrent.futures.ProcessPoolExecutor(self.workers, mp_context=spawn)
     return lambda fn, jobs: self.executor.map(fn, jobs, chunksize=4)
 
   def __exit__(self, *exc):
