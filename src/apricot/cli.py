@@ -170,8 +170,8 @@ def _cmd_crossing_starts(args) -> None:
   from apricot.bank import load_bank, save_bank
   from apricot.crossing import (FINGER_INDEX, crossing_starts, format_crossing, policy_states,
                                 with_crossing_starts)
-  from apricot.scene import compile_scene
   from apricot.rollout import checkpoint_meta
+  from apricot.scene import compile_scene
   from apricot.train import load_checkpoint
 
   _, mjm = compile_scene()

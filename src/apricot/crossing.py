@@ -29,11 +29,12 @@ from apricot.bank import Bank, concat_banks
 from apricot.errors import ApricotError
 from apricot.grasp import HoldCriteria, ctrl_from_qpos, tilt_angle
 from apricot.reach import CROSSING_FINGERS, finger_grid, outline_x_edge
-from apricot.scene import OBJECT_GEOM, build_spec
+from apricot.scene import FINGERS, OBJECT_GEOM, build_spec
 from apricot.shapes import shape_params
 
 KINDS = ("over_top", "far_side")
-FINGER_INDEX = {"I": 1, "M": 2, "R": 3}
+FINGER_INDEX = {letter: FINGERS.index(prefix) for letter, prefix in CROSSING_FINGERS.items()}
+"""I, M, R → 1, 2, 3: the env's finger index (its crossing_finger)."""
 FAR_SIDE_CHOICES = 5
 """Down the far side, a state takes one of the grid's this many poses with the smallest θ_F."""
 
