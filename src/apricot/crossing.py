@@ -28,8 +28,8 @@ import numpy as np
 from apricot.bank import Bank, concat_banks
 from apricot.errors import ApricotError
 from apricot.grasp import HoldCriteria, ctrl_from_qpos, tilt_angle
-from apricot.reach import CROSSING_FINGERS, finger_grid, outline_x_edge
-from apricot.scene import FINGERS, OBJECT_GEOM, build_spec
+from apricot.reach import CROSSING_FINGERS, finger_grid, outline_x_edge, shape_model
+from apricot.scene import FINGERS
 from apricot.shapes import shape_params
 
 KINDS = ("over_top", "far_side")
@@ -109,18 +109,10 @@ def crossing_starts(bank: Bank, rows, finger: str = "R", points: int = 10, settl
                         kept={s: int((stage[keep] == s).sum()) for s in (1, 2)})
 
 
-_MODELS: dict = {}
-"""Per process: the scene compiled with each shape (the grid's MuJoCo models)."""
-
-
 def _pose_row(job):
   """One bank row's poses: [(kind, qpos, ctrl)] (at most one per kind) and the finger's start side."""
   qpos, ctrl, shape, stored_side, prefix, points, penetration, min_across, seed = job
-  if shape not in _MODELS:
-    spec = build_spec()
-    spec.geom(OBJECT_GEOM).meshname = f"shape{shape}"
-    _MODELS[shape] = spec.compile()
-  m = _MODELS[shape]
+  m = shape_model(shape)
   rng = np.random.default_rng(seed)
   # a policy's state carries the side its crossing began on (0: where the tip is)
   grid = finger_grid(m, qpos, shape, prefix, points, penetration, start_side=stored_side or None)

@@ -13,6 +13,7 @@ make from these grasps without moving the others.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 
 import mujoco
@@ -59,19 +60,21 @@ def finger_reach(bank: Bank, rows, finger: str = "R", points: int = 10, penetrat
   if points < 2:
     raise ApricotError(f"--points {points}: need at least 2 values per joint")
   prefix = CROSSING_FINGERS[finger]
-  spec = build_spec()
-  models = {}
   out = []
   for row in rows:
     if not 0 <= row < len(bank.qpos):
       raise ApricotError(f"bank row {row} out of range (the bank has {len(bank.qpos)} states)")
     shape = int(bank.shape_id[row])
-    if shape not in models:
-      spec.geom(OBJECT_GEOM).meshname = f"shape{shape}"
-      models[shape] = spec.compile()
-    m = models[shape]
-    out.append(_row_reach(m, bank, row, shape, prefix, points, penetration))
+    out.append(_row_reach(shape_model(shape), bank, row, shape, prefix, points, penetration))
   return out
+
+
+@functools.lru_cache(maxsize=None)
+def shape_model(shape: int) -> mujoco.MjModel:
+  """The scene compiled with one object shape (cached per process: the grids' MuJoCo model)."""
+  spec = build_spec()
+  spec.geom(OBJECT_GEOM).meshname = f"shape{shape}"
+  return spec.compile()
 
 
 @dataclasses.dataclass
