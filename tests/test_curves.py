@@ -58,3 +58,19 @@ def test_bad_input_is_one_clear_line(case, message, tmp_path, capsys):
   err = capsys.readouterr().err.strip()
   assert message in err and len(err.splitlines()) == 1
   assert not (tmp_path / "x.csv").exists()
+
+
+def test_the_figure_shows_what_the_run_logged():
+  from apricot.curves import figure
+
+  teacher = {"Episode/success_rate": {0: 0.0, 1: 0.5}, "Termination/roll": {0: 0.2, 1: 0.1}}
+  student = {**teacher, "Loss/latent_mse": {i: 1.0 / (i + 1) for i in range(10)},
+             "Eval/student_success": {0: 0.3, 9: 0.7}, "Eval/teacher_success": {0: 0.7, 9: 0.7}}
+  titles = lambda fig: [ax.get_title() for ax in fig.axes]
+  t, s = titles(figure(teacher, "t")), titles(figure(student, "s"))
+  assert not any("latent" in x or "same starts" in x for x in t)
+  assert len(s) == len(t) + 2 and "latent" in s[0] and "same starts" in s[1]
+  evals = figure(student, "s").axes[1].lines
+  assert [ln.get_label() for ln in evals] == ["student_success", "teacher_success"]
+  assert all(ln.get_marker() == "o" for ln in evals)  # two evaluations in ten iterations: marked points
+  assert figure(student, "s").axes[0].lines[0].get_marker() in (None, "None", "")

@@ -181,6 +181,16 @@ def test_env_follows_the_teacher_and_faults_stop_the_run(distilled, teacher_file
     runner.faults.streak = 0
 
 
+def test_the_best_student_is_kept(distilled):
+  evals = [(r["Eval/student_success"], r["iteration"]) for r in distilled.records if "Eval/student_success" in r]
+  assert [it for _, it in evals] == [0, 5, ITERATIONS - 1]
+  best = max(v for v, _ in evals)
+  first_best = next(it for v, it in evals if v == best)  # a tie keeps the earlier student
+  kept = load_checkpoint(distilled.log_dir / "model_best.pt")
+  assert kept["iteration"] == first_best and kept["best_student_success"] == best
+  assert load_checkpoint(distilled.ckpt)["best_student_success"] == best
+
+
 def test_student_checkpoint_resumes(distilled, teacher_file, bank_file, tmp_path, capsys):
   ckpt = load_checkpoint(distilled.ckpt)
   assert ckpt["format"] == "apricot-checkpoint" and ckpt["version"] == 1
@@ -197,6 +207,7 @@ def test_student_checkpoint_resumes(distilled, teacher_file, bank_file, tmp_path
   assert f"at iteration {ITERATIONS}" in capsys.readouterr().out
   final = load_checkpoint(tmp_path / "model_final.pt")
   assert final["iteration"] == ITERATIONS and json.loads(final["config"])["args"]["matmul"] == "fp32"
+  assert final["best_student_success"] >= ckpt["best_student_success"] >= 0  # the best carries over
   steps = [s["step"].item() for s in final["optimizer_state_dict"]["state"].values()]
   assert set(steps) == {(ITERATIONS + 1) * per_iteration}
 

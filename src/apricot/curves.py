@@ -16,6 +16,8 @@ from pathlib import Path
 from apricot.errors import ApricotError
 
 PANELS = (
+  ("latent MSE of the distillation (per latent dimension)", ("Loss/latent_mse", "Loss/latent_mse_fit")),
+  ("success from the same starts (student and teacher)", ("Eval/student_success", "Eval/teacher_success")),
   ("success and crossing stage", ("Episode/success_rate", "Episode/mean_stage", "Episode/stage_now")),
   ("termination causes (share of ended episodes)",
    ("Termination/dropped", "Termination/finger_angle", "Termination/roll")),
@@ -23,7 +25,8 @@ PANELS = (
    ("Reward/det", "Reward/X", "Reward/att", "Reward/dir", "Reward/rot", "Reward/pos", "Reward/term")),
   ("episode length", ("Train/mean_episode_length",)),
 )
-"""What the figure shows; every logged scalar goes to the CSV."""
+"""What the figure can show: a panel appears where the run logged one of its tags (the first two
+only in a student's run); every logged scalar goes to the CSV."""
 
 
 def event_files(folders: list[Path]) -> list[Path]:
@@ -83,19 +86,23 @@ def figure(scalars: dict[str, dict[int, float]], title: str):
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
-  fig, axes = plt.subplots(len(PANELS), 1, figsize=(8, 2.6 * len(PANELS)), sharex=True)
-  for ax, (name, tags) in zip(axes, PANELS):
+  panels = [(name, tags) for name, tags in PANELS if any(t in scalars for t in tags)] or list(PANELS)
+  fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.6 * len(panels)), sharex=True, squeeze=False)
+  axes = axes[:, 0]
+  for ax, (name, tags) in zip(axes, panels):
     for tag in tags:
       if tag in scalars:
         steps = sorted(scalars[tag])
-        ax.plot(steps, [scalars[tag][s] for s in steps], label=tag.split("/", 1)[1], lw=1.2)
+        sparse = len(steps) < 0.5 * (steps[-1] - steps[0] + 1)  # e.g. evaluations every N iterations
+        ax.plot(steps, [scalars[tag][s] for s in steps], label=tag.split("/", 1)[1], lw=1.2,
+                marker="o" if sparse else None, ms=3)
     ax.set_title(name, fontsize=10)
     ax.grid(alpha=0.3)
     if ax.lines:
       ax.legend(fontsize=7, ncol=4, loc="best")
-  axes[-1].set_xlabel("PPO iteration")
+  axes[-1].set_xlabel("iteration")
   fig.suptitle(title, fontsize=11)
-  fig.tight_layout()
+  fig.tight_layout(rect=(0, 0, 1, 1 - 0.3 / fig.get_figheight()))  # room for the title above the first panel
   return fig
 
 
@@ -125,6 +132,7 @@ def register(subparsers) -> None:
                                          "a run and its resumed runs merge by iteration")
   p.add_argument("--csv", type=output_path, default=None, help="write every scalar per iteration here")
   p.add_argument("--png", type=output_path, default=None,
-                 help="write the figure here: success/stage, termination causes, reward terms, episode length")
+                 help="write the figure here: success/stage, termination causes, reward terms, episode length "
+                      "(and for a student: latent MSE, same-start success)")
   p.add_argument("--title", default=None, help="figure title (default: the run folders)")
   p.set_defaults(run=_cmd_curves)

@@ -245,6 +245,8 @@ class StudentRunner:
     self.current_learning_iteration = 0
     self.completed: int | None = None
     self.teacher_eval: dict[str, float] | None = None
+    self.best_success = -1.0
+    """the highest same-start student success so far (model_best.pt holds that φ)."""
     self.faults = FaultMonitor(env, cfg.num_steps_per_env)
 
   def rollout(self) -> None:
@@ -317,6 +319,9 @@ class StudentRunner:
       if self.cfg.eval_interval and (it % self.cfg.eval_interval == 0 or it == total_it - 1):
         record.update(self.evaluate())
         self.logger.ep_extras.append({k: v for k, v in record.items() if k.startswith("Eval/")})
+        if record["Eval/student_success"] > self.best_success:
+          self.best_success = record["Eval/student_success"]
+          self.save(os.path.join(self.log_dir, "model_best.pt"))
       records.append(record)
       self.logger.log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time, learn_time=learn_time,
                       loss_dict=losses, learning_rate=self.cfg.learning_rate, action_std=torch.zeros(1),
@@ -339,7 +344,8 @@ class StudentRunner:
             "teacher_iteration": self.meta["teacher_iteration"],
             "teacher_actor_state_dict": self.teacher.state_dict(),
             "encoder_state_dict": self.policy.encoder.state_dict(),
-            "optimizer_state_dict": self.optimizer.state_dict()}
+            "optimizer_state_dict": self.optimizer.state_dict(),
+            "best_student_success": self.best_success}
 
   def save(self, path: str) -> None:
     save_checkpoint(path, self.checkpoint())
@@ -347,6 +353,7 @@ class StudentRunner:
   def load(self, ckpt: dict) -> None:
     self.policy.encoder.load_state_dict(ckpt["encoder_state_dict"], strict=True)
     self.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
+    self.best_success = float(ckpt.get("best_student_success", -1.0))  # a resumed run keeps the better best
     self.current_learning_iteration = restore_run_state(ckpt, self.env)
 
 
@@ -472,6 +479,8 @@ def train_student(args: StudentArgs, log=print) -> Path:
   final = Path(runner.log_dir) / "model_final.pt"
   runner.save(str(final))
   log(f"wrote {final} (iteration {runner.current_learning_iteration})")
+  if (Path(runner.log_dir) / "model_best.pt").exists():
+    log(f"model_best.pt: the student of the best same-start success so far ({100 * runner.best_success:.1f} %)")
   if stopped:
     raise ApricotError(stopped)
   return final
