@@ -170,7 +170,6 @@ def policy_states(checkpoint, bank: Bank, num_envs: int, steps: int, device: str
   for the worlds whose first episode is still running (stage 0: states to pose from, carrying each
   finger's start side)."""
   import torch
-  import warp as wp
 
   from apricot.env import ApricotEnv
   from apricot.rollout import build_actor, env_config_from
@@ -196,7 +195,7 @@ def policy_states(checkpoint, bank: Bank, num_envs: int, steps: int, device: str
   return Bank(qpos=s.qpos.cpu().numpy()[keep], qvel=s.qvel.cpu().numpy()[keep], ctrl=s.ctrl.cpu().numpy()[keep],
               shape_id=s.world_shapes[keep], friction=s.world_friction[keep],
               contacts=s.contacts.cpu().numpy()[keep].astype(np.int8),
-              start_side=wp.to_torch(env._start_side).cpu().numpy()[keep], source=Path(checkpoint).name)
+              start_side=env.start_side.cpu().numpy()[keep], source=Path(checkpoint).name)
 
 
 def _settle(bank: Bank, qpos, ctrl, src, side, fi: int, steps: int, seed: int, device, criteria: HoldCriteria):

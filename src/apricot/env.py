@@ -146,7 +146,7 @@ class ApricotEnv:
     self.episode_length_buf = t(self._episode_length)
     self.dones, self.time_outs, self.broken = t(self._done), t(self._time_out), t(self._broken)
     self.terminated, self.cause, self.success = t(self._terminated), t(self._cause), t(self._success)
-    self.stage = t(self._stage_out)
+    self.stage, self.start_side = t(self._stage_out), t(self._start_side)
     self.history, self.privileged = t(self._history), t(self._privileged)
     self.final_qpos, self.final_qvel, self.final_ctrl = t(self._final_qpos), t(self._final_qvel), t(self._final_ctrl)
     self.final_contacts, self.final_success = t(self._final_contacts), t(self._final_success)
