@@ -227,14 +227,19 @@ def top_face_nearest_distance(p, a, e2, n: int = 4000) -> np.ndarray:
   for checking top_face_distance's bound: horizontally inside the outline the height alone,
   else the distance to the outline in the quadrant of |x|, |y|, taken as a polyline through
   its parametrisation (dense in t, denser still towards t = 0 and π/2, where small e2 turns
-  the outline's corners)."""
+  the outline's corners). Both halves are taken from sines of small angles, so that the ends
+  are exact: cos(π/2) is 6e-17 in floating point, and 6e-17 ** 0.1 puts a box-like outline's
+  end 0.02·a1 off the y axis."""
   p, a = np.asarray(p, np.float64).reshape(-1, 3), np.asarray(a, np.float64).reshape(-1, 3)
   e2 = np.broadcast_to(np.asarray(e2, np.float64), (p.shape[0],))
   u = np.linspace(0.0, 1.0, n)
-  t = 0.5 * np.pi * np.unique(np.concatenate([u, u ** 8, 1.0 - u ** 8]))
+  v = 0.25 * np.pi * np.unique(np.concatenate([u, u ** 8]))  # 0..π/4, dense towards 0
+  near_x = np.stack([np.cos(v), np.sin(v)], axis=1)  # t = v: from (1, 0)
+  near_y = np.stack([np.sin(v), np.cos(v)], axis=1)[::-1]  # t = π/2 − v: on to (0, 1)
+  cs = np.concatenate([near_x, near_y])  # (cos t, sin t) with t rising from 0 to π/2
   out = np.empty(p.shape[0])
   for i in range(p.shape[0]):
-    o = np.stack([a[i, 0] * np.cos(t) ** e2[i], a[i, 1] * np.sin(t) ** e2[i]], axis=1)
+    o = np.stack([a[i, 0] * cs[:, 0] ** e2[i], a[i, 1] * cs[:, 1] ** e2[i]], axis=1)
     q = np.abs(p[i, :2])
     if top_outline_value(q[0], q[1], a[i, 0], a[i, 1], e2[i]) <= 1.0:
       g = 0.0
