@@ -316,7 +316,7 @@ def test_dir_all_from_stage_sets_the_stages_that_count_theta_F(from_stage):
       inputs = list(random_reward_inputs(rng, nw))
       stage = inputs[4]
       assert set(np.unique(stage)) == {0, 1, 2, 3}, msg("not every stage drawn", np.unique(stage))
-      theta = rng.uniform(0.0, 1.0, (nw, 4))
+      theta = rng.uniform(0.0, 1.2, (nw, 4))  # three of these pass theta1 = 120 deg in ~30 % of worlds
       kind = rng.random(nw)
       theta[kind < 0.2, f] = 0.0  # pointing straight down
       curled = kind > 0.8
