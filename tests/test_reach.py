@@ -40,9 +40,43 @@ def test_ring_finger_reach_from_a_held_grasp(bank_report):
   assert finger_reach(bank_report.bank, rows[:1], "R", points=5) == results[:1], "not deterministic"
 
 
+def test_thumb_grid_moves_its_four_joints_over_the_top(bank_report):
+  """The thumb grids THJ5, THJ4, THJ2, THJ1 (its J3 is welded on the Lite); every pose it finds
+  over the top differs from the grasp in those joints only and, by forward kinematics
+  recomputed here, has the tip above the top face inside the outline."""
+  import mujoco
+
+  from apricot.reach import finger_grid, shape_model
+  from apricot.shapes import shape_params
+
+  bank = bank_report.bank
+  row = 0
+  shape = int(bank.shape_id[row])
+  m = shape_model(shape)
+  grid = finger_grid(m, bank.qpos[row], shape, "th", 4, 1e-3)
+  assert grid.joint_adr == [int(m.joint(f"THJ{k}").qposadr[0]) for k in (5, 4, 2, 1)]
+  assert grid.poses == 4 ** 4
+  over = [g for g in grid.found if g.kind == "over_top"]
+  assert over and any(g.free for g in over), "the thumb lifts over the top from a grasp"
+  a1, a2, a3, _, e2 = shape_params([shape])[0]
+  d = mujoco.MjData(m)
+  for g in over:
+    d.qpos[:] = bank.qpos[row]
+    d.qpos[grid.joint_adr] = g.q
+    changed = np.nonzero(d.qpos != bank.qpos[row])[0]
+    assert set(changed.tolist()) <= set(grid.joint_adr)
+    mujoco.mj_kinematics(m, d)
+    obj = m.body("object").id
+    tip = d.xmat[obj].reshape(3, 3).T @ (d.site_xpos[m.site("thtip").id] - d.xpos[obj])
+    assert tip[2] > a3 and abs(tip[0]) < ref.top_outline_x_edge(tip[1], a1, a2, e2) + 1e-9, (g, tip)
+    assert -1.0 <= g.across <= 1.0
+  counts = finger_reach(bank, [row], "T", points=4)[0]
+  assert counts.over_top == len(over) and counts.over_top_free == sum(g.free for g in over)
+
+
 def test_reach_bad_input(bank_report, bank_file, capsys):
-  with pytest.raises(ApricotError, match="thumb"):
-    finger_reach(bank_report.bank, [0], "T")
+  with pytest.raises(ApricotError, match="one of T, I, M, R"):
+    finger_reach(bank_report.bank, [0], "X")
   with pytest.raises(ApricotError, match="out of range"):
     finger_reach(bank_report.bank, [len(bank_report.bank.qpos)], "R")
   assert main(["reach", "--bank", str(bank_file), "--states", "1", "--points", "3"]) == 0

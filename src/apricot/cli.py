@@ -341,7 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
 
   p = sub.add_parser("reach", help="where a crossing finger's tip can go from a bank's grasps (kinematic check, CPU)")
   p.add_argument("--bank", required=True, help="initial-state bank (.npz)")
-  p.add_argument("--finger", default="R", choices=("I", "M", "R"), help="the crossing finger (default R)")
+  p.add_argument("--finger", default="R", choices=("T", "I", "M", "R"), help="the crossing finger (default R)")
   p.add_argument("--states", type=positive_int, default=3, help="bank states drawn at random (default 3)")
   p.add_argument("--points", type=positive_int, default=10, help="grid values per joint (default 10: 10^4 poses)")
   p.add_argument("--seed", type=non_negative_int, default=0)
@@ -350,7 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
   p = sub.add_parser("crossing-starts", help="add start states part-way through a crossing to a bank (for training)")
   p.add_argument("--bank", required=True, help="initial-state bank of grasps (.npz)")
   p.add_argument("--out", type=output_path, required=True, help="bank file to write: the input's states plus the new")
-  p.add_argument("--finger", default="R", choices=("I", "M", "R"), help="the crossing finger (default R)")
+  p.add_argument("--finger", default="R", choices=("T", "I", "M", "R"), help="the crossing finger (default R)")
   p.add_argument("--states", type=positive_int, default=500,
                  help="bank states gridded; each gives up to one state over the top and one down the far side "
                       "(default 500)")

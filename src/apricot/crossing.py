@@ -34,7 +34,7 @@ from apricot.shapes import shape_params
 
 KINDS = ("over_top", "far_side")
 FINGER_INDEX = {letter: FINGERS.index(prefix) for letter, prefix in CROSSING_FINGERS.items()}
-"""I, M, R → 1, 2, 3: the env's finger index (its crossing_finger)."""
+"""T, I, M, R → 0, 1, 2, 3: the env's finger index (its crossing_finger)."""
 FAR_SIDE_CHOICES = 5
 """Down the far side, a state takes one of the grid's this many poses with the smallest θ_F."""
 

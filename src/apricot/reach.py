@@ -24,8 +24,11 @@ from apricot.errors import ApricotError
 from apricot.scene import FINGER_LINKS, OBJECT_BODY, OBJECT_GEOM, build_spec
 from apricot.shapes import shape_params
 
-CROSSING_FINGERS = {"I": "ff", "M": "mf", "R": "rf"}
-"""Fingers with four joints (J4 abduction, J3, J2, J1); the thumb's five are out of scope."""
+CROSSING_FINGERS = {"T": "th", "I": "ff", "M": "mf", "R": "rf"}
+"""The crossing fingers by letter (primitives B, D, C, A) and their body prefix."""
+FINGER_JOINTS = {"th": (5, 4, 2, 1), "ff": (4, 3, 2, 1), "mf": (4, 3, 2, 1), "rf": (4, 3, 2, 1)}
+"""The joint numbers gridded per finger, four each on the Lite: J4 (abduction), J3, J2, J1 for
+I, M, R; J5 (base rotation), J4, J2, J1 for the thumb, whose J3 is welded."""
 
 
 @dataclasses.dataclass
@@ -42,7 +45,8 @@ class RowReach:
   """m: the smallest gap between the tip sphere and the object's far outline over the
   collision-free far-side poses (nan when there are none)."""
   far_flexion_min: float
-  """rad: the smallest J3 (proximal flexion) among the far-side poses (nan when there are none)."""
+  """rad: the smallest angle of the finger's second gridded joint (J3, proximal flexion, for I, M,
+  R; J4 for the thumb) among the far-side poses (nan when there are none)."""
 
 
 def outline_x_edge(y: np.ndarray, a1: float, a2: float, e2: float) -> np.ndarray:
@@ -55,8 +59,7 @@ def finger_reach(bank: Bank, rows, finger: str = "R", points: int = 10, penetrat
   """RowReach for each bank row; `points` grid values per joint, `penetration` (m) the depth a
   contact may have before it counts as the finger passing through the object."""
   if finger not in CROSSING_FINGERS:
-    raise ApricotError(f"--finger {finger!r}: one of {', '.join(CROSSING_FINGERS)} (the thumb's five joints are "
-                       "not gridded)")
+    raise ApricotError(f"--finger {finger!r}: one of {', '.join(CROSSING_FINGERS)}")
   if points < 2:
     raise ApricotError(f"--points {points}: need at least 2 values per joint")
   prefix = CROSSING_FINGERS[finger]
@@ -82,7 +85,7 @@ class GridPose:
   kind: str
   """'over_top' or 'far_side'."""
   q: np.ndarray
-  """(4,) the finger's J4, J3, J2, J1."""
+  """(4,) the finger's gridded joints (FINGER_JOINTS order)."""
   free: bool
   """No link of the finger enters the object by more than the penetration allowance."""
   gap: float
@@ -99,7 +102,7 @@ class FingerGrid:
   start_side: float
   """the finger's side of the mid-plane in the bank state (±1)."""
   joint_adr: list[int]
-  """qpos addresses of J4, J3, J2, J1."""
+  """qpos addresses of the gridded joints (FINGER_JOINTS order)."""
   poses: int
   """grid poses tried."""
   found: list[GridPose]
@@ -111,7 +114,7 @@ def finger_grid(m, qpos: np.ndarray, shape: int, prefix: str, points: int, penet
   """Grid the finger's joints from one state (`m` compiled with that state's shape); the far side
   is the one opposite to start_side, by default the side the tip is on in the state."""
   d = mujoco.MjData(m)
-  joints = [m.joint(f"{prefix.upper()}J{k}") for k in (4, 3, 2, 1)]
+  joints = [m.joint(f"{prefix.upper()}J{k}") for k in FINGER_JOINTS[prefix]]
   adr = [int(j.qposadr[0]) for j in joints]
   grids = [np.linspace(*m.jnt_range[j.id], points) for j in joints]
   obj = m.body(OBJECT_BODY).id
@@ -161,9 +164,10 @@ def _row_reach(m, bank: Bank, row: int, shape: int, prefix: str, points: int, pe
 
 
 def format_reach(results: list[RowReach], finger: str, points: int) -> str:
+  second = f"{CROSSING_FINGERS[finger].upper()}J{FINGER_JOINTS[CROSSING_FINGERS[finger]][1]}"
   lines = [f"finger {finger}, {points}^4 poses per state (only its joints move); counts: all / without penetrating "
            "the object",
-           "row    shape  over the top   down the far side   closest far-side gap [mm]   smallest J3 there [rad]"]
+           f"row    shape  over the top   down the far side   closest far-side gap [mm]   smallest {second} there [rad]"]
   for r in results:
     gap = "—" if np.isnan(r.far_gap_min) else f"{1000 * r.far_gap_min:.1f}"
     flex = "—" if np.isnan(r.far_flexion_min) else f"{r.far_flexion_min:.2f}"
