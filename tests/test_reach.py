@@ -42,8 +42,8 @@ def test_ring_finger_reach_from_a_held_grasp(bank_report):
 
 def test_thumb_grid_moves_its_four_joints_over_the_top(bank_report):
   """The thumb grids THJ5, THJ4, THJ2, THJ1 (its J3 is welded on the Lite); every pose it finds
-  over the top differs from the grasp in those joints only and, by forward kinematics
-  recomputed here, has the tip above the top face inside the outline."""
+  over the top has, by forward kinematics recomputed here from the grasp with only those joints
+  set, the tip above the top face inside the outline."""
   import mujoco
 
   from apricot.reach import finger_grid, shape_model
@@ -63,8 +63,6 @@ def test_thumb_grid_moves_its_four_joints_over_the_top(bank_report):
   for g in over:
     d.qpos[:] = bank.qpos[row]
     d.qpos[grid.joint_adr] = g.q
-    changed = np.nonzero(d.qpos != bank.qpos[row])[0]
-    assert set(changed.tolist()) <= set(grid.joint_adr)
     mujoco.mj_kinematics(m, d)
     obj = m.body("object").id
     tip = d.xmat[obj].reshape(3, 3).T @ (d.site_xpos[m.site("thtip").id] - d.xpos[obj])
