@@ -16,6 +16,7 @@ import torch
 
 from apricot.cli import main
 from apricot.env import ApricotEnv
+from apricot.errors import ApricotError
 from apricot.models import TeacherActor
 from apricot.student import (StudentArgs, StudentConfig, StudentPolicy, TemporalEncoder, build_runner, build_teacher,
                              load_student, same_start_eval, student_env_config)
@@ -189,6 +190,24 @@ def test_the_best_student_is_kept(distilled):
   kept = load_checkpoint(distilled.log_dir / "model_best.pt")
   assert kept["iteration"] == first_best and kept["best_student_success"] == best
   assert load_checkpoint(distilled.ckpt)["best_student_success"] == best
+
+
+def test_a_student_chains_on_its_own_history(distilled, teacher_file, bank_report):
+  """`apricot states --from-checkpoint STUDENT.pt`: the student acts from its 30-frame history,
+  so its episodes are its own (not the teacher's) and repeat from the same seed; the bank is
+  its successful final states; the order of the primitives is checked as for a teacher."""
+  from apricot.rollout import chain_bank
+
+  bank, finals = chain_bank(distilled.ckpt, "primitive_b", bank_report.bank, 4, "cpu", seed=3)
+  again, repeat = chain_bank(distilled.ckpt, "primitive_b", bank_report.bank, 4, "cpu", seed=3)
+  _, by_teacher = chain_bank(teacher_file, "primitive_b", bank_report.bank, 4, "cpu", seed=3)
+  assert finals.steps >= 1 and np.isfinite(finals.qpos).all()
+  np.testing.assert_array_equal(finals.qpos, repeat.qpos)
+  assert not np.array_equal(finals.qpos, by_teacher.qpos), "the teacher's episodes, not the student's"
+  assert len(bank) == int(finals.success.sum()) and bank.source == f"primitive_a@{distilled.ckpt.name}:iteration" \
+    f"{ITERATIONS - 1}"
+  with pytest.raises(ApricotError, match="primitive_c starts from primitive_b's final states"):
+    chain_bank(distilled.ckpt, "primitive_c", bank_report.bank, 4, "cpu")
 
 
 def test_student_checkpoint_resumes(distilled, teacher_file, bank_file, tmp_path, capsys):

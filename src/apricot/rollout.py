@@ -95,20 +95,18 @@ def first_episode(env: ApricotEnv, act, on_step=None) -> Episode:
 
 def chain_bank(checkpoint: str | Path, next_task: str, bank: Bank, num_envs: int, device: str | None,
                seed: int = 0) -> tuple[Bank, Episode]:
-  """Roll out the checkpoint's policy from `bank`; its successful final states start `next_task`."""
-  ckpt = load_checkpoint(checkpoint)
+  """Roll out the checkpoint's policy (a teacher, or a student on its own observation history)
+  from `bank`; its successful final states start `next_task`."""
+  from apricot.evaluate import Actor, load_policy  # evaluate imports this module
+
+  policy = load_policy(checkpoint)
   nxt = get_task(next_task)
-  if ckpt.get("stage") not in ("teacher", "student"):
-    raise ApricotError(f"{checkpoint} is not a policy checkpoint")
-  if nxt.initial_states != ckpt.get("task"):
+  if nxt.initial_states != policy.task:
     raise ApricotError(f"{next_task} starts from {nxt.initial_states}'s final states, but {checkpoint} is a "
-                       f"{ckpt.get('task')} checkpoint")
-  if ckpt.get("stage") != "teacher":
-    raise ApricotError("chaining from a student checkpoint is not supported yet; use the teacher checkpoint")
-  env = ApricotEnv(env_config_from(ckpt, num_envs=num_envs, device=device, seed=seed), bank)
-  actor = build_actor(ckpt, env)
-  finals = first_episode(env, actor)
-  return finals_to_bank(finals, f"{ckpt['task']}@{Path(checkpoint).name}:iteration{ckpt['iteration']}"), finals
+                       f"{policy.task} checkpoint")
+  env = ApricotEnv(policy.env_config(num_envs, device, seed), bank)
+  finals = first_episode(env, Actor(policy, env).act)
+  return finals_to_bank(finals, f"{policy.task}@{Path(checkpoint).name}:iteration{policy.ckpt['iteration']}"), finals
 
 
 def finals_to_bank(finals: Episode, source: str) -> Bank:
