@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -166,6 +167,29 @@ def test_chained_bank_is_loadable_by_the_next_task(teacher, bank_report, tmp_pat
                    bank)
   _, rew, _, _ = nxt.step(torch.zeros(4, nxt.num_actions))
   assert torch.isfinite(rew).all()
+
+
+def test_a_bank_of_other_states_than_the_task_starts_from_is_named(bank_report, tmp_path):
+  """Training a primitive on a bank of what another one starts from is allowed (research) but
+  said, in one line naming the file and its source; a matching bank says nothing."""
+  from apricot.train import bank_origin, obtain_bank
+
+  grasps, chained = tmp_path / "grasps.npz", tmp_path / "chained.npz"
+  save_bank(grasps, bank_report.bank)
+  save_bank(chained, dataclasses.replace(bank_report.bank, source="primitive_a@a.pt:iteration7+crossing"))
+  for task, path, note in (("primitive_b", grasps, "primitive_b starts from primitive_a's final states, but "
+                            f"{grasps} holds grasps (source 'sim')"),
+                           ("primitive_a", chained, "primitive_a starts from grasps, but "
+                            f"{chained} holds primitive_a's final states"),
+                           ("primitive_b", chained, None), ("primitive_a", grasps, None)):
+    lines = []
+    bank = obtain_bank(get_task(task), str(path), 4, "cpu", 0, log=lines.append)
+    assert len(bank) == len(bank_report.bank)
+    assert lines == ([] if note is None else [lines[0]]) and (note is None or lines[0].startswith(f"note: {note}")), \
+      (task, path, lines)
+  for source, origin in (("sim", "sim"), ("sim+crossing", "sim"), ("sim+run22.pt+crossing", "sim"),
+                         ("primitive_c@c.pt:iteration3", "primitive_c"), ("primitive_a@a.pt:iteration1+b.pt", "primitive_a")):
+    assert bank_origin(dataclasses.replace(bank_report.bank, source=source)) == origin, source
 
 
 def test_chain_refuses_the_wrong_order(teacher, tmp_path, bank_file):

@@ -195,7 +195,7 @@ def policy_states(checkpoint, bank: Bank, num_envs: int, steps: int, device: str
   return Bank(qpos=s.qpos.cpu().numpy()[keep], qvel=s.qvel.cpu().numpy()[keep], ctrl=s.ctrl.cpu().numpy()[keep],
               shape_id=s.world_shapes[keep], friction=s.world_friction[keep],
               contacts=s.contacts.cpu().numpy()[keep].astype(np.int8),
-              start_side=env.start_side.cpu().numpy()[keep], source=Path(checkpoint).name)
+              start_side=env.start_side.cpu().numpy()[keep], source=f"{bank.source}+{Path(checkpoint).name}")
 
 
 def _settle(bank: Bank, qpos, ctrl, src, side, fi: int, steps: int, seed: int, device, criteria: HoldCriteria):

@@ -220,7 +220,12 @@ def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | N
   """The task's initial states: a given bank file, or (for tasks that start from the grasp)
   a bank generated now."""
   if path is not None:
-    return load_bank(path)  # sizes are checked against the model by ApricotEnv
+    bank = load_bank(path)  # sizes are checked against the model by ApricotEnv
+    origin = bank_origin(bank)
+    if origin != task.initial_states:
+      log(f"note: {task.name} starts from {_origin_words(task.initial_states)}, but {path} holds "
+          f"{_origin_words(origin)} (source {bank.source!r})")
+    return bank
   if task.initial_states != "sim":
     raise ApricotError(f"{task.name} starts from {task.initial_states}'s final states: make them with "
                        f"`apricot states --from-checkpoint {task.initial_states.upper()}.pt --task {task.name} "
@@ -230,6 +235,16 @@ def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | N
   report = generate_bank(BankConfig(num_envs=worlds, device=device, seed=seed))
   log(format_report(report))
   return report.bank
+
+
+def bank_origin(bank: Bank) -> str:
+  """What a bank's states are: 'sim' (grasps, possibly with crossing starts or a policy's steps
+  from them) or the primitive whose final states they are ('primitive_a@A.pt:iteration7')."""
+  return bank.source.split("@")[0] if "@" in bank.source else "sim"
+
+
+def _origin_words(origin: str) -> str:
+  return "grasps" if origin == "sim" else f"{origin}'s final states"
 
 
 def task_env_config(task: TaskSpec, **overrides) -> EnvConfig:
