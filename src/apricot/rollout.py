@@ -15,7 +15,6 @@ from apricot.bank import Bank
 from apricot.env import ApricotEnv, EnvConfig
 from apricot.errors import ApricotError
 from apricot.task import get_task
-from apricot.train import load_checkpoint
 
 
 def checkpoint_meta(ckpt: dict) -> dict:
