@@ -296,7 +296,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--shape-set", default="train", help="train or grid (default train)")
   p.add_argument("--control-iters", type=positive_int, default=50, help="hold duration in control steps")
   p.add_argument("--from-checkpoint", default=None,
-                 help="chain: roll out this policy and keep the final states of its successful episodes")
+                 help="chain: roll out this policy (a teacher or a student) and keep the final states of its "
+                      "successful episodes")
   p.add_argument("--task", default=None, help="with --from-checkpoint: the task these states start")
   p.add_argument("--bank", default=None, help="with --from-checkpoint: the policy's own initial states")
   _add_device(p)
