@@ -199,7 +199,7 @@ def test_a_student_chains_on_its_own_history(distilled, teacher_file, bank_repor
   from apricot.rollout import chain_bank
 
   bank, finals = chain_bank(distilled.ckpt, "primitive_b", bank_report.bank, 4, "cpu", seed=3)
-  again, repeat = chain_bank(distilled.ckpt, "primitive_b", bank_report.bank, 4, "cpu", seed=3)
+  _, repeat = chain_bank(distilled.ckpt, "primitive_b", bank_report.bank, 4, "cpu", seed=3)
   _, by_teacher = chain_bank(teacher_file, "primitive_b", bank_report.bank, 4, "cpu", seed=3)
   assert finals.steps >= 1 and np.isfinite(finals.qpos).all()
   np.testing.assert_array_equal(finals.qpos, repeat.qpos)
