@@ -3,7 +3,7 @@ of Andrychowicz et al. (progress of the object's yaw towards a half turn) plus a
 the target grasp is reached (SPEC §9). Starts from the grasp bank; T = 400 control steps
 (20 s at 20 Hz: four primitives' worth of time)."""
 
-from apricot.task import TaskSpec
+from apricot.env.task import TaskSpec
 
 TASK = TaskSpec(
   name="baseline_a",

@@ -2,7 +2,7 @@
 object's yaw rate about the vertical, clipped, minus a penalty on joint-angle change
 (SPEC §9). Starts from the grasp bank; T = 400 control steps (20 s at 20 Hz)."""
 
-from apricot.task import TaskSpec
+from apricot.env.task import TaskSpec
 
 TASK = TaskSpec(
   name="baseline_b",

@@ -3,7 +3,7 @@ side; the other three fingers keep the grasp. Starts from the final states of pr
 Reward: SPEC §5 with Table II row A-C."""
 
 from apricot.kernels.reward import params_abc, params_to_dict
-from apricot.task import TaskSpec
+from apricot.env.task import TaskSpec
 
 TASK = TaskSpec(
   name="primitive_b",

@@ -1,0 +1,5 @@
+import sys
+
+from apricot.cli import main
+
+sys.exit(main())

@@ -1,0 +1,115 @@
+"""`apricot eval`: one policy or a chain A→B→C→D from the same worlds, judged by its own success
+or the half-turn test; `--grid` the robustness grid over the grid shapes."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from apricot.cli.args import add_device, non_negative_int, output_path, positive_float, positive_int
+from apricot.errors import ApricotError
+from apricot.eval.chain import ChainRun, check_chain, format_report, run_chain, summarize
+from apricot.eval.grid import grid_csv, grid_figure
+from apricot.eval.halfturn import HalfTurnConfig
+from apricot.eval.starts import eval_setup, grasp_states
+from apricot.files import save_figure, save_text
+from apricot.rl.policy import PolicyFile, load_policy
+from apricot.sim.shapes import SHAPE_SETS, shape_ids
+from apricot.sim.worlds import DEFAULT_NUM_ENVS, default_num_envs
+
+NUM_ENVS_HELP = f"default {DEFAULT_NUM_ENVS['cuda']} on a GPU, {DEFAULT_NUM_ENVS['cpu']} on the CPU"
+
+
+def policies_from_args(args) -> list[PolicyFile]:
+  if bool(args.chain) == bool(args.checkpoint):
+    raise ApricotError("give either --chain A.pt,B.pt,... or --checkpoint X.pt")
+  paths = [s.strip() for s in args.chain.split(",")] if args.chain else [args.checkpoint]
+  if any(not p for p in paths):
+    raise ApricotError(f"--chain needs comma-separated checkpoint files, got {args.chain!r}")
+  return [load_policy(p) for p in paths]
+
+
+def run(args) -> None:
+  policies = policies_from_args(args)
+  metric = args.metric or ("chain" if args.chain else "primitive")
+  if metric == "primitive" and len(policies) > 1:
+    raise ApricotError("a --chain is judged by the chain metric; --metric primitive is for one --checkpoint")
+  if args.grid:
+    return _grid(args, policies, metric)
+  if args.csv or args.png:
+    raise ApricotError("--csv and --png go with --grid")
+  cfg = HalfTurnConfig(yaw_tolerance_deg=args.yaw_tolerance)
+  bank, source = eval_setup(args, policies)
+  print(f"apricot eval: {len(bank)} worlds ({source}), {' → '.join(p.task for p in policies)}, "
+        f"metric {metric}", flush=True)
+  chain = run_chain(policies, bank, args.device, args.seed, log=lambda s: print(s, flush=True))
+  report = summarize(chain, metric, cfg, policies)
+  report.update({"source": source, "seed": args.seed})
+  print(format_report(report))
+  if args.json:
+    save_text(args.json, json.dumps(report, indent=1))
+    print(f"wrote {args.json}")
+
+
+def _grid(args, policies: list[PolicyFile], metric: str) -> None:
+  if args.bank:
+    raise ApricotError("--grid starts from generated grasps of the grid shapes; drop --bank")
+  if args.csv is None or args.png is None:
+    raise ApricotError("--grid needs --csv FILE and --png FILE")
+  check_chain(policies, False)
+  batch = args.num_envs or default_num_envs(args.device)
+  cfg = HalfTurnConfig(yaw_tolerance_deg=args.yaw_tolerance)
+  log = lambda s: print(s, flush=True)  # noqa: E731
+  log(f"apricot eval --grid: {args.per_shape} initial states for each of the {len(SHAPE_SETS['grid'])} grid shapes ...")
+  bank = grasp_states("grid", args.per_shape, args.device, args.seed, batch, log)
+  runs = []
+  for c, start in enumerate(range(0, len(bank), batch)):
+    rows = np.arange(start, min(start + batch, len(bank)))
+    log(f"batch {c + 1}/{math.ceil(len(bank) / batch)}: worlds {rows[0]}..{rows[-1]}")
+    runs.append(run_chain(policies, bank.select(rows), args.device, args.seed + c, log=log))
+  report = summarize(ChainRun.concat(runs), metric, cfg, policies, shape_ids("grid"))
+  report.update({"source": "grid", "seed": args.seed, "per_shape_requested": args.per_shape})
+  print(format_report(report))
+  what = "chain success" if metric == "chain" else f"{policies[0].task} success"
+  names = " → ".join(f"{p.task} ({p.path.name})" for p in policies)
+  fig = grid_figure(report["per_shape"], f"{what}, {args.per_shape} initial states per shape\n{names}")
+  save_text(args.csv, grid_csv(report["per_shape"]))
+  save_figure(fig, args.png)
+  print(f"wrote {args.csv} and {args.png}")
+  if args.json:
+    save_text(args.json, json.dumps(report, indent=1))
+    print(f"wrote {args.json}")
+
+
+def add_start_args(p, num_envs_help: str) -> None:
+  """The options `eval_setup` reads (initial states, seed) and the half-turn tolerance."""
+  p.add_argument("--num-envs", type=positive_int, default=None, help=num_envs_help)
+  p.add_argument("--shapes", default="train", help="shape set of the generated initial states: train or grid")
+  p.add_argument("--bank", default=None, help="initial states of the first policy (.npz) instead of generated ones")
+  p.add_argument("--yaw-tolerance", type=positive_float, default=HalfTurnConfig.yaw_tolerance_deg,
+                 help="degrees around 180° that count as a half turn (default 15)")
+  p.add_argument("--seed", type=non_negative_int, default=0)
+
+
+def register(sub) -> None:
+  p = sub.add_parser(
+    "eval", help="evaluate a policy or a chain A→B→C→D (success, grid, baselines)",
+    description="Run the primitives in sequence in the same worlds, each from the previous one's final states. "
+                "A world that terminates or misses its primitive's contact-state fails the chain and is not "
+                "simulated further. Chain success: the object yawed 180° ± tolerance from the chain's start, "
+                "the initial grasp (T on one face, I/M/R on the other, all touching, clockwise T, I, M, R) at "
+                "the last step, no termination on the way.")
+  p.add_argument("--chain", default=None, help="comma-separated checkpoints run in sequence in the same worlds")
+  p.add_argument("--checkpoint", default=None, help="one policy checkpoint (a primitive or a baseline)")
+  p.add_argument("--metric", choices=("primitive", "chain"), default=None,
+                 help="primitive: the policy's own success; chain: the half-turn test (default for --chain)")
+  add_start_args(p, f"worlds (with --grid: worlds per batch); {NUM_ENVS_HELP}")
+  p.add_argument("--grid", action="store_true", help="robustness grid over the 30 grid shapes → CSV + PNG")
+  p.add_argument("--per-shape", type=positive_int, default=1000, help="initial states per grid shape")
+  p.add_argument("--csv", type=output_path, default=None, help="with --grid: the success table")
+  p.add_argument("--png", type=output_path, default=None, help="with --grid: the heat map")
+  p.add_argument("--json", type=output_path, default=None, help="write the full report as JSON")
+  add_device(p)
+  p.set_defaults(run=run)

@@ -1,0 +1,29 @@
+"""`apricot grasp-search`: re-derive the initial grasp by a batched cross-entropy search."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from apricot.cli.args import add_device, non_negative_int, output_path, positive_int
+from apricot.files import atomic_write
+from apricot.sim.grasp import load_grasp, search
+
+
+def run(args) -> None:
+  init = load_grasp(args.init) if args.init else None
+  grasp = search(iterations=args.iterations, population=args.population, device=args.device,
+                 seed=args.seed, init=init, log=lambda s: print(s, flush=True))
+  atomic_write(args.out, lambda tmp: Path(tmp).write_text(json.dumps(grasp.to_json(), indent=1)))
+  print(f"wrote {args.out}")
+
+
+def register(sub) -> None:
+  p = sub.add_parser("grasp-search", help="re-derive the initial grasp by a batched CEM search")
+  p.add_argument("--out", type=output_path, required=True, help="grasp file to write (.json)")
+  p.add_argument("--init", default=None, help="start the search from this grasp file")
+  p.add_argument("--iterations", type=positive_int, default=8)
+  p.add_argument("--population", type=positive_int, default=24)
+  p.add_argument("--seed", type=non_negative_int, default=0)
+  add_device(p)
+  p.set_defaults(run=run)

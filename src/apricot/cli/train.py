@@ -1,0 +1,107 @@
+"""`apricot train`: a teacher with PPO, or (`--stage student`) the student distilled from one;
+`--gpus N` runs the same command in N processes under torchrun."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import torch
+from torch.distributed.run import main as torchrun
+
+from apricot.cli.args import add_device, add_matmul, add_set, non_negative_int, positive_float, positive_int
+from apricot.env.overrides import apply_to_dataclass, apply_to_task
+from apricot.errors import ApricotError
+from apricot.rl.run import RunConfig
+from apricot.rl.student import StudentConfig, StudentRunConfig, train_student
+from apricot.rl.train import train
+from apricot.sim.worlds import DEFAULT_NUM_ENVS, SimConfig, default_num_envs, resolve_device
+from apricot.tasks import get_task
+
+
+def run(args) -> None:
+  if args.stage == "student" and args.teacher is None:
+    raise ApricotError("--stage student needs --teacher CKPT (a teacher checkpoint of the same task)")
+  if args.stage == "teacher" and args.teacher is not None:
+    raise ApricotError("--teacher is only for --stage student")
+  resolve_device(args.device)  # fail fast on --device cuda without a GPU
+  overrides = tuple(args.set or ())
+  if args.stage == "student":
+    if overrides and args.resume:
+      raise ApricotError("--set with --stage student --resume: a resumed student keeps its checkpoint's "
+                         "hyperparameters")
+    student_cfg = apply_to_dataclass(StudentConfig(), overrides, "the student config")
+  else:
+    apply_to_task(get_task(args.task), overrides)  # fail fast on a bad key or value
+  num_envs = args.num_envs or default_num_envs(args.device)
+  if args.gpus > 1 and "WORLD_SIZE" not in os.environ:
+    return _launch_ranks(args)
+  _interrupt_on_sigterm()
+  fields = dict(task=args.task, num_envs=num_envs, device=args.device, max_iterations=args.max_iterations,
+                seed=args.seed, log_dir=args.log_dir, resume=args.resume, bank=args.bank,
+                max_minutes=args.max_minutes, nconmax=args.nconmax, njmax=args.njmax, overrides=overrides,
+                matmul=args.matmul)
+  log = lambda s: print(s, flush=True)  # noqa: E731
+  if args.stage == "student":
+    train_student(StudentRunConfig(**fields, teacher=args.teacher, config=student_cfg), log=log)
+    return
+  train(RunConfig(**fields), log=log)
+
+
+def _interrupt_on_sigterm() -> None:
+  """A scheduler's SIGTERM (preemption, `kill PID`) ends training as Ctrl-C does: the last
+  finished iteration is saved as model_final.pt."""
+
+  def interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+  signal.signal(signal.SIGTERM, interrupt)
+
+
+def _launch_ranks(args) -> None:
+  """`--gpus N`: the same command in N processes under torchrun (one per GPU; gloo on the CPU)."""
+  if args.stage != "teacher":
+    raise ApricotError("--gpus is for teacher training; distil the student on one GPU")
+  if (args.device or "cuda").startswith("cuda") and torch.cuda.device_count() < args.gpus:
+    raise ApricotError(f"--gpus {args.gpus} but only {torch.cuda.device_count()} CUDA device(s) are visible")
+  argv, skip = [], False
+  for a in args.argv:
+    if skip:
+      skip = False
+    elif a == "--gpus":
+      skip = True
+    elif not a.startswith("--gpus="):
+      argv.append(a)
+  torchrun([f"--nproc-per-node={args.gpus}", "--standalone", "-m", "apricot.cli", *argv])
+
+
+def register(sub) -> None:
+  p = sub.add_parser("train", help="train a teacher policy with PPO (rsl-rl-lib)")
+  p.add_argument("--task", required=True, help="a task name (see `apricot tasks`)")
+  p.add_argument("--num-envs", type=positive_int, default=None,
+                 help=f"parallel worlds (default {DEFAULT_NUM_ENVS['cuda']} on a GPU, {DEFAULT_NUM_ENVS['cpu']} on the CPU)")
+  p.add_argument("--max-iterations", type=positive_int, default=1000,
+                 help="train until this many PPO iterations in total (a resumed run keeps counting)")
+  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--log-dir", default=None, help="tensorboard logs and checkpoints (default runs/TASK/DATE)")
+  p.add_argument("--resume", default=None,
+                 help="continue from this checkpoint (a teacher keeps the checkpoint's --set changes; --set given "
+                      "now is applied on top)")
+  p.add_argument("--bank", default=None, help="initial-state bank (.npz); primitive_a generates one if omitted")
+  p.add_argument("--max-minutes", type=positive_float, default=None,
+                 help="stop and save after the iteration that passes this wall-clock budget")
+  p.add_argument("--gpus", type=positive_int, default=1,
+                 help="processes (one per GPU) under torchrun; --num-envs is per process, so N x num-envs worlds "
+                      "in all; rank 0 logs and writes checkpoints")
+  p.add_argument("--nconmax", type=positive_int, default=None, help=f"contacts allocated per world (default {SimConfig.nconmax})")
+  p.add_argument("--njmax", type=positive_int, default=None, help=f"constraint rows per world (default {SimConfig.njmax})")
+  p.add_argument("--stage", choices=("teacher", "student"), default="teacher",
+                 help="teacher: PPO with privileged h_t; student: distil --teacher's latent into φ")
+  p.add_argument("--teacher", default=None, help="teacher checkpoint to distil (--stage student)")
+  add_set(p, "change a hyperparameter (repeatable). Teacher: a path into the task's PPO config "
+             "(algorithm.learning_rate=3e-4, num_steps_per_env=32, actor.distribution_cfg.init_std=0.3), "
+             "reward.FIELD (reward.c_term=0.2) or episode_length=150; student: a StudentConfig field "
+             "(learning_rate=1e-3). Unknown keys and wrong types are refused")
+  add_matmul(p)
+  add_device(p)
+  p.set_defaults(run=run)

@@ -1,0 +1,75 @@
+"""What a task is: a TaskSpec names the crossing finger, the reward row, where its initial
+states come from, and its PPO config. The tasks themselves live in tasks/, one file each, and
+`apricot.tasks` finds them by name."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+from apricot.env.config import EnvConfig
+from apricot.sim.worlds import SimConfig
+
+
+def default_ppo() -> dict:
+  """rsl-rl-lib runner config of the teacher (SPEC §6): μ = MLP[256, 64] → z (8, tanh),
+  π and critic = MLP[512, 256, 128, 64] on {z, o_{t−2:t}}, ELU."""
+  return {
+    "num_steps_per_env": 24,
+    "check_for_nan": False,  # the env already resets broken worlds and zeroes their rewards
+    "save_interval": 50,
+    "obs_groups": {"actor": ["policy", "privileged"], "critic": ["policy", "privileged"]},
+    "actor": {
+      "class_name": "apricot.rl.models:TeacherActor",
+      "hidden_dims": [512, 256, 128, 64],
+      "activation": "elu",
+      "encoder_dims": [256, 64],
+      "latent_dim": 8,
+      "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5, "std_type": "scalar"},
+    },
+    "critic": {
+      "class_name": "MLPModel",
+      "hidden_dims": [512, 256, 128, 64],
+      "activation": "elu",
+      "obs_normalization": True,
+    },
+    "algorithm": {
+      "class_name": "PPO",
+      "num_learning_epochs": 5,
+      "num_mini_batches": 4,
+      "clip_param": 0.2,
+      "gamma": 0.99,
+      "lam": 0.95,
+      "value_loss_coef": 1.0,
+      "entropy_coef": 0.005,
+      "learning_rate": 5e-4,
+      "max_grad_norm": 1.0,
+      "schedule": "adaptive",
+      "desired_kl": 0.01,
+    },
+    "logger": "tensorboard",
+  }
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+  name: str
+  summary: str
+  crossing_finger: int | None
+  """0..3 = T, I, M, R; None for single-policy baselines."""
+  reward: dict
+  """Reward parameters (a Table II row) as RewardParams fields."""
+  initial_states: str
+  """'sim' (a generated grasp bank) or the name of the task whose final states start this one."""
+  episode_length: int = 100
+  reward_kind: str = "apricot"
+  """'apricot' (reward_kernel: RewardParams) or 'rotation' (rotation_reward_kernel: RotationParams)."""
+  ppo: dict = dataclasses.field(default_factory=default_ppo)
+
+  def ppo_config(self) -> dict:
+    return copy.deepcopy(self.ppo)
+
+  def env_config(self, sim: SimConfig) -> EnvConfig:
+    """The environment this task trains in, over the given worlds."""
+    return EnvConfig(sim=sim, crossing_finger=self.crossing_finger or 0, reward=dict(self.reward),
+                     reward_kind=self.reward_kind, episode_length=self.episode_length)

@@ -1,0 +1,211 @@
+"""`apricot eval`: does the skill work? Chained execution, the half-turn success metric, the
+robustness grid (SPEC §8) and single-policy baselines under the same metric (SPEC §9).
+
+Chaining: the worlds of a chain are numbered by the rows of the initial-state bank. Primitive
+k+1 is built over a bank made of primitive k's final states of the worlds that succeeded, in
+world order, with `start_rows = arange(survivors)`, so every surviving world continues exactly
+where it stopped (pose, velocities, targets, contacts, shape and friction). A world that
+terminates, blows up, or ends its episode without its primitive's desired contact-state fails
+the chain there and is NOT simulated further; the surviving worlds go on. One policy alone
+(`--checkpoint`, e.g. a baseline) under `--metric chain` runs one episode and is judged by the
+same half-turn test, without any per-primitive success.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+
+from apricot.env.vec_env import ApricotEnv
+from apricot.errors import ApricotError
+from apricot.eval import rollout
+from apricot.eval.halfturn import HalfTurnConfig, finger_touch, half_turn_success, tips_in_object_frame
+from apricot.rl.policy import Actor, PolicyFile
+from apricot.sim.bank import Bank
+from apricot.sim.scene import OBJECT_BODY, TIP_SITES, compile_scene
+from apricot.sim.shapes import ALL_SHAPES
+from apricot.tasks import get_task
+
+
+CAUSES = ("dropped", "finger_angle", "roll")
+"""env.cause bits 1, 2, 4."""
+FAILURES = (*CAUSES, "broken", "not_reached")
+
+
+# -- one episode per world, then the chain ---------------------------------------------------
+
+@dataclasses.dataclass
+class ChainRun:
+  """Per-world record of a chain over n worlds (rows of the initial bank, in order)."""
+
+  tasks: list[str]
+  shape_id: np.ndarray
+  start_qpos: np.ndarray
+  last_qpos: np.ndarray
+  """The state each world was in when it stopped: the end of the chain, or of the episode it failed in."""
+  last_contacts: np.ndarray
+  started: np.ndarray  # (k, n) bool: world started primitive i
+  success: np.ndarray  # (k, n)
+  terminated: np.ndarray  # (k, n)
+  cause: np.ndarray  # (k, n) bits
+  broken: np.ndarray  # (k, n)
+  require_success: bool
+  """Chains hand a world on only if its primitive succeeded; a single policy only needs to survive."""
+
+  @property
+  def survived(self) -> np.ndarray:
+    last = self.success[-1] if self.require_success else (self.started[-1] & ~self.terminated[-1]
+                                                           & ~self.broken[-1])
+    return last & self.started[-1]
+
+  @staticmethod
+  def concat(runs: list["ChainRun"]) -> "ChainRun":
+    first = runs[0]
+    cat = {f.name: np.concatenate([getattr(r, f.name) for r in runs], axis=-1 if f.name in _STAGE_FIELDS else 0)
+           for f in dataclasses.fields(ChainRun) if f.name not in ("tasks", "require_success")}
+    return ChainRun(tasks=first.tasks, require_success=first.require_success, **cat)
+
+
+_STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken")
+
+
+def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step=None, log=None) -> ChainRun:
+  """Run the policies in sequence over the worlds of `bank` (world w = row w); see the module
+  docstring. on_step(env, world_ids, ended_now) after every step; True stops the run."""
+  n, k = len(bank), len(policies)
+  stage = {f: np.zeros((k, n), dtype=np.int32 if f == "cause" else bool) for f in _STAGE_FIELDS}
+  last_qpos, last_contacts = bank.qpos.astype(np.float64).copy(), bank.contacts.astype(np.int32).copy()
+  ids, current, stopped = np.arange(n), bank, False
+  for i, policy in enumerate(policies):
+    if len(ids) == 0 or stopped:
+      break
+    if log:
+      log(f"{policy.task}: {len(ids)} worlds, one episode each ...")
+    env = ApricotEnv(policy.env_config(len(ids), device, seed), current, start_rows=np.arange(len(ids)))
+    actor = Actor(policy, env)
+    def hook(env, new, ids=ids):
+      nonlocal stopped
+      stopped = bool(on_step(env, ids, new))
+      return stopped
+
+    ep = rollout.first_episode(env, actor.act, hook if on_step is not None else None)
+    stage["started"][i, ids] = True
+    for f in ("success", "terminated", "cause", "broken"):
+      stage[f][i, ids] = getattr(ep, f)
+    last_qpos[ids], last_contacts[ids] = ep.qpos, ep.contacts
+    keep = ep.success
+    ids = ids[keep]
+    current = Bank(qpos=ep.qpos[keep], qvel=ep.qvel[keep], ctrl=ep.ctrl[keep], shape_id=current.shape_id[keep],
+                   friction=ep.friction[keep], contacts=ep.contacts[keep].astype(np.int8),
+                   source=f"{policy.task}@{policy.path.name}")
+  return ChainRun(tasks=[p.task for p in policies], shape_id=bank.shape_id.copy(), start_qpos=bank.qpos.copy(),
+                  last_qpos=last_qpos, last_contacts=last_contacts, require_success=k > 1, **stage)
+
+
+def check_chain(policies: list[PolicyFile], has_bank: bool) -> None:
+  """Each primitive must start from the previous one's final states (TaskSpec.initial_states)."""
+  first = get_task(policies[0].task)
+  if first.initial_states != "sim" and not has_bank:
+    raise ApricotError(f"{first.name} starts from {first.initial_states}'s final states: put the "
+                       f"{first.initial_states} checkpoint first in --chain, or pass --bank FILE")
+  for prev, cur in zip(policies, policies[1:]):
+    want = get_task(cur.task).initial_states
+    if want != prev.task:
+      origin = "the grasp bank" if want == "sim" else f"{want}'s final states"
+      raise ApricotError(f"chain order: {cur.task} ({cur.path.name}) starts from {origin}, "
+                         f"but it follows {prev.task} ({prev.path.name})")
+
+
+# -- the report ------------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=1)
+def model_info():
+  """(MjModel, tip site ids, object qpos address) of the scene, for host kinematics."""
+  _, mjm = compile_scene()
+  body = mjm.body(OBJECT_BODY).id
+  return mjm, np.array([mjm.site(s).id for s in TIP_SITES]), int(mjm.jnt_qposadr[mjm.body_jntadr[body]])
+
+
+def chain_metric(run: ChainRun, cfg: HalfTurnConfig) -> tuple[np.ndarray, np.ndarray]:
+  """(success, yaw error [rad]) per world: the half-turn test at the state it stopped in, and
+  no termination (nor primitive failure, in a chain) on the way."""
+  mjm, tips_sites, oq = model_info()
+  tips = tips_in_object_frame(mjm, tips_sites, oq, run.last_qpos)
+  q0, q1 = run.start_qpos[:, oq + 3:oq + 7], run.last_qpos[:, oq + 3:oq + 7]
+  ok, err = half_turn_success(q0, q1, np.nan_to_num(tips), finger_touch(run.last_contacts), cfg)
+  bad = ~np.all(np.isfinite(run.last_qpos), axis=1)
+  err = np.where(bad, np.nan, err)
+  return ok & run.survived & ~bad, err
+
+
+def _rate(k, n):
+  return float(k) / n if n else None
+
+
+def summarize(run: ChainRun, metric: str, cfg: HalfTurnConfig, policies: list[PolicyFile], shapes=None) -> dict:
+  n = len(run.shape_id)
+  prims = []
+  for i, p in enumerate(policies):
+    st = run.started[i]
+    causes = {c: int(((run.cause[i] & (1 << b)) != 0)[st].sum()) for b, c in enumerate(CAUSES)}
+    causes["broken"] = int(run.broken[i][st].sum())
+    causes["not_reached"] = int((st & ~run.terminated[i] & ~run.broken[i] & ~run.success[i]).sum())
+    prims.append({"task": p.task, "checkpoint": str(p.path), "policy": p.stage, "started": int(st.sum()),
+                  "succeeded": int(run.success[i][st].sum()), "success_rate": _rate(run.success[i][st].sum(), st.sum()),
+                  "terminated": int(run.terminated[i][st].sum()), "causes": causes})
+  report = {"tasks": run.tasks, "metric": metric, "worlds": n, "primitives": prims}
+  if metric == "chain":
+    ok, err = chain_metric(run, cfg)
+    alive = run.survived
+    failed_at = np.full(n, -1)
+    for i in reversed(range(len(policies))):
+      lost = run.started[i] & (~run.success[i] if run.require_success else (run.terminated[i] | run.broken[i]))
+      failed_at[lost] = i
+    deg = lambda x: float(np.degrees(np.nanmean(x))) if np.isfinite(x).any() else None  # noqa: E731
+    report["chain"] = {"successes": int(ok.sum()), "rate": _rate(ok.sum(), n),
+                       "target_yaw_deg": cfg.target_yaw_deg, "yaw_tolerance_deg": cfg.yaw_tolerance_deg,
+                       "survived": int(alive.sum()), "mean_final_yaw_error_deg": deg(err),
+                       "mean_final_yaw_error_survivors_deg": deg(err[alive])}
+    report["per_world"] = {"shape": [ALL_SHAPES[s].name for s in run.shape_id], "success": ok.tolist(),
+                           "failed_at": [run.tasks[i] if i >= 0 else None for i in failed_at],
+                           "yaw_error_deg": [None if not np.isfinite(e) else round(float(np.degrees(e)), 3)
+                                             for e in err]}
+    judged = ok
+  else:
+    judged = run.success[0]
+    report["per_world"] = {"shape": [ALL_SHAPES[s].name for s in run.shape_id], "success": judged.tolist()}
+  report["per_shape"] = per_shape_table(run.shape_id, judged, shapes)
+  return report
+
+
+def per_shape_table(shape_id: np.ndarray, success: np.ndarray, ids=None) -> list[dict]:
+  """Trials and successes per shape: the shapes present, or every shape of `ids` (0 trials: rate None)."""
+  rows = []
+  for s in (np.unique(shape_id) if ids is None else ids):
+    sel = shape_id == s
+    shape = ALL_SHAPES[s]
+    rows.append({"shape": shape.name, "depth": shape.depth, "eps2": shape.eps2, "trials": int(sel.sum()),
+                 "successes": int(success[sel].sum()), "rate": _rate(success[sel].sum(), sel.sum())})
+  return rows
+
+
+def format_report(report: dict) -> str:
+  pct = lambda r: "  n/a" if r is None else f"{100 * r:5.1f}%"  # noqa: E731
+  lines = [f"{'primitive':<14}{'policy':>8}{'started':>9}{'success':>9}{'rate':>8}  "
+           + "".join(f"{c:>13}" for c in FAILURES)]
+  for p in report["primitives"]:
+    lines.append(f"{p['task']:<14}{p['policy']:>8}{p['started']:>9}{p['succeeded']:>9}{pct(p['success_rate']):>8}  "
+                 + "".join(f"{p['causes'][c]:>13}" for c in FAILURES))
+  if "chain" in report:
+    c = report["chain"]
+    fmt = lambda x: "n/a" if x is None else f"{x:.1f}°"  # noqa: E731
+    lines.append(f"chain success (yaw {c['target_yaw_deg']:g}° ± {c['yaw_tolerance_deg']:g}°, initial grasp, "
+                 f"no termination): {c['successes']}/{report['worlds']} ({pct(c['rate']).strip()}); "
+                 f"mean final yaw error {fmt(c['mean_final_yaw_error_deg'])} over all worlds, "
+                 f"{fmt(c['mean_final_yaw_error_survivors_deg'])} over the {c['survived']} that survived")
+  lines.append(f"{'shape':<14}{'trials':>8}{'success':>9}{'rate':>8}")
+  for r in report["per_shape"]:
+    lines.append(f"{r['shape']:<14}{r['trials']:>8}{r['successes']:>9}{pct(r['rate']):>8}")
+  return "\n".join(lines)

@@ -1,0 +1,91 @@
+"""The half-turn success test of a chain (SPEC §8), as pure NumPy over scripted or simulated
+states: the object yawed 180° ± tolerance about the vertical between the chain's start and its
+end, and the initial grasp type holds at the end (all four fingers touch, T on one large face and
+I, M, R on the other, clockwise T, I, M, R seen from above). Termination on the way is the
+caller's to add (apricot.evaluate does).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class HalfTurnConfig:
+  target_yaw_deg: float = 180.0
+  yaw_tolerance_deg: float = 15.0
+  """SPEC §8: the object yawed 180° ± 15° between the chain's start and its end."""
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+  aw, ax, ay, az = np.moveaxis(a, -1, 0)
+  bw, bx, by, bz = np.moveaxis(b, -1, 0)
+  return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                   aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def wrap_angle(a):
+  return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def yaw_between(q_start: np.ndarray, q_end: np.ndarray) -> np.ndarray:
+  """Rotation about the world vertical taking q_start to q_end (w, x, y, z), in [−π, π): the
+  twist of R_end R_startᵀ about z, well defined however the object tilts on the way."""
+  conj = np.asarray(q_start, float) * np.array([1.0, -1.0, -1.0, -1.0])
+  rel = quat_mul(np.asarray(q_end, float), conj)
+  return wrap_angle(2.0 * np.arctan2(rel[..., 3], rel[..., 0]))
+
+
+def clockwise_order(tips: np.ndarray) -> np.ndarray:
+  """Seen from the object's +z, the tips (…, 4, 3) in the object frame sit clockwise in the
+  cyclic order T, I, M, R: the clockwise gaps T→I→M→R→T wind once (the contact-state
+  kernel's test, in NumPy)."""
+  ang = np.arctan2(tips[..., 1], tips[..., 0])
+  gaps = (ang - np.roll(ang, -1, axis=-1)) % (2 * np.pi)
+  total = gaps.sum(axis=-1)
+  return (total > np.pi) & (total < 3 * np.pi)
+
+
+def initial_grasp(tips: np.ndarray, touch: np.ndarray) -> np.ndarray:
+  """The initial grasp type: all four fingers touch, the thumb on one large face and I, M, R
+  on the other (sides = sign of the depth axis x), clockwise T, I, M, R."""
+  side = np.where(tips[..., 0] >= 0.0, 1, -1)
+  faces = (side[..., 0] != side[..., 1]) & (side[..., 1] == side[..., 2]) & (side[..., 2] == side[..., 3])
+  return np.all(touch, axis=-1) & faces & clockwise_order(tips)
+
+
+def half_turn_success(q_start, q_end, tips, touch, cfg: HalfTurnConfig = HalfTurnConfig()):
+  """(success, yaw error [rad]) per world from the object quaternion at the start and at the
+  end (w, x, y, z), the fingertips in the object frame at the end (n, 4, 3, order T, I, M, R)
+  and per-finger contact at the end (n, 4). Termination on the way is the caller's to add."""
+  yaw = yaw_between(q_start, q_end)
+  err = np.abs(wrap_angle(yaw - math.radians(cfg.target_yaw_deg)))
+  ok = (err <= math.radians(cfg.yaw_tolerance_deg)) & initial_grasp(np.asarray(tips), np.asarray(touch, bool))
+  return ok, err
+
+
+def finger_touch(link_contacts: np.ndarray) -> np.ndarray:
+  """(n, 12) per-link flags (finger f owns links 3f..3f+2) → (n, 4) per finger."""
+  return np.asarray(link_contacts).reshape(-1, 4, 3).any(axis=-1)
+
+
+def tips_in_object_frame(mjm, tip_sites, object_qpos: int, qpos: np.ndarray) -> np.ndarray:
+  """Fingertip sites in the object's body frame for each state (n, nq) → (n, 4, 3). The hand
+  is welded to the world, so its kinematics do not depend on the world's object shape."""
+
+  d = mujoco.MjData(mjm)
+  out = np.full((len(qpos), 4, 3), np.nan)
+  rot = np.zeros(9)
+  for w, q in enumerate(qpos):
+    if not np.all(np.isfinite(q)):
+      continue
+    d.qpos[:] = q
+    mujoco.mj_kinematics(mjm, d)
+    quat = q[object_qpos + 3:object_qpos + 7]
+    mujoco.mju_quat2Mat(rot, quat / np.linalg.norm(quat))
+    out[w] = (d.site_xpos[tip_sites] - q[object_qpos:object_qpos + 3]) @ rot.reshape(3, 3)
+  return out

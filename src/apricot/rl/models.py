@@ -1,0 +1,75 @@
+"""Teacher policy for rsl-rl-lib, plugged in as "apricot.rl.models:TeacherActor" (SPEC §6).
+
+μ: MLP[256, 64] ELU on the privileged h_t → z_t (size 8, tanh).
+π: MLP[512, 256, 128, 64] ELU on {z_t, o_{t−2:t}} → Gaussian over Δq.
+h and o have their own running normalisers, so the student can reuse π and o's normaliser
+as they are and only replace μ.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from rsl_rl.models import MLPModel
+from rsl_rl.modules import MLP, EmpiricalNormalization
+from tensordict import TensorDict
+
+from apricot.errors import ApricotError
+
+
+class TeacherActor(MLPModel):
+  def __init__(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str, output_dim: int,
+               hidden_dims=(512, 256, 128, 64), activation: str = "elu", obs_normalization: bool = True,
+               distribution_cfg: dict | None = None, encoder_dims=(256, 64), latent_dim: int = 8,
+               proprio_group: str = "policy", privileged_group: str = "privileged") -> None:
+    if set(obs_groups[obs_set]) != {proprio_group, privileged_group}:
+      raise ValueError(f"TeacherActor needs obs groups {proprio_group!r} and {privileged_group!r}, "
+                       f"got {obs_groups[obs_set]}")
+    self.proprio_group, self.privileged_group = proprio_group, privileged_group
+    self.proprio_dim = obs[proprio_group].shape[-1]
+    self.privileged_dim = obs[privileged_group].shape[-1]
+    self.latent_dim = latent_dim
+    super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, False, distribution_cfg)
+    self.obs_normalization = obs_normalization
+    self.proprio_normalizer = EmpiricalNormalization(self.proprio_dim) if obs_normalization else torch.nn.Identity()
+    self.privileged_normalizer = (EmpiricalNormalization(self.privileged_dim) if obs_normalization
+                                  else torch.nn.Identity())
+    self.encoder = MLP(self.privileged_dim, latent_dim, list(encoder_dims), activation)
+
+  def _get_latent_dim(self) -> int:
+    return self.latent_dim + self.proprio_dim
+
+  def encode(self, obs: TensorDict) -> torch.Tensor:
+    """z_t = tanh(μ(h_t)): the latent the student learns to match."""
+    return torch.tanh(self.encoder(self.privileged_normalizer(obs[self.privileged_group])))
+
+  def get_latent(self, obs: TensorDict, masks=None, hidden_state=None) -> torch.Tensor:
+    return torch.cat([self.encode(obs), self.proprio_normalizer(obs[self.proprio_group])], dim=-1)
+
+  def update_normalization(self, obs: TensorDict) -> None:
+    if self.obs_normalization:
+      self.proprio_normalizer.update(obs[self.proprio_group])
+      self.privileged_normalizer.update(obs[self.privileged_group])
+
+  def as_jit(self):
+    raise NotImplementedError("export the student (apricot export), not the teacher")
+
+  def as_onnx(self, verbose: bool):
+    raise NotImplementedError("export the student (apricot export), not the teacher")
+
+
+ACTOR_CLASSES = {"apricot.rl.models:TeacherActor": TeacherActor, "apricot.models:TeacherActor": TeacherActor}
+"""The actor classes a checkpoint may name (the second is the name checkpoints were written
+with before the package was split by role)."""
+
+
+def resolve_actor_class(actor_cfg: dict) -> tuple[type, dict]:
+  """(class, constructor keywords) of a stored actor config, looked up in ACTOR_CLASSES: a
+  checkpoint's config is data and never decides which code is imported."""
+  name = actor_cfg.get("class_name") if isinstance(actor_cfg, dict) else None
+  if name not in ACTOR_CLASSES:
+    raise ApricotError(f"actor class {name!r} is not one of apricot's: {', '.join(ACTOR_CLASSES)}")
+  kwargs = copy.deepcopy(actor_cfg)
+  kwargs.pop("class_name")
+  return ACTOR_CLASSES[name], kwargs

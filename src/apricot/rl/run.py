@@ -1,0 +1,140 @@
+"""What every training run shares, teacher or student: its configuration, its initial states,
+the fault policy, the wall-clock budget and the distributed rank."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+from apricot.env.task import TaskSpec
+from apricot.env.vec_env import ApricotEnv
+from apricot.errors import ApricotError
+from apricot.sim.bank import Bank, BankConfig, format_report, generate_bank, load_bank
+from apricot.sim.worlds import SimConfig
+
+
+@dataclasses.dataclass(kw_only=True)
+class RunConfig:
+  """What one training run is asked to do; stored in its checkpoints. The student's run adds
+  its own fields on top (apricot.rl.student.StudentRunConfig)."""
+
+  task: str
+  num_envs: int
+  device: str | None = None
+  max_iterations: int = 1000
+  seed: int = 0
+  log_dir: str | None = None
+  resume: str | None = None
+  bank: str | None = None
+  max_minutes: float | None = None
+  """Stop (and save) after the iteration that passes this wall-clock budget."""
+  nconmax: int | None = None
+  """Contacts per world; None: SimConfig's default (a student: its teacher's, or this when larger)."""
+  njmax: int | None = None
+  """Constraint rows per world; None as for nconmax."""
+  overrides: tuple[str, ...] = ()
+  """`--set KEY=VALUE` hyperparameter changes (see apricot.env.overrides)."""
+  matmul: str = "tf32"
+  """Float32 matmul precision of the learner's update on a GPU (see apricot.rl.precision)."""
+
+  def deadline(self) -> float | None:
+    return time.time() + 60 * self.max_minutes if self.max_minutes else None
+
+  def sim_config(self) -> SimConfig:
+    """The worlds this run simulates (buffer sizes: as given, else SimConfig's defaults)."""
+    return SimConfig(num_envs=self.num_envs, device=self.device, seed=self.seed,
+                     nconmax=self.nconmax or SimConfig.nconmax, njmax=self.njmax or SimConfig.njmax)
+
+
+def resumed_overrides(stored, given, log=print) -> tuple[str, ...]:
+  """A resumed run keeps the `--set` changes it was trained with; `--set` given on resume is
+  applied on top of them (a later change of a key wins), and the run says which it uses."""
+  stored, given = tuple(stored or ()), tuple(given or ())
+  if not given or given == stored:
+    if stored:
+      log(f"resuming with the checkpoint's --set {' '.join(stored)}")
+    return stored
+  extra = tuple(g for g in given if g not in stored)
+  if stored:
+    log(f"resuming with the checkpoint's --set {' '.join(stored)}, then --set {' '.join(extra)} on top")
+  else:
+    log(f"resuming with --set {' '.join(extra)} (the checkpoint was trained without --set)")
+  return stored + extra
+
+
+class StopTraining(Exception):
+  """Raised after a finished iteration when the wall-clock budget is spent."""
+
+
+class PersistentOverflow(StopTraining):
+  """Contact/constraint buffers overflow in many worlds, iteration after iteration."""
+
+
+class FaultMonitor:
+  """The fault policy of every runner, once per iteration (one host read): report the worlds
+  reset for a NaN/blown-up state or a full buffer; stop when buffers overflow in many worlds,
+  iteration after iteration (the message names nconmax/njmax and the observed peaks)."""
+
+  patience = 3
+  """Iterations in a row with overflowing worlds above `fraction` before the run stops."""
+  fraction = 0.01
+  """Of the iteration's world-steps."""
+
+  def __init__(self, env: ApricotEnv, steps_per_iteration: int):
+    self.env, self.samples, self.streak = env, env.num_envs * steps_per_iteration, 0
+
+  def check(self) -> None:
+    stats = self.env.episode_stats
+    nan, over = (int(v) for v in stats.faults.tolist())
+    stats.faults.zero_()
+    if nan or over:
+      print(f"faults this iteration: {nan} worlds reset for a NaN/blown-up state, {over} for a buffer overflow",
+            flush=True)
+    self.streak = self.streak + 1 if over > self.fraction * self.samples else 0
+    if self.streak >= self.patience:
+      raise PersistentOverflow(self.env.overflow_report())
+
+
+def budget_line(deadline: float) -> str:
+  """The wall-clock budget's own ETA (rsl-rl's ETA counts to --max-iterations)."""
+  left = max(0, int(deadline - time.time()))
+  return f"time budget: {left // 60}:{left % 60:02d} left; stops after the iteration that passes it"
+
+
+def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | None, seed: int, log=print) -> Bank:
+  """The task's initial states: a given bank file, or (for tasks that start from the grasp)
+  a bank generated now."""
+  if path is not None:
+    bank = load_bank(path)  # sizes are checked against the model by ApricotEnv
+    origin = bank_origin(bank)
+    if origin != task.initial_states:
+      log(f"note: {task.name} starts from {_origin_words(task.initial_states)}, but {path} holds "
+          f"{_origin_words(origin)} (source {bank.source!r})")
+    return bank
+  if task.initial_states != "sim":
+    raise ApricotError(f"{task.name} starts from {task.initial_states}'s final states: make them with "
+                       f"`apricot states --from-checkpoint {task.initial_states.upper()}.pt --task {task.name} "
+                       f"--out FILE` and pass --bank FILE")
+  worlds = max(64, min(num_envs, 8192))
+  log(f"no --bank given: generating {worlds} grasps for {task.name} ...")
+  report = generate_bank(BankConfig(num_envs=worlds, device=device, seed=seed))
+  log(format_report(report))
+  return report.bank
+
+
+def bank_origin(bank: Bank) -> str:
+  """What a bank's states are: 'sim' (grasps, possibly with crossing starts or a policy's steps
+  from them) or the primitive whose final states they are ('primitive_a@A.pt:iteration7')."""
+  return bank.source.split("@")[0] if "@" in bank.source else "sim"
+
+
+def _origin_words(origin: str) -> str:
+  return "grasps" if origin == "sim" else f"{origin}'s final states"
+
+
+def distributed_rank() -> tuple[int, int, int]:
+  """(rank, local rank, world size) under torchrun; (0, 0, 1) otherwise."""
+  return int(os.getenv("RANK", "0")), int(os.getenv("LOCAL_RANK", "0")), int(os.getenv("WORLD_SIZE", "1"))
+
+

@@ -1,0 +1,472 @@
+"""The student policy and its latent-matching distillation (SPEC §6, Hora's stage 2).
+
+Student = φ + the teacher's π. φ is a temporal conv net over o_{t−29:t} → ẑ_t; π, its
+proprio normaliser and the teacher's μ stay frozen. The student acts in the environment
+(deterministic, on-policy) and φ is fit to the teacher's latent: L = ‖z_t − ẑ_t‖², Adam.
+
+The runner is built on rsl-rl's parts, not on its `Distillation` (that one clones actions):
+its RolloutStorage ("distillation": `actions` = ẑ the student acted with, `privileged_actions`
+= z), its Logger (tensorboard + the console block) and its "module:Class" resolution of the
+teacher's actor. Each iteration collects K steps with the student acting, then runs a few
+epochs of shuffled minibatch MSE over the rollout. We chose that over Hora's per-step update
+because shuffling across time and worlds decorrelates the minibatches, each sample is used
+several times (which matters with the few worlds of a CPU run), and checkpoints and logs
+then fall on the same iteration boundaries as the teacher's.
+
+"Teacher success on the same states": every `eval_interval` iterations the student plays one
+episode in a freshly built env with the training env's config, seed and bank. Construction
+draws every world's start (bank state, friction) at RNG counter 0 and the joint noise follows
+the same counter, so every evaluation — of the student or of the teacher — starts from the same
+states. Each evaluation logs success, the crossing stage at the episode's end and the return.
+The frozen, deterministic teacher on those fixed starts gives one set of numbers, so it is
+measured once per run and logged beside every student evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from rsl_rl.storage import RolloutStorage
+from rsl_rl.utils import resolve_nn_activation
+from rsl_rl.utils.logger import Logger
+from tensordict import TensorDict
+from torch import nn
+
+from apricot.env.config import EnvConfig
+from apricot.env.vec_env import ApricotEnv
+from apricot.errors import ApricotError
+from apricot.rl.checkpoint import load_checkpoint, restore_run_state, run_state, save_checkpoint
+from apricot.rl.models import TeacherActor, resolve_actor_class
+from apricot.rl.precision import set_matmul
+from apricot.rl.run import FaultMonitor, PersistentOverflow, RunConfig, budget_line, obtain_bank
+from apricot.tasks import get_task
+
+
+@dataclasses.dataclass(frozen=True)
+class StudentConfig:
+  """The student's architecture and distillation hyperparameters, stored in its checkpoints."""
+
+  history: int = 30
+  """frames of o_t that φ sees (l2 = 29 → 30)."""
+  frame_dims: tuple[int, ...] = (32, 32)
+  """per-step MLP before the temporal convolutions (Hora)."""
+  channels: int = 32
+  kernels: tuple[int, ...] = (9, 5, 5)
+  strides: tuple[int, ...] = (2, 1, 1)
+  activation: str = "elu"
+  num_steps_per_env: int = 24
+  num_learning_epochs: int = 5
+  num_mini_batches: int = 4
+  learning_rate: float = 5e-4
+  max_grad_norm: float = 1.0
+  eval_interval: int = 50
+  """iterations between same-start evaluations (0: none)."""
+  save_interval: int = 50
+
+  @classmethod
+  def from_dict(cls, d: dict) -> "StudentConfig":
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+class TemporalEncoder(nn.Module):
+  """φ: per-step MLP, Conv1d over time (kernels 9/5/5, strides 2/1/1), flatten, linear, tanh."""
+
+  def __init__(self, frame_dim: int, history: int, latent_dim: int, cfg: StudentConfig):
+    super().__init__()
+    layers, width = [], frame_dim
+    for d in cfg.frame_dims:
+      layers += [nn.Linear(width, d), resolve_nn_activation(cfg.activation)]
+      width = d
+    self.frame_mlp = nn.Sequential(*layers)
+    convs, length = [], history
+    for k, s in zip(cfg.kernels, cfg.strides, strict=True):
+      convs += [nn.Conv1d(width, cfg.channels, k, stride=s), resolve_nn_activation(cfg.activation)]
+      width, length = cfg.channels, (length - k) // s + 1
+    if length < 1:
+      raise ApricotError(f"a history of {history} frames is too short for conv kernels {cfg.kernels}")
+    self.temporal = nn.Sequential(*convs)
+    self.proj = nn.Linear(width * length, latent_dim)
+
+  def forward(self, frames: torch.Tensor) -> torch.Tensor:
+    """frames (n, H, frame_dim), oldest first → ẑ (n, latent_dim) in (−1, 1)."""
+    x = self.frame_mlp(frames).transpose(1, 2)
+    return torch.tanh(self.proj(self.temporal(x).flatten(1)))
+
+
+class StudentPolicy(nn.Module):
+  """φ + the teacher's frozen π on {ẑ_t, o_{t−2:t}}; input: the flat H-frame history.
+
+  The history is normalised with the teacher's own o_{t−2:t} normaliser, applied to each
+  group of `teacher_frames` frames, so the last group is exactly what the teacher's π saw and
+  φ gets the same scaling for free (H must be a multiple of teacher_frames)."""
+
+  def __init__(self, teacher: TeacherActor, encoder: TemporalEncoder, history: int, frame_dim: int):
+    super().__init__()
+    self.teacher, self.encoder = teacher, encoder
+    self.history, self.frame_dim = history, frame_dim
+    self.teacher_frames = teacher.proprio_dim // frame_dim
+    if self.teacher_frames * frame_dim != teacher.proprio_dim or history % self.teacher_frames:
+      raise ApricotError(f"a {history}-frame history of {frame_dim} floats cannot feed a teacher that reads "
+                         f"{teacher.proprio_dim} proprio floats")
+    dist = teacher.distribution
+    self.deterministic = dist.as_deterministic_output_module() if dist is not None else nn.Identity()
+    teacher.requires_grad_(False)
+    teacher.eval()
+
+  def train(self, mode: bool = True) -> "StudentPolicy":
+    super().train(mode)
+    self.teacher.eval()  # frozen: its normalisers never update
+    return self
+
+  def normalized_frames(self, history: torch.Tensor) -> torch.Tensor:
+    k = self.teacher_frames
+    x = self.teacher.proprio_normalizer(history.reshape(-1, self.history // k, k * self.frame_dim))
+    return x.reshape(-1, self.history, self.frame_dim)
+
+  def act(self, history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(ẑ, deterministic actions)."""
+    frames = self.normalized_frames(history)
+    z_hat = self.encoder(frames)
+    o = frames[:, -self.teacher_frames:].reshape(-1, self.teacher.proprio_dim)
+    return z_hat, self.deterministic(self.teacher.mlp(torch.cat([z_hat, o], dim=-1)))
+
+  def latent(self, history: torch.Tensor) -> torch.Tensor:
+    return self.encoder(self.normalized_frames(history))
+
+  def forward(self, history: torch.Tensor) -> torch.Tensor:
+    return self.act(history)[1]
+
+
+# -- teacher and student from checkpoints -----------------------------------------------------
+
+def _teacher_meta(ckpt: dict, path) -> dict:
+  try:
+    meta = json.loads(ckpt["config"])
+    ok = isinstance(meta["train"]["actor"], dict) and isinstance(meta["env"], dict)
+  except (KeyError, TypeError, ValueError):
+    ok = False
+  if not ok:
+    raise ApricotError(f"teacher checkpoint {path} lacks its actor or env config")
+  return meta
+
+
+def _teacher_class(actor_cfg: dict):
+  cls, kwargs = resolve_actor_class(actor_cfg)
+  if not (isinstance(cls, type) and issubclass(cls, TeacherActor)):
+    raise ApricotError(f"teacher actor {actor_cfg.get('class_name')!r} is not a TeacherActor: it has no latent "
+                       f"encoder to distil")
+  return cls, kwargs
+
+
+def teacher_latent_dim(teacher_meta: dict) -> int:
+  """The teacher's latent size, from its config (the class default when the config omits it)."""
+  cls, kwargs = _teacher_class(teacher_meta["train"]["actor"])
+  return int(kwargs.get("latent_dim", inspect.signature(cls).parameters["latent_dim"].default))
+
+
+def build_teacher(teacher_meta: dict, state_dict: dict, dims: dict, device) -> TeacherActor:
+  """The teacher's actor from its config ("module:Class") and weights, frozen."""
+  cls, kwargs = _teacher_class(teacher_meta["train"]["actor"])
+  groups = teacher_meta["train"].get("obs_groups", {}).get("actor", ["policy", "privileged"])
+  obs = TensorDict({"policy": torch.zeros(1, dims["teacher_frames"] * dims["frame"]),
+                    "privileged": torch.zeros(1, dims["privileged"])}, batch_size=[1])
+  try:
+    teacher = cls(obs, {"actor": groups}, "actor", dims["actions"], **kwargs)
+    teacher.load_state_dict(state_dict, strict=True)
+  except (RuntimeError, ValueError, KeyError, TypeError) as exc:
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    raise ApricotError(f"the teacher's weights do not fit this environment: {first[:300]}") from None
+  return teacher.to(device).requires_grad_(False).eval()
+
+
+def load_student(ckpt: dict, device="cpu") -> StudentPolicy:
+  """A student checkpoint alone → the policy (it carries the teacher's config and weights)."""
+  if ckpt.get("stage") != "student":
+    raise ApricotError(f"this is a {ckpt.get('stage')} checkpoint, not a student one")
+  meta = json.loads(ckpt["config"])
+  cfg, dims = StudentConfig.from_dict(meta["student"]), ckpt["dims"]
+  teacher = build_teacher(json.loads(ckpt["teacher_config"]), ckpt["teacher_actor_state_dict"], dims, device)
+  encoder = TemporalEncoder(dims["frame"], dims["history"], teacher.latent_dim, cfg)
+  encoder.load_state_dict(ckpt["encoder_state_dict"], strict=True)
+  return StudentPolicy(teacher, encoder.to(device), dims["history"], dims["frame"]).eval()
+
+
+# -- same-start evaluation ------------------------------------------------------------------
+
+def same_start_eval(env_cfg: EnvConfig, bank, act) -> dict[str, float]:
+  """One episode per world from the fixed starts of a fresh env (see the module docstring):
+  success rate (a blown-up world counts as a failure), the mean crossing stage at the episode's
+  end (0..3) and the mean undiscounted return. act: TensorDict obs → actions. The stage and the
+  return compare a student with its teacher where neither succeeds yet."""
+  env = ApricotEnv(env_cfg, bank)
+  obs = env.get_observations()
+  finished = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
+  success = torch.zeros_like(finished)
+  final_stage = torch.zeros(env.num_envs, device=env.device)
+  returns, total = torch.zeros_like(final_stage), torch.zeros_like(final_stage)
+  with torch.inference_mode():
+    for _ in range(env.max_episode_length):  # every world times out by then at the latest
+      obs, rewards, dones, _ = env.step(act(obs))
+      new = dones.bool() & ~finished
+      total += torch.where(finished, 0.0, rewards)
+      success |= new & env.success.bool() & ~env.broken.bool()
+      final_stage = torch.where(new, env.stage.float(), final_stage)  # the step's stage is the ended episode's
+      returns = torch.where(new, total, returns)
+      finished |= new
+  return {"success": success.float().mean().item(), "stage": final_stage.mean().item(),
+          "return": returns.mean().item()}
+
+
+# -- the distillation runner ----------------------------------------------------------------
+
+class StudentRunner:
+  """Collect K student steps, then fit φ to the teacher's latent over the rollout."""
+
+  def __init__(self, env: ApricotEnv, policy: StudentPolicy, cfg: StudentConfig, bank, meta: dict,
+               log_dir: str, device):
+    self.env, self.policy, self.cfg, self.bank, self.meta = env, policy, cfg, bank, meta
+    self.device, self.log_dir = device, log_dir
+    self.teacher = policy.teacher
+    self.optimizer = torch.optim.Adam(policy.encoder.parameters(), lr=cfg.learning_rate)
+    obs = env.get_observations()
+    self.storage = RolloutStorage("distillation", env.num_envs, cfg.num_steps_per_env, obs.select("student"),
+                                  [self.teacher.latent_dim], str(device))
+    self.logger = Logger(log_dir, {"num_steps_per_env": cfg.num_steps_per_env, "algorithm": {},
+                                   "logger": "tensorboard"}, meta["env"], env.num_envs, False, 1, 0, str(device))
+    self.current_learning_iteration = 0
+    self.completed: int | None = None
+    self.teacher_eval: dict[str, float] | None = None
+    self.best_success = -1.0
+    """the highest same-start student success so far (model_best.pt holds that φ)."""
+    self.faults = FaultMonitor(env, cfg.num_steps_per_env)
+
+  def rollout(self) -> None:
+    obs = self.env.get_observations()
+    tr = RolloutStorage.Transition()
+    with torch.inference_mode():
+      for _ in range(self.cfg.num_steps_per_env):
+        tr.observations = obs.select("student")
+        tr.actions, actions = self.policy.act(obs["student"])
+        tr.privileged_actions = self.teacher.encode(obs)
+        obs, tr.rewards, tr.dones, extras = self.env.step(actions)
+        self.storage.add_transition(tr)
+        self.logger.process_env_step(tr.rewards, tr.dones, extras)
+        tr.clear()
+
+  def update(self) -> dict[str, float]:
+    """Minibatch epochs of the latent MSE on φ only (‖z − ẑ‖² / latent size: the paper's L up to a
+    constant, which Adam does not see); returns the rollout's MSE (the φ that acted, before this
+    update) and the mean minibatch MSE of the fit."""
+    s = self.storage
+    rollout_mse = (s.actions - s.privileged_actions).square().mean().item()
+    hist, z = s.observations["student"].flatten(0, 1), s.privileged_actions.flatten(0, 1)
+    size = len(z) // self.cfg.num_mini_batches
+    total, count = torch.zeros((), device=z.device), 0
+    self.policy.train()
+    for _ in range(self.cfg.num_learning_epochs):
+      order = torch.randperm(len(z)).to(z.device)  # the CPU stream, saved in checkpoints
+      for i in range(self.cfg.num_mini_batches):
+        idx = order[i * size:(i + 1) * size]
+        loss = (self.policy.latent(hist[idx]) - z[idx]).square().mean()
+        self.optimizer.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.policy.encoder.parameters(), self.cfg.max_grad_norm)
+        self.optimizer.step()
+        total, count = total + loss.detach(), count + 1  # no host sync per minibatch
+    self.policy.eval()
+    s.clear()
+    return {"latent_mse": rollout_mse, "latent_mse_fit": total.item() / max(count, 1)}
+
+  def evaluate(self) -> dict[str, float]:
+    eval_cfg = self.env.cfg
+    if self.teacher_eval is None:
+      self.teacher_eval = same_start_eval(eval_cfg, self.bank, lambda obs: self.teacher(obs))
+    student = same_start_eval(eval_cfg, self.bank, lambda obs: self.policy(obs["student"]))
+    return {**{f"Eval/student_{k}": v for k, v in student.items()},
+            **{f"Eval/teacher_{k}": v for k, v in self.teacher_eval.items()}}
+
+  def learn(self, num_iterations: int, deadline: float | None = None) -> list[dict]:
+    """Run iterations; returns each one's losses (and evaluation, when there was one)."""
+    if self.logger.writer is None:
+      self.logger.init_logging_writer()
+    records = []
+    start_it = self.current_learning_iteration
+    total_it = start_it + num_iterations
+    try:
+      self._iterations(start_it, total_it, deadline, records)
+    finally:
+      self.logger.writer.flush()
+    return records
+
+  def _iterations(self, start_it: int, total_it: int, deadline: float | None, records: list) -> None:
+    for it in range(start_it, total_it):
+      start = time.time()
+      self.rollout()
+      collect_time, start = time.time() - start, time.time()
+      losses = self.update()
+      learn_time = time.time() - start
+      self.current_learning_iteration = it
+      record = {"iteration": it, **losses}
+      if self.cfg.eval_interval and (it % self.cfg.eval_interval == 0 or it == total_it - 1):
+        record.update(self.evaluate())
+        self.logger.ep_extras.append({k: v for k, v in record.items() if k.startswith("Eval/")})
+        if record["Eval/student_success"] > self.best_success:
+          self.best_success = record["Eval/student_success"]
+          self.save(os.path.join(self.log_dir, "model_best.pt"))
+      records.append(record)
+      self.logger.log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time, learn_time=learn_time,
+                      loss_dict=losses, learning_rate=self.cfg.learning_rate, action_std=torch.zeros(1),
+                      rnd_weight=None)
+      self.completed = it
+      if self.cfg.save_interval and it % self.cfg.save_interval == 0:
+        self.save(os.path.join(self.log_dir, f"model_{it}.pt"))
+      self.faults.check()
+      if deadline is not None:
+        if time.time() > deadline:
+          break
+        print(budget_line(deadline), flush=True)
+
+  def checkpoint(self) -> dict:
+    env = self.env
+    dims = {"frame": env.frame_dim, "history": self.cfg.history, "teacher_frames": self.policy.teacher_frames,
+            "privileged": int(env.privileged.shape[1]), "actions": env.num_actions}
+    return {**run_state("student", self.meta["task"], self.current_learning_iteration, self.meta, env),
+            "dims": dims, "teacher_config": self.meta["teacher_config"],
+            "teacher_iteration": self.meta["teacher_iteration"],
+            "teacher_actor_state_dict": self.teacher.state_dict(),
+            "encoder_state_dict": self.policy.encoder.state_dict(),
+            "optimizer_state_dict": self.optimizer.state_dict(),
+            "best_student_success": self.best_success}
+
+  def save(self, path: str) -> None:
+    save_checkpoint(path, self.checkpoint())
+
+  def load(self, ckpt: dict) -> None:
+    self.policy.encoder.load_state_dict(ckpt["encoder_state_dict"], strict=True)
+    self.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
+    self.best_success = float(ckpt.get("best_student_success", -1.0))  # a resumed run keeps the better best
+    self.current_learning_iteration = restore_run_state(ckpt, self.env)
+
+
+# -- entry point ------------------------------------------------------------------------------
+
+@dataclasses.dataclass(kw_only=True)
+class StudentRunConfig(RunConfig):
+  """A distillation run: the run's fields, plus the teacher and the student's hyperparameters."""
+
+  teacher: str
+  config: StudentConfig = StudentConfig()
+  """Hyperparameters of a new run; a resumed run keeps its checkpoint's."""
+
+
+def _check_teacher(ckpt: dict, path, task: str) -> dict:
+  if ckpt.get("stage") != "teacher":
+    raise ApricotError(f"--teacher needs a teacher checkpoint; {path} is a {ckpt.get('stage')} checkpoint")
+  if ckpt.get("task") != task:
+    raise ApricotError(f"--teacher checkpoint is of task {ckpt.get('task')!r}, not {task!r}")
+  if "actor_state_dict" not in ckpt:
+    raise ApricotError(f"teacher checkpoint {path} holds no actor weights")
+  meta = _teacher_meta(ckpt, path)
+  teacher_latent_dim(meta)  # the class resolves and is a TeacherActor
+  return meta
+
+
+def _check_resume(resume: dict, path, task: str, teacher: dict, latent: int) -> StudentConfig:
+  if resume.get("stage") != "student":
+    raise ApricotError(f"--resume with --stage student needs a student checkpoint; {path} is a "
+                       f"{resume.get('stage')} checkpoint")
+  if resume.get("task") != task:
+    raise ApricotError(f"--resume checkpoint is of task {resume.get('task')!r}, not {task!r}")
+  try:
+    cfg = StudentConfig.from_dict(json.loads(resume["config"])["student"])
+    out = resume["encoder_state_dict"]["proj.weight"].shape[0]
+    stored = resume["teacher_actor_state_dict"]
+  except (KeyError, TypeError, ValueError):
+    raise ApricotError(f"{path} is not a complete student checkpoint") from None
+  if out != latent:
+    raise ApricotError(f"the resumed student's φ outputs {out} latents but the teacher's latent size is {latent}")
+  given = teacher["actor_state_dict"]
+  if stored.keys() != given.keys() or any(not torch.equal(stored[k], given[k]) for k in stored):
+    raise ApricotError(f"--teacher is not the teacher {path} was distilled from")
+  return cfg
+
+
+def student_env_config(teacher_meta: dict, args: StudentRunConfig, history: int) -> EnvConfig:
+  """The teacher's env (rewards, scales, noise, buffers) with the student's worlds and history;
+  buffers are the teacher's, or the run's when larger."""
+  stored = EnvConfig.from_dict(teacher_meta["env"])
+  env = EnvConfig.from_dict(teacher_meta["env"], num_envs=args.num_envs, device=args.device, seed=args.seed,
+                            nconmax=max(stored.sim.nconmax, args.nconmax or 0),
+                            njmax=max(stored.sim.njmax, args.njmax or 0))
+  return dataclasses.replace(env, history=history)
+
+
+def build_runner(args: StudentRunConfig, log=print) -> StudentRunner:
+  """Check the inputs (before any heavy work), then the env, the student and its runner,
+  resumed when asked."""
+  task = get_task(args.task)
+  torch.manual_seed(args.seed)
+  np.random.seed(args.seed)
+  teacher_ckpt = load_checkpoint(args.teacher)
+  teacher_meta = _check_teacher(teacher_ckpt, args.teacher, task.name)
+  latent = teacher_latent_dim(teacher_meta)
+  resume = load_checkpoint(args.resume) if args.resume else None
+  cfg = args.config
+  if resume is not None:
+    cfg = _check_resume(resume, args.resume, task.name, teacher_ckpt, latent)
+    if int(resume["iteration"]) + 1 >= args.max_iterations:
+      raise ApricotError(f"the checkpoint is at iteration {resume['iteration']}; --max-iterations "
+                         f"{args.max_iterations} leaves nothing to train")
+  bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
+  env_cfg = student_env_config(teacher_meta, args, cfg.history)
+  env = ApricotEnv(env_cfg, bank)
+  set_matmul(args.matmul, str(env.device))
+  dims = {"frame": env.frame_dim, "teacher_frames": env_cfg.teacher_frames, "privileged": int(env.privileged.shape[1]),
+          "actions": env.num_actions}
+  teacher = build_teacher(teacher_meta, teacher_ckpt["actor_state_dict"], dims, env.device)
+  encoder = TemporalEncoder(env.frame_dim, cfg.history, teacher.latent_dim, cfg).to(env.device)
+  policy = StudentPolicy(teacher, encoder, cfg.history, env.frame_dim).eval()
+  log_dir = Path(args.log_dir or f"runs/{task.name}_student/{time.strftime('%Y%m%d-%H%M%S')}")
+  log_dir.mkdir(parents=True, exist_ok=True)
+  meta = {"task": task.name, "student": dataclasses.asdict(cfg), "env": env_cfg.to_dict(),
+          "args": dataclasses.asdict(args), "teacher_config": teacher_ckpt["config"],
+          "teacher_iteration": int(teacher_ckpt.get("iteration", -1))}
+  runner = StudentRunner(env, policy, cfg, bank, meta, str(log_dir), env.device)
+  if resume is not None:
+    runner.load(resume)
+    log(f"resumed {args.resume} at iteration {runner.current_learning_iteration}")
+  return runner
+
+
+def train_student(args: StudentRunConfig, log=print) -> Path:
+  runner = build_runner(args, log)
+  deadline = args.deadline()
+  stopped = None
+  try:
+    runner.learn(args.max_iterations - runner.current_learning_iteration, deadline)
+  except PersistentOverflow as exc:
+    stopped = str(exc)
+  except KeyboardInterrupt:
+    if runner.completed is None:
+      raise
+    log(f"interrupted: saving the last finished iteration, {runner.completed}")
+  if runner.completed is None:
+    raise ApricotError("training stopped before finishing an iteration; nothing to save")
+  if runner.completed < args.max_iterations - 1 and deadline is not None and time.time() > deadline:
+    log(f"time budget of {args.max_minutes} min spent after iteration {runner.completed}")
+  runner.current_learning_iteration = runner.completed
+  final = Path(runner.log_dir) / "model_final.pt"
+  runner.save(str(final))
+  log(f"wrote {final} (iteration {runner.current_learning_iteration})")
+  if (Path(runner.log_dir) / "model_best.pt").exists():
+    log(f"model_best.pt: the student of the best same-start success so far ({100 * runner.best_success:.1f} %)")
+  if stopped:
+    raise ApricotError(stopped)
+  return final

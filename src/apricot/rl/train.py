@@ -1,0 +1,167 @@
+"""Teacher training: rsl-rl-lib's OnPolicyRunner and PPO with apricot's checkpoints, its fault
+policy and a wall-clock budget."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from rsl_rl.runners import OnPolicyRunner
+
+from apricot.env.overrides import apply_to_task
+from apricot.env.task import TaskSpec
+from apricot.env.vec_env import ApricotEnv
+from apricot.errors import ApricotError
+from apricot.rl.checkpoint import checkpoint_meta, load_checkpoint, run_state, restore_run_state, save_checkpoint
+from apricot.rl.precision import set_matmul
+from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, StopTraining, budget_line, distributed_rank,
+                            obtain_bank, resumed_overrides)
+from apricot.tasks import get_task
+
+class ApricotRunner(OnPolicyRunner):
+  """rsl-rl's runner with apricot checkpoints (atomic, weights-only, carrying the task) and
+  an optional wall-clock budget checked after every iteration."""
+
+  def __init__(self, env: ApricotEnv, train_cfg: dict, task: TaskSpec, meta: dict, log_dir: str | None,
+               device: str, deadline: float | None = None):
+    self.task, self.meta, self.deadline = task, meta, deadline
+    self.completed: int | None = None
+    """The last iteration whose update finished in this process."""
+    self.iteration_split: tuple[float, float] | None = None
+    """rsl-rl's (collection, update) seconds of the last iteration."""
+    super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+    self.faults = FaultMonitor(env, self.cfg["num_steps_per_env"])
+    log_iteration = self.logger.log
+
+    def log_and_check(**kwargs):
+      self.completed = kwargs["it"]
+      self.iteration_split = (kwargs["collect_time"], kwargs["learn_time"])
+      log_iteration(**kwargs)
+      self.check_faults()
+      if self.deadline is not None:
+        if time.time() > self.deadline:
+          raise StopTraining()
+        if self.gpu_global_rank == 0:
+          print(budget_line(self.deadline), flush=True)
+
+    self.logger.log = log_and_check
+
+  def check_faults(self) -> None:
+    self.faults.check()
+
+  def _configure_multi_gpu(self) -> None:
+    """rsl-rl's torch.distributed set-up (torchrun's RANK / LOCAL_RANK / WORLD_SIZE), with the
+    backend chosen by device: NCCL between GPUs, gloo between CPU processes (for tests)."""
+    self.gpu_world_size = int(os.getenv("WORLD_SIZE", "1"))
+    self.is_distributed = self.gpu_world_size > 1
+    self.gpu_local_rank = int(os.getenv("LOCAL_RANK", "0"))
+    self.gpu_global_rank = int(os.getenv("RANK", "0"))
+    if not self.is_distributed:
+      self.cfg["multi_gpu"] = None
+      return
+    self.cfg["multi_gpu"] = {"global_rank": self.gpu_global_rank, "local_rank": self.gpu_local_rank,
+                             "world_size": self.gpu_world_size}
+    cuda = str(self.device).startswith("cuda")
+    if cuda and str(self.device) != f"cuda:{self.gpu_local_rank}":
+      raise ApricotError(f"rank {self.gpu_local_rank} must run on cuda:{self.gpu_local_rank}, not {self.device}")
+    if not torch.distributed.is_initialized():
+      torch.distributed.init_process_group(backend="nccl" if cuda else "gloo", rank=self.gpu_global_rank,
+                                           world_size=self.gpu_world_size)
+    if cuda:
+      torch.cuda.set_device(self.gpu_local_rank)
+
+  def ranks_agree(self) -> bool:
+    """After distributed training: does every rank hold rank 0's policy weights?"""
+    flat = torch.cat([p.detach().flatten() for p in self.alg.get_policy().parameters()])
+    ref = flat.clone()
+    torch.distributed.broadcast(ref, src=0)
+    same = torch.tensor([int(torch.equal(flat, ref))], device=flat.device)
+    torch.distributed.all_reduce(same, op=torch.distributed.ReduceOp.MIN)
+    return bool(same.item())
+
+  def checkpoint(self) -> dict:
+    return {**run_state("teacher", self.task.name, self.current_learning_iteration, self.meta, self.env),
+            **self.alg.save()}
+
+  def save(self, path: str, infos: dict | None = None) -> None:
+    save_checkpoint(path, self.checkpoint())
+
+  def load_checkpoint(self, ckpt: dict) -> None:
+    if ckpt.get("stage") != "teacher":
+      raise ApricotError(f"--resume needs a teacher checkpoint; this one is a {ckpt.get('stage')} checkpoint")
+    if ckpt.get("task") != self.task.name:
+      raise ApricotError(f"checkpoint is of task {ckpt.get('task')!r}, not {self.task.name!r}")
+    self.alg.load(ckpt, None, strict=True)
+    self.current_learning_iteration = restore_run_state(ckpt, self.env)
+
+
+def train(args: RunConfig, log=print) -> Path | None:
+  """Train a teacher. Under torchrun every rank runs this with its own worlds (num_envs per
+  rank, seed + rank, its own GPU); gradients and normaliser statistics are all-reduced by
+  rsl-rl; rank 0 alone logs and writes checkpoints."""
+  rank, local_rank, world = distributed_rank()
+  if world > 1:
+    if args.device is not None and args.device.startswith("cuda"):
+      args = dataclasses.replace(args, device=f"cuda:{local_rank}")
+    args = dataclasses.replace(args, seed=args.seed + rank)
+    print(f"rank {rank}/{world}: {args.num_envs} worlds on {args.device or 'the default device'}, seed {args.seed} "
+          f"({world * args.num_envs} worlds in all)", flush=True)
+    if rank != 0:
+      log = lambda s: None  # noqa: E731
+  torch.manual_seed(args.seed)
+  np.random.seed(args.seed)
+  resume = load_checkpoint(args.resume) if args.resume else None
+  if resume is not None:
+    if resume.get("task") != args.task:
+      raise ApricotError(f"--resume checkpoint is of task {resume.get('task')!r}, not {args.task!r}")
+    stored = checkpoint_meta(resume).get("args", {}).get("overrides", ())
+    args = dataclasses.replace(args, overrides=resumed_overrides(stored, args.overrides, log))
+  task = apply_to_task(get_task(args.task), args.overrides)
+  bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
+  env_cfg = task.env_config(args.sim_config())
+  env = ApricotEnv(env_cfg, bank)
+  set_matmul(args.matmul, str(env.device))
+  cfg = task.ppo_config()
+  log_dir = Path(args.log_dir or f"runs/{task.name}/{time.strftime('%Y%m%d-%H%M%S')}")
+  log_dir.mkdir(parents=True, exist_ok=True)
+  meta = {"task": task.name, "train": cfg, "env": env_cfg.to_dict(), "args": dataclasses.asdict(args)}
+  runner = ApricotRunner(env, cfg, task, meta, str(log_dir), str(env.device), args.deadline())
+  if resume is not None:
+    runner.load_checkpoint(resume)
+    log(f"resumed {args.resume} at iteration {runner.current_learning_iteration}")
+  remaining = args.max_iterations - runner.current_learning_iteration
+  if remaining <= 0:
+    raise ApricotError(f"the checkpoint is at iteration {runner.current_learning_iteration - 1}; "
+                       f"--max-iterations {args.max_iterations} leaves nothing to train")
+  stopped = None
+  try:
+    runner.learn(num_learning_iterations=remaining)
+  except PersistentOverflow as exc:
+    stopped = str(exc)
+  except StopTraining:
+    log(f"time budget of {args.max_minutes} min spent after iteration {runner.current_learning_iteration}")
+  except KeyboardInterrupt:
+    if runner.completed is None:
+      raise
+    log(f"interrupted: saving the last finished iteration, {runner.completed}")
+  if runner.completed is None:
+    raise ApricotError("training stopped before finishing an iteration; nothing to save")
+  runner.current_learning_iteration = runner.completed
+  if world > 1:
+    agree = runner.ranks_agree()
+    log(f"all {world} ranks hold the same policy weights: {agree}")
+    # leave the group together: a rank exiting with live gloo/NCCL threads aborts the process
+    torch.distributed.barrier()
+    torch.distributed.destroy_process_group()
+    if rank != 0:
+      return None
+  final = log_dir / "model_final.pt"
+  runner.save(str(final))
+  log(f"wrote {final} (iteration {runner.current_learning_iteration})")
+  if stopped:
+    raise ApricotError(stopped)
+  return final

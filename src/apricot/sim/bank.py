@@ -1,0 +1,177 @@
+"""Initial-state banks: generation in the batched simulator, and the file format.
+
+A bank is an .npz of per-state rows (qpos, qvel, ctrl, shape_id, friction, contacts, and
+for states part-way through a crossing the crossing's start sides and stage) plus a format
+tag and version; it is written atomically (temp file + rename) and read
+with allow_pickle=False, so a bank file can never run code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from apricot.errors import ApricotError
+from apricot.files import atomic_write
+from apricot.sim.grasp import Grasp, HoldCriteria, load_grasp, noisy_starts, settle_and_hold
+from apricot.sim.shapes import ALL_SHAPES, shape_ids
+from apricot.sim.worlds import NLINKS, Sim, SimConfig
+
+BANK_FORMAT = "apricot-bank"
+BANK_VERSION = 1
+
+
+class BankError(ApricotError):
+  """A bank file that is missing, malformed, or of another format or version."""
+
+
+@dataclasses.dataclass
+class Bank:
+  qpos: np.ndarray  # (n, nq)
+  qvel: np.ndarray  # (n, nv)
+  ctrl: np.ndarray  # (n, nu)
+  shape_id: np.ndarray  # (n,) int32, index into ALL_SHAPES
+  friction: np.ndarray  # (n,)
+  contacts: np.ndarray  # (n, 12) per-link contact flags at the stored state
+  source: str = "sim"
+  """What made the states: 'sim' (generated), or 'task@checkpoint' for chained banks."""
+  start_side: np.ndarray | None = None
+  """(n, 4) float32: each finger's side of the mid-plane when its crossing began (±1), for
+  states part-way through a crossing; 0 (the default) = the side where the state has it."""
+  stage: np.ndarray | None = None
+  """(n,) int8: the crossing progress the state starts with (0, 1 over the top, 2 down the far side)."""
+
+  def __post_init__(self):
+    n = len(self.qpos)
+    if self.start_side is None:
+      self.start_side = np.zeros((n, 4), dtype=np.float32)
+    if self.stage is None:
+      self.stage = np.zeros(n, dtype=np.int8)
+
+  def __len__(self) -> int:
+    return len(self.qpos)
+
+  def select(self, rows) -> "Bank":
+    return dataclasses.replace(self, **{k: getattr(self, k)[rows] for k in _ARRAYS})
+
+
+_ARRAYS = ("qpos", "qvel", "ctrl", "shape_id", "friction", "contacts", "start_side", "stage")
+_OPTIONAL = ("start_side", "stage")
+"""Written since crossing starts exist; a bank without them starts every crossing afresh."""
+
+
+def concat_banks(banks: list[Bank], source: str) -> Bank:
+  """The banks' rows one after the other."""
+  return Bank(**{k: np.concatenate([getattr(b, k) for b in banks]) for k in _ARRAYS}, source=source)
+
+
+def save_bank(path: str | Path, bank: Bank) -> None:
+  path = Path(path)
+  if not path.parent.is_dir():
+    raise BankError(f"output folder does not exist: {path.parent}")
+
+  def write(tmp):
+    with open(tmp, "wb") as f:
+      np.savez(f, format=np.array(BANK_FORMAT), version=np.array(BANK_VERSION), source=np.array(bank.source),
+               **{k: getattr(bank, k) for k in _ARRAYS})
+
+  atomic_write(path, write)
+
+
+def load_bank(path: str | Path, nq: int | None = None, nv: int | None = None, nu: int | None = None) -> Bank:
+  """Read and validate a bank; sizes are checked against a model when given."""
+  path = Path(path)
+  if not path.is_file():
+    raise BankError(f"bank file not found: {path}")
+  try:
+    with np.load(path, allow_pickle=False) as z:
+      data = {k: z[k] for k in z.files}
+  except Exception as exc:
+    raise BankError(f"bank file {path} is not a readable .npz: {exc}") from None
+  if str(data.get("format", "")) != BANK_FORMAT:
+    raise BankError(f"{path} is not an apricot bank (format tag missing or wrong)")
+  if int(data.get("version", -1)) != BANK_VERSION:
+    raise BankError(f"{path} has bank version {int(data.get('version', -1))}; this apricot reads version {BANK_VERSION}")
+  missing = [k for k in _ARRAYS if k not in data and k not in _OPTIONAL]
+  if missing:
+    raise BankError(f"{path} lacks {', '.join(missing)}")
+  n = len(data["qpos"])
+  for k in _ARRAYS:
+    if k in data and len(data[k]) != n:
+      raise BankError(f"{path}: {k} has {len(data[k])} rows, qpos has {n}")
+  for k, want in (("qpos", nq), ("qvel", nv), ("ctrl", nu), ("contacts", NLINKS)):
+    if want is not None and (data[k].ndim != 2 or data[k].shape[1] != want):
+      raise BankError(f"{path}: {k} has shape {data[k].shape}, the model needs (n, {want})")
+  side = data.get("start_side")
+  if side is not None and (side.shape != (n, 4) or not np.isin(side, (-1, 0, 1)).all()):
+    raise BankError(f"{path}: start_side must be (n, 4) with values -1, 0 or 1")
+  if "stage" in data and (data["stage"].shape != (n,) or not np.isin(data["stage"], (0, 1, 2)).all()):
+    raise BankError(f"{path}: stage must be (n,) with values 0, 1 or 2")
+  sid = data["shape_id"]
+  if n and (sid.min() < 0 or sid.max() >= len(ALL_SHAPES)):
+    raise BankError(f"{path}: shape ids outside 0..{len(ALL_SHAPES) - 1}")
+  if n == 0:
+    raise BankError(f"{path} holds no states")
+  return Bank(**{k: data[k] for k in _ARRAYS if k in data}, source=str(data.get("source", "sim")))
+
+
+@dataclasses.dataclass(frozen=True)
+class BankConfig:
+  num_envs: int = 64
+  device: str | None = None
+  seed: int = 0
+  shape_set: str = "train"
+  control_iters: int = 50
+  pos_noise: float = 0.002
+  """Uniform noise on the object position [m]."""
+  yaw_noise: float = np.radians(3.0)
+  """Uniform noise on the object yaw [rad]."""
+  ctrl_noise: float = 0.05
+  """Uniform noise on the joint commands [rad]."""
+  criteria: HoldCriteria = HoldCriteria()
+
+
+@dataclasses.dataclass
+class BankReport:
+  bank: Bank
+  tried: np.ndarray  # per shape of the set
+  kept: np.ndarray
+  shapes: np.ndarray  # shape ids of the set
+  seconds: float
+
+
+def generate_bank(cfg: BankConfig, grasp: Grasp | None = None) -> BankReport:
+  """Noisy grasps settled and held in N worlds; keep the ones that hold (SPEC §7)."""
+  start_time = time.time()
+  grasp = grasp or load_grasp()
+  ids = shape_ids(cfg.shape_set)
+  world_shapes = ids[np.arange(cfg.num_envs) % len(ids)]
+  sim = Sim(SimConfig(num_envs=cfg.num_envs, device=cfg.device, shape_set=cfg.shape_set, seed=cfg.seed),
+            world_shapes=world_shapes)
+  if grasp.start_qpos.shape != (len(ALL_SHAPES), sim.nhand):
+    raise BankError(f"grasp start poses have shape {grasp.start_qpos.shape}, "
+                    f"expected ({len(ALL_SHAPES)}, {sim.nhand})")
+  rng = np.random.default_rng(cfg.seed)
+  qpos = noisy_starts(grasp, sim, world_shapes, rng, cfg.pos_noise, cfg.yaw_noise)
+  lo, hi = sim.mjm.actuator_ctrlrange[:, 0], sim.mjm.actuator_ctrlrange[:, 1]
+  target = np.clip(grasp.ctrl + rng.uniform(-cfg.ctrl_noise, cfg.ctrl_noise, (cfg.num_envs, sim.mjm.nu)), lo, hi)
+  held = settle_and_hold(sim, qpos, target, cfg.control_iters, cfg.criteria).held
+  bank = Bank(qpos=sim.qpos.cpu().numpy(), qvel=sim.qvel.cpu().numpy(), ctrl=sim.ctrl.cpu().numpy(),
+              shape_id=world_shapes.astype(np.int32), friction=sim.world_friction.astype(np.float32),
+              contacts=sim.contacts.cpu().numpy().astype(np.int8)).select(held)
+  tried = np.array([(world_shapes == s).sum() for s in ids])
+  kept = np.array([(world_shapes[held] == s).sum() for s in ids])
+  return BankReport(bank=bank, tried=tried, kept=kept, shapes=ids, seconds=time.time() - start_time)
+
+
+def format_report(report: BankReport) -> str:
+  lines = [f"{'shape':<14}{'kept':>8}{'tried':>8}{'rate':>8}"]
+  for sid, t, k in zip(report.shapes, report.tried, report.kept):
+    rate = k / t if t else float("nan")
+    lines.append(f"{ALL_SHAPES[sid].name:<14}{k:>8d}{t:>8d}{rate:>8.1%}")
+  total_t, total_k = report.tried.sum(), report.kept.sum()
+  lines.append(f"{'all':<14}{total_k:>8d}{total_t:>8d}{total_k / max(total_t, 1):>8.1%}")
+  return "\n".join(lines)

@@ -1,0 +1,62 @@
+"""The contact-state and reward kernels inside the captured env step give the same values as
+the same kernels launched on their own for the same state."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from apricot.env.config import EnvConfig
+from apricot.env.vec_env import ApricotEnv
+from apricot.kernels import contact_state as cs
+from apricot.kernels import reward as rw
+from apricot.sim.worlds import SimConfig
+
+
+@pytest.mark.parametrize("det_to_face, det_far_edge, det_potential", [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 1.0)])
+def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_face, det_far_edge, det_potential):
+  n = 8
+  reward = rw.params_to_dict(rw.params_abc(det_to_face=det_to_face, det_far_edge=det_far_edge, det_max_stage=1.0,
+                                                det_potential=det_potential))
+  env = ApricotEnv(EnvConfig(sim=SimConfig(num_envs=n, device="cpu", seed=test_seed % 1000), reward=reward), bank_report.bank)
+  gen = torch.Generator().manual_seed(test_seed)
+  for _ in range(4):  # past the first (capturing) step: the replayed graph is under test
+    env.step(0.3 * torch.randn(n, env.num_actions, generator=gen))
+  stage_before = env._stage.numpy().copy()
+  init_pos, init_xmat = env._init_pos.numpy().copy(), env._init_xmat.numpy().copy()
+  start_side = env._start_side.numpy().copy()
+  det_prev = wp.array(env._det_prev.numpy().copy(), dtype=float, device="cpu")
+  env.step(0.3 * torch.randn(n, env.num_actions, generator=gen))
+  keep = ~env.dones.numpy().astype(bool)  # restarted worlds hold a new state now
+  assert keep.sum() >= 4, f"APRICOT_TEST_SEED={test_seed}: too many restarts to compare"
+
+  s, d = env.sim, env.sim.data
+  z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device="cpu")  # noqa: E731
+  stage = wp.array(stage_before, dtype=int, device="cpu")
+  outs = dict(side=z(n, 4), dz=z(n, 4), dtop=z(n, 4), dfar=z(n, 4), dx=z(n, 4), theta=z(n, 4), touch=z(n, 4, dtype=int),
+              order_ok=z(n, dtype=int), all_touch=z(n, dtype=int), desired=z(n, dtype=int), stage_out=z(n, dtype=int))
+  wp.launch(cs.contact_state_kernel, dim=n, device="cpu",
+            inputs=[s.object_body, env._tip_sites, env._tip_radius, env.cfg.crossing_finger, env._half_extents,
+                    env._eps, d.xpos, d.xmat, d.site_xpos, d.site_xmat, s.link_contact,
+                    wp.array(start_side, dtype=float, device="cpu"), stage],
+            outputs=list(outs.values()))
+  for name, arr in outs.items():
+    in_loop = getattr(env, f"_{name}").numpy()
+    np.testing.assert_array_equal(arr.numpy()[keep], in_loop[keep], err_msg=f"{name} APRICOT_TEST_SEED={test_seed}")
+  np.testing.assert_array_equal(stage.numpy()[keep], env._stage.numpy()[keep])
+
+  reward, terms = z(n), z(n, len(rw.TERM_NAMES))
+  term, cause, success = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
+  wp.launch(rw.reward_kernel, dim=n, device="cpu",
+            inputs=[env.params, env.cfg.crossing_finger, s.object_body, d.xpos, d.xmat,
+                    wp.array(init_pos, dtype=wp.vec3, device="cpu"), wp.array(init_xmat, dtype=wp.mat33, device="cpu"),
+                    outs["stage_out"], outs["dz"], outs["dtop"], outs["dfar"], outs["dx"], outs["theta"], det_prev],
+            outputs=[reward, terms, term, cause, success])
+  np.testing.assert_array_equal(reward.numpy()[keep], env.rewards.numpy()[keep])
+  np.testing.assert_array_equal(terms.numpy()[keep], env.terms.numpy()[keep])
+  np.testing.assert_array_equal(det_prev.numpy()[keep], env._det_prev.numpy()[keep])
+  if det_potential:  # restarted worlds carry the restart mark into their first step
+    assert np.all(env._det_prev.numpy()[~keep] == 1.0)
+  np.testing.assert_array_equal(success.numpy()[keep], env.success.numpy()[keep])
