@@ -25,6 +25,11 @@ import numpy as np
 import torch
 import warp as wp
 
+from apricot.sim.bank import BankConfig, format_report, generate_bank, save_bank
+from apricot.sim.scene import write_scene_xml
+from apricot.sim.stability import random_action_rollout
+from apricot.sim.worlds import DeviceBank, Sim, SimConfig
+
 
 def main() -> None:
   ap = argparse.ArgumentParser()
@@ -38,10 +43,6 @@ def main() -> None:
   args = ap.parse_args()
   args.out_dir.mkdir(parents=True, exist_ok=True)
 
-  from apricot.sim.bank import BankConfig, format_report, generate_bank, save_bank
-  from apricot.sim.scene import write_scene_xml
-  from apricot.sim.worlds import DeviceBank, Sim, SimConfig
-  from apricot.sim.stability import random_action_rollout
 
   out: dict = {"device": torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu",
                "date": time.strftime("%Y-%m-%d"), "warp": wp.__version__}

@@ -1,6 +1,6 @@
 """baseline_a: one policy for the whole half turn with an in-hand rotation reward in the style
 of Andrychowicz et al. (progress of the object's yaw towards a half turn) plus a bonus while
-the target grasp is reached (SPEC §9). Starts from the grasp bank; T = 400 control steps
+the target grasp is reached (docs/design.md §9). Starts from the grasp bank; T = 400 control steps
 (20 s at 20 Hz: four primitives' worth of time)."""
 
 from apricot.env.task import TaskSpec

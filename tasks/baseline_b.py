@@ -1,6 +1,6 @@
 """baseline_b: one policy for the whole half turn with a Hora-style reward (Qi et al.): the
 object's yaw rate about the vertical, clipped, minus a penalty on joint-angle change
-(SPEC §9). Starts from the grasp bank; T = 400 control steps (20 s at 20 Hz)."""
+(docs/design.md §9). Starts from the grasp bank; T = 400 control steps (20 s at 20 Hz)."""
 
 from apricot.env.task import TaskSpec
 

@@ -1,6 +1,6 @@
 """primitive_c: the middle finger (M) detaches, crosses over the object and attaches on the other
 side; the other three fingers keep the grasp. Starts from the final states of primitive_b's successful episodes (`apricot states --from-checkpoint`).
-Reward: SPEC §5 with Table II row A-C."""
+Reward: docs/design.md §5 with Table II row A-C."""
 
 from apricot.kernels.reward import params_abc, params_to_dict
 from apricot.env.task import TaskSpec

@@ -1,6 +1,6 @@
 """primitive_d: the index finger (I) detaches, crosses over the object and attaches on the other
 side; the other three fingers keep the grasp. Starts from the final states of primitive_c's successful episodes (`apricot states --from-checkpoint`).
-Reward: SPEC §5 with Table II row D."""
+Reward: docs/design.md §5 with Table II row D."""
 
 from apricot.kernels.reward import params_d, params_to_dict
 from apricot.env.task import TaskSpec

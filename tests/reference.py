@@ -1,6 +1,6 @@
 """Independent NumPy float64 references of kernels/contact_state.py and kernels/reward.py.
 
-Written from SPEC §5 and the documented conventions, not from the kernels' code; where
+Written from docs/design.md §5 and the documented conventions, not from the kernels' code; where
 a quantity has a second natural formula the reference uses it (clockwise order by
 sorting angles, roll/pitch from the relative rotation, the pointing angle by arccos, the
 top outline by plain powers, the superquadric distance by dense sampling and a local

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from apricot.sim.bank import BANK_VERSION, BankError, load_bank, save_bank
 from apricot.cli import main
+from apricot.sim.bank import BANK_VERSION, BankError, load_bank, save_bank
 
 
 def _run(*args):
@@ -36,6 +36,7 @@ def test_states_writes_a_loadable_bank(tmp_path, capsys):
   (["states", "--num-envs", "4", "--out", "{tmp}/b.npz", "--device", "tpu"], "unknown device"),
   (["frobnicate"], "invalid choice"),
 ])
+@pytest.mark.slow
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
   existing = tmp_path / "b.npz"
   existing.write_bytes(b"keep me")
@@ -48,6 +49,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
   assert existing.read_bytes() == b"keep me"
 
 
+@pytest.mark.slow
 def test_cuda_without_gpu_is_a_clear_error(tmp_path):
   import warp as wp
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from apricot.errors import ApricotError
 from apricot.env.overrides import apply_to_dataclass, apply_to_task, parse
+from apricot.errors import ApricotError
 from apricot.rl.student import StudentConfig
 from apricot.tasks import get_task
 

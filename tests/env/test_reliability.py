@@ -12,13 +12,13 @@ import time
 import pytest
 import torch
 
-from apricot.sim.bank import save_bank
 from apricot.env.config import EnvConfig
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.rl.checkpoint import load_checkpoint, save_checkpoint
 from apricot.rl.run import RunConfig
 from apricot.rl.train import train
+from apricot.sim.bank import save_bank
 from apricot.sim.worlds import SimConfig
 
 
@@ -39,6 +39,7 @@ def test_nan_worlds_are_reset_and_counted(bank_report):
   assert int(env.episode_stats.faults_total[0]) == 3
 
 
+@pytest.mark.slow
 def test_training_survives_nan_worlds(bank_report, tmp_path, monkeypatch):
   """NaN written into k of N worlds mid-rollout: PPO keeps going, the counter reads k."""
   from apricot.rl import train as train_module
@@ -68,6 +69,7 @@ def test_training_survives_nan_worlds(bank_report, tmp_path, monkeypatch):
   assert int(injected["env"].episode_stats.faults_total[0]) == 2
 
 
+@pytest.mark.slow
 def test_overflowing_worlds_are_reset_and_a_persistent_overflow_stops_the_run(bank_report, tmp_path):
   env = ApricotEnv(EnvConfig(sim=SimConfig(num_envs=4, device="cpu", nconmax=1, njmax=6)), bank_report.bank)
   env.step(torch.zeros(4, env.num_actions))
@@ -93,6 +95,7 @@ while True:
 """
 
 
+@pytest.mark.slow
 def test_sigkill_during_save_leaves_the_previous_checkpoint_loadable(tmp_path):
   path = tmp_path / "ckpt.pt"
   save_checkpoint(path, {"format": "apricot-checkpoint", "version": 1, "iteration": 0, "w": torch.ones(3)})
@@ -146,6 +149,7 @@ def test_same_seed_same_rollout_bitwise(bank_report):
       assert torch.equal(u, v)
 
 
+@pytest.mark.slow
 def test_same_seed_same_training_within_tolerance(bank_report, tmp_path):
   bank = tmp_path / "bank.npz"
   save_bank(bank, bank_report.bank)

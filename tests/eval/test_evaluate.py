@@ -15,18 +15,18 @@ import numpy as np
 import pytest
 import warp as wp
 
-from apricot.eval import chain as ev
-from apricot.eval import halfturn as ht
-from apricot.eval import grid
-from apricot.rl.policy import load_policy
 from apricot.cli import main
+from apricot.eval import chain as ev
+from apricot.eval import grid
+from apricot.eval import halfturn as ht
 from apricot.kernels.contact_state import clockwise_order_ok
-from apricot.sim.shapes import ALL_SHAPES, SHAPE_SETS
-from apricot.tasks import get_task
 from apricot.rl.checkpoint import load_checkpoint, save_checkpoint
+from apricot.rl.policy import load_policy
 from apricot.rl.run import RunConfig
 from apricot.rl.train import train
+from apricot.sim.shapes import ALL_SHAPES, SHAPE_SETS
 from apricot.sim.worlds import SimConfig
+from apricot.tasks import get_task
 
 
 # -- fixtures: a 1-iteration primitive_a teacher, the same weights as B, C and D, a student ----
@@ -178,6 +178,7 @@ def test_host_fingertips_match_the_batched_simulator(bank_report):
 
 # -- the chain carries each world on -------------------------------------------------------
 
+@pytest.mark.slow
 def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_report, monkeypatch):
   """A 1-iteration policy never succeeds, so success is forced for even worlds (the hand-over
   under test, not the skill); each primitive must start them exactly from their last state."""
@@ -219,6 +220,7 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
 
 # -- the commands end to end -----------------------------------------------------------------
 
+@pytest.mark.slow
 def test_eval_chain_writes_a_report(ckpts, tmp_path, capsys):
   out = tmp_path / "chain.json"
   assert main(["eval", "--chain", _chain(ckpts), "--num-envs", "9", "--device", "cpu", "--json", str(out)]) == 0
@@ -237,6 +239,7 @@ def test_eval_chain_writes_a_report(ckpts, tmp_path, capsys):
   assert r["chain"]["yaw_tolerance_deg"] == 15.0
 
 
+@pytest.mark.slow
 def test_single_checkpoint_under_both_metrics(ckpts, bank_file, tmp_path):
   """The baseline path: one policy, one episode, judged by the half-turn metric."""
   prim, chain = tmp_path / "p.json", tmp_path / "c.json"
@@ -252,6 +255,7 @@ def test_single_checkpoint_under_both_metrics(ckpts, bank_file, tmp_path):
   assert c["chain"]["survived"] == 6 - sum(f is not None for f in failed)
 
 
+@pytest.mark.slow
 def test_compare_runs_every_method_from_the_same_states(ckpts, student, tmp_path, capsys):
   """APriCoT's chain, a baseline and a student in one table (the baseline: A's weights under
   baseline_a's task and env, with a short episode to keep the test quick)."""
@@ -280,6 +284,7 @@ def test_compare_runs_every_method_from_the_same_states(ckpts, student, tmp_path
   assert r["reports"]["andrychowicz"]["tasks"] == ["baseline_a"]
 
 
+@pytest.mark.slow
 def test_student_checkpoint_evaluates(student, bank_file, tmp_path):
   out = tmp_path / "s.json"
   assert main(["eval", "--checkpoint", str(student), "--bank", str(bank_file), "--num-envs", "4", "--device", "cpu",
@@ -288,6 +293,7 @@ def test_student_checkpoint_evaluates(student, bank_file, tmp_path):
   assert r["primitives"][0]["policy"] == "student" and r["worlds"] == 4
 
 
+@pytest.mark.slow
 def test_grid_writes_csv_and_heat_map(ckpts, tmp_path):
   table, png = tmp_path / "grid.csv", tmp_path / "grid.png"
   assert main(["eval", "--grid", "--chain", _chain(ckpts), "--per-shape", "1", "--num-envs", "16", "--device", "cpu",
@@ -310,6 +316,7 @@ def test_grid_figure_prints_every_cell():
   assert texts == sorted(["0%\n0/10", "10%\n1/10", "20%\n2/10", "n/a"])
 
 
+@pytest.mark.slow
 def test_tsne_of_teacher_and_student(ckpts, student, bank_file, tmp_path, bank_report):
   from apricot.tools import tsne
 
@@ -327,6 +334,7 @@ def test_tsne_of_teacher_and_student(ckpts, student, bank_file, tmp_path, bank_r
   assert out_s.read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow
 def test_play_writes_usd_that_follows_the_simulation(ckpts, bank_report, tmp_path):
   from pxr import Usd, UsdGeom
 
@@ -365,6 +373,7 @@ def test_play_writes_usd_that_follows_the_simulation(ckpts, bank_report, tmp_pat
   assert moved > 1e-4  # the samples tested are not all one pose
 
 
+@pytest.mark.slow
 def test_cli_play_runs(ckpts, bank_file, tmp_path, capsys):
   path = tmp_path / "p.usda"
   assert main(["play", "--chain", _chain(ckpts, "AB"), "--usd", str(path), "--worlds", "1", "--num-envs", "2",
@@ -404,6 +413,7 @@ BAD = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, message", BAD, ids=[f"{a[0]}-{i}" for i, (a, _) in enumerate(BAD)])
 def test_bad_input_is_one_line_and_exit_2(args, message, ckpts, tmp_path, capsys):
   before = set(tmp_path.iterdir())
@@ -414,6 +424,7 @@ def test_bad_input_is_one_line_and_exit_2(args, message, ckpts, tmp_path, capsys
   assert set(tmp_path.iterdir()) == before  # nothing written, not even a temp file
 
 
+@pytest.mark.slow
 def test_bad_input_from_a_real_process(ckpts, tmp_path):
   out = tmp_path / "r.json"
   proc = subprocess.run([sys.executable, "-m", "apricot.cli", "eval", "--chain", f"{ckpts['A']},{ckpts['D']}",

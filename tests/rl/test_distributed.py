@@ -6,8 +6,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from apricot.sim.bank import save_bank
+import pytest
+
 from apricot.rl.checkpoint import load_checkpoint
+from apricot.sim.bank import save_bank
+
+pytestmark = pytest.mark.slow  # every test here trains a teacher or runs a CLI process
 
 
 def test_two_ranks_train_in_step(tmp_path, bank_report):

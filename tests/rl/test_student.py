@@ -24,6 +24,8 @@ from apricot.rl.checkpoint import load_checkpoint, save_checkpoint
 from apricot.rl.run import PersistentOverflow, RunConfig
 from apricot.rl.train import train
 
+pytestmark = pytest.mark.slow  # every test here trains a teacher or runs a CLI process
+
 
 @pytest.fixture(scope="module", autouse=True)
 def one_torch_thread():

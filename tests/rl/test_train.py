@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 import torch
 
-from apricot.sim.bank import load_bank, save_bank
 from apricot.env.config import EnvConfig
 from apricot.env.vec_env import ApricotEnv
 from apricot.kernels import reward as rw
-from apricot.tasks import get_task, tasks
 from apricot.rl.checkpoint import load_checkpoint
 from apricot.rl.run import RunConfig
 from apricot.rl.train import ApricotRunner, train
+from apricot.sim.bank import load_bank, save_bank
 from apricot.sim.worlds import SimConfig
+from apricot.tasks import get_task, tasks
 
 
 @pytest.fixture(scope="module")
@@ -30,6 +30,7 @@ def teacher(tmp_path_factory, bank_file):
   return path
 
 
+@pytest.mark.slow
 def test_registry_lists_every_primitive():
   assert {"primitive_a", "primitive_b", "primitive_c", "primitive_d"} <= set(tasks())
   assert get_task("primitive_a").crossing_finger == 3 and get_task("primitive_b").crossing_finger == 0
@@ -96,6 +97,7 @@ def test_logged_terms_match_the_reward(bank_report):
     assert env.terms.shape[1] == len(rw.TERM_NAMES)
 
 
+@pytest.mark.slow
 def test_train_writes_a_checkpoint_that_resumes(teacher, bank_file, tmp_path):
   ckpt = load_checkpoint(teacher)
   assert ckpt["task"] == "primitive_c" and ckpt["iteration"] == 1 and ckpt["stage"] == "teacher"
@@ -105,6 +107,7 @@ def test_train_writes_a_checkpoint_that_resumes(teacher, bank_file, tmp_path):
   assert load_checkpoint(out)["iteration"] == 2
 
 
+@pytest.mark.slow
 def test_cli_train_runs_and_resumes(tmp_path, bank_file):
   cmd = [sys.executable, "-m", "apricot.cli", "train", "--task", "primitive_c", "--num-envs", "16",
          "--max-iterations", "2", "--device", "cpu", "--log-dir", str(tmp_path / "a"), "--bank", str(bank_file),
@@ -124,6 +127,7 @@ def test_cli_train_runs_and_resumes(tmp_path, bank_file):
   assert load_checkpoint(tmp_path / "b" / "model_final.pt")["iteration"] == 2
 
 
+@pytest.mark.slow
 def test_sigterm_saves_the_last_finished_iteration(tmp_path, bank_file):
   """A scheduler's SIGTERM mid-run: the run stops like Ctrl-C and keeps what it trained."""
   import signal
@@ -149,6 +153,7 @@ def test_sigterm_saves_the_last_finished_iteration(tmp_path, bank_file):
   assert load_checkpoint(tmp_path / "model_final.pt")["iteration"] >= 1
 
 
+@pytest.mark.slow
 def test_chained_bank_is_loadable_by_the_next_task(teacher, bank_report, tmp_path):
   """Roll the primitive_c teacher out for one episode per world; its final states (as
   successes, since a 2-iteration policy rarely succeeds) form primitive_d's bank."""
@@ -196,6 +201,7 @@ def test_a_bank_of_other_states_than_the_task_starts_from_is_named(bank_report, 
     assert bank_origin(dataclasses.replace(bank_report.bank, source=source)) == origin, source
 
 
+@pytest.mark.slow
 def test_chain_refuses_the_wrong_order(teacher, tmp_path, bank_file):
   out = subprocess.run([sys.executable, "-m", "apricot.cli", "states", "--from-checkpoint", str(teacher), "--task",
                         "primitive_b", "--bank", str(bank_file), "--num-envs", "4", "--out", str(tmp_path / "x.npz"),
@@ -217,6 +223,7 @@ def test_chain_refuses_the_wrong_order(teacher, tmp_path, bank_file):
   (["--task", "primitive_a", "--stage", "student", "--teacher", "t.pt", "--set", "history=2.5"],
    "expected a int (now 30), got 2.5"),
 ])
+@pytest.mark.slow
 def test_train_bad_input(args, message, tmp_path):
   out = subprocess.run([sys.executable, "-m", "apricot.cli", "train", "--device", "cpu", "--log-dir",
                         str(tmp_path / "x"), *args], capture_output=True, text=True)
@@ -225,6 +232,7 @@ def test_train_bad_input(args, message, tmp_path):
   assert len(lines) == 1 and message in lines[0], out.stderr
 
 
+@pytest.mark.slow
 def test_resume_rejects_other_tasks_and_corrupt_files(teacher, bank_file, tmp_path):
   out = subprocess.run([sys.executable, "-m", "apricot.cli", "train", "--task", "primitive_a", "--num-envs", "4",
                         "--device", "cpu", "--bank", str(bank_file), "--resume", str(teacher),
@@ -239,6 +247,7 @@ def test_resume_rejects_other_tasks_and_corrupt_files(teacher, bank_file, tmp_pa
   assert len(out.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_time_budget_stops_after_one_iteration_and_saves(bank_file, tmp_path, capsys):
   lines = []
   out = train(RunConfig(task="primitive_c", num_envs=16, device="cpu", max_iterations=50, log_dir=str(tmp_path),

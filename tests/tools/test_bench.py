@@ -15,9 +15,9 @@ import pytest
 import torch
 import warp as wp
 
-from apricot.tools import bench
-from apricot.sim.bank import save_bank
 from apricot.cli import main
+from apricot.sim.bank import save_bank
+from apricot.tools import bench
 
 NUMBERS = ("raw_ms", "env_step_ms", "env_graph_ms", "physics_ms", "task_kernels_ms", "episode_ms", "policy_ms",
            "raw_control_steps_per_s", "raw_physics_steps_per_s", "env_control_steps_per_s", "env_physics_steps_per_s",
@@ -142,6 +142,7 @@ def _run(*args):
   (["--set", "algorithm.num_epochs=2"], "unknown key 'num_epochs'"),
   (["--set", "algorithm.num_learning_epochs=two"], "expected a int"),
 ])
+@pytest.mark.slow
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
   args = [a.replace("{tmp}", str(tmp_path)) for a in args]
   proc = _run("--num-envs", "4", *args) if "--num-envs" not in args else _run(*args)

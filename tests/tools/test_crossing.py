@@ -8,14 +8,14 @@ import torch
 import warp as wp
 
 import reference as ref
-from apricot.sim.bank import BankError, load_bank, save_bank
 from apricot.cli import main
-from apricot.tools.crossing import crossing_stage, crossing_starts, policy_states, with_crossing_starts
 from apricot.env.config import EnvConfig
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.eval.starts import bank_worlds
+from apricot.sim.bank import BankError, load_bank, save_bank
 from apricot.sim.worlds import SimConfig
+from apricot.tools.crossing import crossing_stage, crossing_starts, policy_states, with_crossing_starts
 
 R = 3  # the ring finger, primitive_a's crossing finger
 
@@ -41,6 +41,7 @@ def test_crossing_stage_matches_the_reference(test_seed):
   assert {0, 1, 2} <= set(got.tolist())
 
 
+@pytest.mark.slow
 def test_crossing_states_extend_the_bank(crossing, bank_report):
   old, states = bank_report.bank, crossing.states
   bank = with_crossing_starts(old, states)
@@ -56,6 +57,7 @@ def test_crossing_states_extend_the_bank(crossing, bank_report):
   assert np.isfinite(bank.qpos[new]).all() and bank.source.endswith("+crossing")
 
 
+@pytest.mark.slow
 def test_an_env_starts_the_crossing_where_the_bank_has_it(crossing, bank_report, tmp_path):
   path = tmp_path / "cross.npz"
   built = with_crossing_starts(bank_report.bank, crossing.states)
@@ -89,6 +91,7 @@ def test_banks_without_crossing_fields_load_and_bad_ones_do_not(bank_report, tmp
     load_bank(bad)
 
 
+@pytest.mark.slow
 def test_crossing_starts_cli(bank_file, tmp_path, capsys):
   out = tmp_path / "cross.npz"
   assert main(["crossing-starts", "--bank", str(bank_file), "--out", str(out), "--states", "2", "--points", "6",
@@ -102,6 +105,7 @@ def test_crossing_starts_cli(bank_file, tmp_path, capsys):
     crossing_starts(load_bank(bank_file), [10_000])
 
 
+@pytest.mark.slow
 def test_crossing_starts_from_a_policy_carry_its_start_sides(bank_file, bank_report, tmp_path):
   from apricot.rl.run import RunConfig
   from apricot.rl.train import train
@@ -124,6 +128,7 @@ def test_crossing_starts_from_a_policy_carry_its_start_sides(bank_file, bank_rep
                "--from-checkpoint", str(ckpt)]) == 2
 
 
+@pytest.mark.slow
 def test_over_the_top_poses_past_the_mid_plane(crossing, bank_report, bank_file, tmp_path):
   from apricot.tools.reach import finger_grid
   from apricot.sim.scene import compile_scene

@@ -12,7 +12,7 @@ from apricot.sim.worlds import SimConfig
 
 
 def default_ppo() -> dict:
-  """rsl-rl-lib runner config of the teacher (SPEC §6): μ = MLP[256, 64] → z (8, tanh),
+  """rsl-rl-lib runner config of the teacher (docs/design.md §6): μ = MLP[256, 64] → z (8, tanh),
   π and critic = MLP[512, 256, 128, 64] on {z, o_{t−2:t}}, ELU."""
   return {
     "num_steps_per_env": 24,

@@ -1,5 +1,5 @@
 """`apricot eval`: does the skill work? Chained execution, the half-turn success metric, the
-robustness grid (SPEC §8) and single-policy baselines under the same metric (SPEC §9).
+robustness grid (docs/design.md §8) and single-policy baselines under the same metric (docs/design.md §9).
 
 Chaining: the worlds of a chain are numbered by the rows of the initial-state bank. Primitive
 k+1 is built over a bank made of primitive k's final states of the worlds that succeeded, in

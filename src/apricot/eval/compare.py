@@ -1,6 +1,6 @@
 """Comparing methods (APriCoT's chain A→B→C→D, the single-policy baselines, students) judged by
 the same half-turn test from the same initial states and the same seed, in one table
-(SPEC §9). Each method runs through apricot.eval.chain."""
+(docs/design.md §9). Each method runs through apricot.eval.chain."""
 
 from __future__ import annotations
 

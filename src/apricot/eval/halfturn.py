@@ -1,4 +1,4 @@
-"""The half-turn success test of a chain (SPEC §8), as pure NumPy over scripted or simulated
+"""The half-turn success test of a chain (docs/design.md §8), as pure NumPy over scripted or simulated
 states: the object yawed 180° ± tolerance about the vertical between the chain's start and its
 end, and the initial grasp type holds at the end (all four fingers touch, T on one large face and
 I, M, R on the other, clockwise T, I, M, R seen from above). Termination on the way is the
@@ -18,7 +18,7 @@ import numpy as np
 class HalfTurnConfig:
   target_yaw_deg: float = 180.0
   yaw_tolerance_deg: float = 15.0
-  """SPEC §8: the object yawed 180° ± 15° between the chain's start and its end."""
+  """docs/design.md §8: the object yawed 180° ± 15° between the chain's start and its end."""
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

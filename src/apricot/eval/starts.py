@@ -22,7 +22,7 @@ def interleave(bank: Bank, ids: np.ndarray, per_shape: int) -> Bank:
 
 
 def grasp_states(shape_set: str, per_shape: int, device, seed: int, batch: int, log=None) -> Bank:
-  """per_shape held grasps of every shape of the set (SPEC §7's bank), generated in rounds of
+  """per_shape held grasps of every shape of the set (docs/design.md §7's bank), generated in rounds of
   at most `batch` worlds until each shape has enough or the rounds run out; round-robin order."""
   ids = shape_ids(shape_set)
   found: list[Bank] = []

@@ -1,4 +1,4 @@
-"""Teacher policy for rsl-rl-lib, plugged in as "apricot.rl.models:TeacherActor" (SPEC §6).
+"""Teacher policy for rsl-rl-lib, plugged in as "apricot.rl.models:TeacherActor" (docs/design.md §6).
 
 μ: MLP[256, 64] ELU on the privileged h_t → z_t (size 8, tanh).
 π: MLP[512, 256, 128, 64] ELU on {z_t, o_{t−2:t}} → Gaussian over Δq.

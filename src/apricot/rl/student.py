@@ -1,4 +1,4 @@
-"""The student policy and its latent-matching distillation (SPEC §6, Hora's stage 2).
+"""The student policy and its latent-matching distillation (docs/design.md §6, Hora's stage 2).
 
 Student = φ + the teacher's π. φ is a temporal conv net over o_{t−29:t} → ẑ_t; π, its
 proprio normaliser and the teacher's μ stay frozen. The student acts in the environment

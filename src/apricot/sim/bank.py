@@ -144,7 +144,7 @@ class BankReport:
 
 
 def generate_bank(cfg: BankConfig, grasp: Grasp | None = None) -> BankReport:
-  """Noisy grasps settled and held in N worlds; keep the ones that hold (SPEC §7)."""
+  """Noisy grasps settled and held in N worlds; keep the ones that hold (docs/design.md §7)."""
   start_time = time.time()
   grasp = grasp or load_grasp()
   ids = shape_ids(cfg.shape_set)

@@ -1,6 +1,6 @@
 """Finding the initial precision grasp: inverse kinematics, then a cross-entropy search.
 
-The pose is searched, not guessed (SPEC §3): fingertips are first placed on the object's
+The pose is searched, not guessed (docs/design.md §3): fingertips are first placed on the object's
 large faces by IK (I, M, R on +x, thumb on −x, a little below the upper surface), then a
 CEM search over the 13 joint targets and the object's position maximises how long every
 training shape stays held under noise. MuJoCo's C engine runs the search (a rollout

@@ -1,4 +1,4 @@
-"""The object shapes: superquadrics of SPEC §4, grouped into named shape sets."""
+"""The object shapes: superquadrics of docs/design.md §4, grouped into named shape sets."""
 
 from __future__ import annotations
 

@@ -17,7 +17,7 @@ import warp as wp
 
 from apricot import init_warp
 from apricot.errors import ApricotError
-from apricot.kernels.contact_state import contact_flags_kernel
+from apricot.kernels.contact_state import contact_flags
 from apricot.sim.scene import FINGER_LINKS, FINGERS, OBJECT_BODY, OBJECT_GEOM, TIP_SITES, SceneConfig
 from apricot.sim.scene import build_spec, cached_shape_fields
 from apricot.sim.shapes import ALL_SHAPES, shape_ids
@@ -72,12 +72,14 @@ class SimConfig:
 
 @wp.kernel
 def _reset_worlds(
+  # Data in:
   mask: wp.array(dtype=int),
   src: wp.array(dtype=int),
   bank_qpos: wp.array2d(dtype=float),
   bank_qvel: wp.array2d(dtype=float),
   bank_ctrl: wp.array2d(dtype=float),
   bank_contacts: wp.array2d(dtype=int),
+  # Out:
   qpos: wp.array2d(dtype=float),
   qvel: wp.array2d(dtype=float),
   ctrl: wp.array2d(dtype=float),
@@ -101,6 +103,36 @@ def _reset_worlds(
   for i in range(link_contact.shape[1]):
     link_contact[w, i] = bank_contacts[s, i]
   time[w] = 0.0
+
+
+def reset_worlds(
+  *,
+  # Data in:
+  mask: wp.array,
+  src: wp.array,
+  bank_qpos: wp.array,
+  bank_qvel: wp.array,
+  bank_ctrl: wp.array,
+  bank_contacts: wp.array,
+  # Out:
+  qpos: wp.array,
+  qvel: wp.array,
+  ctrl: wp.array,
+  qacc_warmstart: wp.array,
+  time: wp.array,
+  link_contact: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+) -> None:
+  """Restarts the worlds with mask != 0 from stored states on the device, so that resets need
+  no host round trip and fit in a captured step. One thread per world (the rows of qpos)."""
+  wp.launch(
+    _reset_worlds,
+    dim=qpos.shape[0],
+    inputs=[mask, src, bank_qpos, bank_qvel, bank_ctrl, bank_contacts],
+    outputs=[qpos, qvel, ctrl, qacc_warmstart, time, link_contact],
+    device=device,
+  )
 
 
 class Sim:
@@ -199,10 +231,9 @@ class Sim:
       mjw.step(self.model, self.data)
     self.link_contact.zero_()
     d = self.data
-    wp.launch(contact_flags_kernel, dim=d.naconmax,
-              inputs=[self.geom_link, self.object_geom, TOUCH_DIST, d.nacon, d.contact.geom, d.contact.worldid,
-                      d.contact.dist],
-              outputs=[self.link_contact])
+    contact_flags(geom_link=self.geom_link, object_geom=self.object_geom, touch_dist=TOUCH_DIST, nacon=d.nacon,
+                  contact_geom=d.contact.geom, contact_worldid=d.contact.worldid, contact_dist=d.contact.dist,
+                  link_contact=self.link_contact)
 
   def step(self, graph: bool = True) -> None:
     """One control step with the targets in `self.ctrl`, replayed from a captured graph."""
@@ -226,9 +257,9 @@ class Sim:
   def reset_wp(self, mask: wp.array, src: wp.array, bank: "DeviceBank") -> None:
     """Worlds with mask != 0 take bank state src[w]; warp arrays in, capturable."""
     d = self.data
-    wp.launch(_reset_worlds, dim=self.cfg.num_envs,
-              inputs=[mask, src, bank.qpos, bank.qvel, bank.ctrl, bank.contacts],
-              outputs=[d.qpos, d.qvel, d.ctrl, d.qacc_warmstart, d.time, self.link_contact], device=self.device)
+    reset_worlds(mask=mask, src=src, bank_qpos=bank.qpos, bank_qvel=bank.qvel, bank_ctrl=bank.ctrl,
+                 bank_contacts=bank.contacts, qpos=d.qpos, qvel=d.qvel, ctrl=d.ctrl, qacc_warmstart=d.qacc_warmstart,
+                 time=d.time, link_contact=self.link_contact, device=self.device)
 
   def reset(self, mask: torch.Tensor, src: torch.Tensor, bank: "DeviceBank") -> None:
     """Worlds with mask != 0 take bank state src[w] (torch tensors on the sim device)."""

@@ -1,7 +1,7 @@
 """`apricot tsne`: does the latent know the shape? t-SNE of z_t over a rollout, coloured by shape.
 
-SPEC §8 asks for "six shapes (depth {0.02, 0.0275, 0.035} × ε2 {≃0, 0.5, 1})"; that product is
-nine shapes, the training set, and we follow the listed values: the 'train' shape set.
+The paper's Fig. 7 caption speaks of six objects; we show the nine training shapes (depth {0.02,
+0.0275, 0.035} × ε2 {≃0, 0.5, 1}, the 'train' shape set), as docs/design.md §8 explains.
 A teacher contributes z_t = tanh μ(h_t) (what it acts on); a student its ẑ_t = φ(o_{t−29:t}).
 Every world contributes its latent at every control step, episodes restarting as they end.
 """
