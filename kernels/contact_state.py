@@ -1,4 +1,4 @@
-"""Contact-state of the hand on the object (SPEC §5): per-finger geometry, per-link
+"""Contact-state of the hand on the object (docs/design.md §5): per-finger geometry, per-link
 contact flags, and the crossing finger's progress through detach → crossover → attach.
 
 Fingers are 0..3 = T, I, M, R; finger f owns links 3f + k (k = 0 proximal, 1 middle,
@@ -45,7 +45,7 @@ Crossing progress of F (stored in `stage`, values 0..2) and reported stage (`sta
   not stored (not sticky): a sticky 3 would keep paying the attach bonus c_att after the
   finger lets go, so losing contact drops the reported stage back to 2.
 
-record_start_kernel writes start_side, the initial object pose (for the reward's r_rot,
+record_start writes start_side, the initial object pose (for the reward's r_rot,
 r_pos and the drop test) and the stage, for the worlds whose reset_mask != 0: stage 0 and
 the tips' present sides, except for bank states part-way through a crossing, which carry
 the start sides and the stage of the crossing they are taken from.
@@ -197,7 +197,7 @@ def crossing_progress(stage: int, over_top: bool, far_side: bool) -> int:
 
 
 @wp.kernel
-def contact_flags_kernel(
+def _contact_flags(
   # Model:
   geom_link: wp.array(dtype=int),
   object_geom: int,
@@ -234,8 +234,35 @@ def contact_flags_kernel(
   link_contact[contact_worldid[conid], link] = 1
 
 
+def contact_flags(
+  *,
+  # Model:
+  geom_link: wp.array,
+  object_geom: int,
+  touch_dist: float,
+  # Data in:
+  nacon: wp.array,
+  contact_geom: wp.array,
+  contact_worldid: wp.array,
+  contact_dist: wp.array,
+  # Out:
+  link_contact: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """Marks which finger links touch the object (link_contact must be zeroed first): the
+  contact-state, the observations and the bank read these flags. One thread per contact slot."""
+  wp.launch(
+    _contact_flags,
+    dim=contact_dist.shape[0],
+    inputs=[geom_link, object_geom, touch_dist, nacon, contact_geom, contact_worldid, contact_dist],
+    outputs=[link_contact],
+    device=device,
+  )
+
+
 @wp.kernel
-def record_start_kernel(
+def _record_start(
   # Model:
   object_body: int,
   tip_sites: wp.array(dtype=int),
@@ -275,8 +302,40 @@ def record_start_kernel(
   stage[worldid] = bank_stage[row]
 
 
+def record_start(
+  *,
+  # Model:
+  object_body: int,
+  tip_sites: wp.array,
+  # Data in:
+  xpos: wp.array,
+  xmat: wp.array,
+  site_xpos: wp.array,
+  reset_mask: wp.array,
+  reset_src: wp.array,
+  bank_start_side: wp.array,
+  bank_stage: wp.array,
+  # Out:
+  start_side: wp.array,
+  init_pos: wp.array,
+  init_xmat: wp.array,
+  stage: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """Records, for the worlds that restart (reset_mask != 0), what the crossing and the reward
+  measure against: the start sides, the initial object pose and the stage. One thread per world."""
+  wp.launch(
+    _record_start,
+    dim=reset_mask.shape[0],
+    inputs=[object_body, tip_sites, xpos, xmat, site_xpos, reset_mask, reset_src, bank_start_side, bank_stage],
+    outputs=[start_side, init_pos, init_xmat, stage],
+    device=device,
+  )
+
+
 @wp.kernel
-def contact_state_kernel(
+def _contact_state(
   # Model:
   object_body: int,
   tip_sites: wp.array(dtype=int),
@@ -355,3 +414,60 @@ def contact_state_kernel(
   if progress == STAGE_FAR_SIDE and want != 0:
     reported = STAGE_ATTACHED
   stage_out[worldid] = reported
+
+
+def contact_state(
+  *,
+  # Model:
+  object_body: int,
+  tip_sites: wp.array,
+  tip_radius: wp.array,
+  crossing_finger: int,
+  half_extents: wp.array,
+  eps: wp.array,
+  # Data in:
+  xpos: wp.array,
+  xmat: wp.array,
+  site_xpos: wp.array,
+  site_xmat: wp.array,
+  link_contact: wp.array,
+  start_side: wp.array,
+  # In/out:
+  stage: wp.array,
+  # Out:
+  side: wp.array,
+  dz: wp.array,
+  dtop: wp.array,
+  dfar: wp.array,
+  dx: wp.array,
+  theta: wp.array,
+  touch: wp.array,
+  order_ok: wp.array,
+  all_touch: wp.array,
+  desired: wp.array,
+  stage_out: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """The per-finger geometry, contact-state and crossing progress that the reward, the
+  termination and success are computed from (module docstring). One thread per world."""
+  wp.launch(
+    _contact_state,
+    dim=stage.shape[0],
+    inputs=[
+      object_body,
+      tip_sites,
+      tip_radius,
+      crossing_finger,
+      half_extents,
+      eps,
+      xpos,
+      xmat,
+      site_xpos,
+      site_xmat,
+      link_contact,
+      start_side,
+    ],
+    outputs=[stage, side, dz, dtop, dfar, dx, theta, touch, order_ok, all_touch, desired, stage_out],
+    device=device,
+  )

@@ -15,7 +15,7 @@ BROKEN_OVERFLOW = wp.constant(2)
 
 
 @wp.kernel
-def apply_actions_kernel(
+def _apply_actions(
   # Model:
   action_scale: float,
   ctrl_lo: wp.array(dtype=float),
@@ -39,6 +39,32 @@ def apply_actions_kernel(
     ctrl[w, i] = wp.clamp(ctrl[w, i] + action_scale * a, ctrl_lo[i], ctrl_hi[i])
 
 
+def apply_actions(
+  *,
+  # Model:
+  action_scale: float,
+  ctrl_lo: wp.array,
+  ctrl_hi: wp.array,
+  # Data in:
+  actions: wp.array,
+  # In/out:
+  ctrl: wp.array,
+  # Out:
+  last_action: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """Turns the policy's actions into joint targets, kept within the actuator ranges and safe
+  from non-finite actions; last_action feeds the next observation. One thread per world."""
+  wp.launch(
+    _apply_actions,
+    dim=ctrl.shape[0],
+    inputs=[action_scale, ctrl_lo, ctrl_hi, actions],
+    outputs=[ctrl, last_action],
+    device=device,
+  )
+
+
 @wp.func
 def world_is_broken(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float), w: int,
                     max_speed: float) -> bool:
@@ -54,7 +80,7 @@ def world_is_broken(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float)
 
 
 @wp.kernel
-def episode_kernel(
+def _episode(
   # Model:
   max_episode_length: int,
   max_speed: float,
@@ -116,8 +142,64 @@ def episode_kernel(
   episode_length[w] = length
 
 
+def episode(
+  *,
+  # Model:
+  max_episode_length: int,
+  max_speed: float,
+  overflow_mask: int,
+  seed: int,
+  force_reset: int,
+  world_shape: wp.array,
+  bank_start: wp.array,
+  bank_count: wp.array,
+  bank_order: wp.array,
+  # Data in:
+  terminated: wp.array,
+  qpos: wp.array,
+  qvel: wp.array,
+  overflow: wp.array,
+  counter: wp.array,
+  # In/out:
+  episode_length: wp.array,
+  reward: wp.array,
+  terms: wp.array,
+  # Out:
+  time_out: wp.array,
+  done: wp.array,
+  broken: wp.array,
+  reset_src: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """Decides which worlds end their episode (terminated, timed out, broken or force_reset) and
+  which stored state each restarts from, so that the reset needs no host. One thread per world."""
+  wp.launch(
+    _episode,
+    dim=episode_length.shape[0],
+    inputs=[
+      max_episode_length,
+      max_speed,
+      overflow_mask,
+      seed,
+      force_reset,
+      world_shape,
+      bank_start,
+      bank_count,
+      bank_order,
+      terminated,
+      qpos,
+      qvel,
+      overflow,
+      counter,
+    ],
+    outputs=[episode_length, reward, terms, time_out, done, broken, reset_src],
+    device=device,
+  )
+
+
 @wp.kernel
-def randomize_friction_kernel(
+def _randomize_friction(
   # Model:
   object_geom: int,
   low: float,
@@ -138,13 +220,54 @@ def randomize_friction_kernel(
   geom_friction[w, object_geom] = wp.vec3(low + (high - low) * wp.randf(state), f[1], f[2])
 
 
+def randomize_friction(
+  *,
+  # Model:
+  object_geom: int,
+  low: float,
+  high: float,
+  seed: int,
+  # Data in:
+  done: wp.array,
+  counter: wp.array,
+  # Out:
+  geom_friction: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """Draws a fresh object friction for each finished world, so that every episode sees a new
+  one (domain randomisation). One thread per world."""
+  wp.launch(
+    _randomize_friction,
+    dim=done.shape[0],
+    inputs=[object_geom, low, high, seed, done, counter],
+    outputs=[geom_friction],
+    device=device,
+  )
+
+
 @wp.kernel
-def advance_counter_kernel(counter: wp.array(dtype=int)):
+def _advance_counter(
+  # In/out:
+  counter: wp.array(dtype=int),
+):
   counter[0] = counter[0] + 1
 
 
+def advance_counter(
+  *,
+  # In/out:
+  counter: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """Moves the random stream on by one step on the device, so that each replay of a captured
+  graph draws fresh numbers."""
+  wp.launch(_advance_counter, dim=1, outputs=[counter], device=device)
+
+
 @wp.kernel
-def keep_final_kernel(
+def _keep_final(
   # Model:
   object_geom: int,
   geom_friction: wp.array2d(dtype=wp.vec3),
@@ -177,3 +300,36 @@ def keep_final_kernel(
     final_contacts[w, i] = link_contact[w, i]
   final_success[w] = success[w]
   final_friction[w] = geom_friction[w, object_geom][0]
+
+
+def keep_final(
+  *,
+  # Model:
+  object_geom: int,
+  geom_friction: wp.array,
+  # Data in:
+  done: wp.array,
+  success: wp.array,
+  qpos: wp.array,
+  qvel: wp.array,
+  ctrl: wp.array,
+  link_contact: wp.array,
+  # Out:
+  final_qpos: wp.array,
+  final_qvel: wp.array,
+  final_ctrl: wp.array,
+  final_contacts: wp.array,
+  final_success: wp.array,
+  final_friction: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """Keeps the last state of each finished world before it restarts: a chain starts the next
+  primitive there. One thread per world."""
+  wp.launch(
+    _keep_final,
+    dim=done.shape[0],
+    inputs=[object_geom, geom_friction, done, success, qpos, qvel, ctrl, link_contact],
+    outputs=[final_qpos, final_qvel, final_ctrl, final_contacts, final_success, final_friction],
+    device=device,
+  )

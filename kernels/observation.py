@@ -1,4 +1,4 @@
-"""Observation assembly (SPEC §6), one tid per world.
+"""Observation assembly (docs/design.md §6), one tid per world.
 
 Proprioceptive frame o_t (what a real hand measures), FRAME_DIM = 2·nu + nhand:
     [commanded targets q_t (nu) | measured joints q̂_t + U[−noise, noise] (nhand) | a_{t−1} (nu)]
@@ -17,7 +17,7 @@ PRIV_DIM = 25
 
 
 @wp.kernel
-def observe_kernel(
+def _observe(
   # Model:
   nhand: int,
   object_body: int,
@@ -77,3 +77,60 @@ def observe_kernel(
   privileged[w, 12] = geom_friction[w, object_geom][0]
   for i in range(12):
     privileged[w, 13 + i] = float(link_contact[w, i])
+
+
+def observe(
+  *,
+  # Model:
+  nhand: int,
+  object_body: int,
+  object_geom: int,
+  joint_noise: float,
+  seed: int,
+  grasp_pos: wp.vec3,
+  half_extents: wp.array,
+  eps: wp.array,
+  geom_friction: wp.array,
+  # Data in:
+  ctrl: wp.array,
+  qpos: wp.array,
+  last_action: wp.array,
+  xpos: wp.array,
+  xquat: wp.array,
+  link_contact: wp.array,
+  restart: wp.array,
+  counter: wp.array,
+  # Out:
+  history: wp.array,
+  privileged: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """Appends this step's proprioceptive frame to each world's history (a restarted world's
+  fills it) and writes the teacher's privileged state: what the policies see. One thread per
+  world."""
+  wp.launch(
+    _observe,
+    dim=history.shape[0],
+    inputs=[
+      nhand,
+      object_body,
+      object_geom,
+      joint_noise,
+      seed,
+      grasp_pos,
+      half_extents,
+      eps,
+      geom_friction,
+      ctrl,
+      qpos,
+      last_action,
+      xpos,
+      xquat,
+      link_contact,
+      restart,
+      counter,
+    ],
+    outputs=[history, privileged],
+    device=device,
+  )

@@ -1,8 +1,8 @@
-"""Step-wise reward, termination and success of one action primitive (SPEC §5, Table II).
+"""Step-wise reward, termination and success of one action primitive (docs/design.md §5, Table II).
 
     r = w_det r_det + r_X + w_att r_att + w_dir r_dir + w_rot r_rot + w_pos r_pos + r_term
 
-with F the crossing finger and s its reported stage (contact_state_kernel's stage_out):
+with F the crossing finger and s its reported stage (contact_state's stage_out):
   r_det  = -((1 - k - j) max(dz_F, 0) + k dtop_F + j dfar_F) at s <= det_max_stage
            (default 0), else 0; k = det_to_face, j = det_far_edge (both 0 by default)
                                       (detach: towards the top / top face / far rim)
@@ -40,7 +40,7 @@ them. With r_det paid per step, a large r_det (the distance to the far rim is 30
 grasp) made every step worth less than the episode's end, and the policy learnt to end its
 episodes at once by rolling the object. The previous potential is kept per world in det_prev;
 a restarted world's is set to RESTART_POTENTIAL (positive, which no potential is) by
-restart_potential_kernel, and its first step pays 0.
+restart_potential, and its first step pays 0.
 
 The paper says r_det "becomes 0 after the crossover"; Table II as we read it ends it with
 stage 0 (det_max_stage = 0). det_max_stage = 1 reads it as the whole crossover and keeps r_det
@@ -84,6 +84,7 @@ changes neither.
 import math
 
 import warp as wp
+
 
 wp.set_module_options({"enable_backward": False})
 
@@ -222,7 +223,7 @@ def roll_pitch(obj_mat: wp.mat33, init_mat: wp.mat33) -> wp.vec2:
 
 
 @wp.kernel
-def reward_kernel(
+def _reward(
   # Model:
   params: RewardParams,
   crossing_finger: int,
@@ -334,175 +335,86 @@ def reward_kernel(
   success[worldid] = ok
 
 
+def reward(
+  *,
+  # Model:
+  params: RewardParams,
+  crossing_finger: int,
+  object_body: int,
+  # Data in:
+  xpos: wp.array,
+  xmat: wp.array,
+  init_pos: wp.array,
+  init_xmat: wp.array,
+  stage_out: wp.array,
+  dz: wp.array,
+  dtop: wp.array,
+  dfar: wp.array,
+  dx: wp.array,
+  theta: wp.array,
+  # In/out:
+  det_prev: wp.array,
+  # Out:
+  reward: wp.array,
+  terms: wp.array,
+  terminated: wp.array,
+  cause: wp.array,
+  success: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """The primitive's step reward (with its weighted terms for the logs), termination and
+  success, from contact_state's outputs (module docstring). One thread per world."""
+  wp.launch(
+    _reward,
+    dim=reward.shape[0],
+    inputs=[
+      params,
+      crossing_finger,
+      object_body,
+      xpos,
+      xmat,
+      init_pos,
+      init_xmat,
+      stage_out,
+      dz,
+      dtop,
+      dfar,
+      dx,
+      theta,
+    ],
+    outputs=[det_prev, reward, terms, terminated, cause, success],
+    device=device,
+  )
+
+
 RESTART_POTENTIAL = wp.constant(1.0)
 """det_prev of a restarted world: positive, which no potential w_det r_det (<= 0) is."""
 
 
 @wp.kernel
-def restart_potential_kernel(reset_mask: wp.array(dtype=int), det_prev: wp.array(dtype=float)):
+def _restart_potential(
+  # Data in:
+  reset_mask: wp.array(dtype=int),
+  # Out:
+  det_prev: wp.array(dtype=float),
+):
   """One tid per world: a restarted world's first step pays no change of potential."""
   worldid = wp.tid()
   if reset_mask[worldid] != 0:
     det_prev[worldid] = RESTART_POTENTIAL
 
 
-# ----------------------------------------------------------------------------- baselines
-# One policy for the whole half turn (SPEC §9), rewarded by object rotation instead of
-# contact-state transitions. Both track the object's yaw about the world vertical relative
-# to its start, unwrapped across steps (total_yaw), and succeed like the full chain: a half
-# turn within yaw_tolerance and the initial grasp type (every finger on the face opposite
-# to the one it started on, all four touching, clockwise T, I, M, R).
-#   kind 0, Andrychowicz-style: r = w_rot (d_{t-1} - d_t) + bonus · [success now] - c_drop · [dropped],
-#           d = |pi - |total_yaw||, the distance left to a half turn (either direction).
-#   kind 1, Hora-style:         r = w_rot clip(direction · yaw rate, ±rate_clip) - w_joint ||q_t - q_{t-1}||^2
-#                               - c_drop · [dropped].
-# Termination: the object dropped (||p - p_init|| > drop_distance).
-
-BASELINE_TERM_NAMES = ("rotation", "bonus", "joint_change", "drop")
-
-
-@wp.struct
-class RotationParams:
-  kind: int
-  w_rot: float
-  bonus: float
-  c_drop: float
-  w_joint: float
-  rate_clip: float
-  """rad/s (Hora clips the rotation speed it rewards)."""
-  direction: float
-  """+1: counter-clockwise seen from above (Hora's reward is directional)."""
-  yaw_tolerance: float
-  drop_distance: float
-  control_dt: float
-
-
-ROTATION_PARAM_NAMES = ("kind", "w_rot", "bonus", "c_drop", "w_joint", "rate_clip", "direction", "yaw_tolerance",
-                        "drop_distance", "control_dt")
-
-
-def make_rotation_params(**values) -> RotationParams:
-  unknown = sorted(set(values) - set(ROTATION_PARAM_NAMES))
-  missing = sorted(set(ROTATION_PARAM_NAMES) - set(values))
-  if unknown or missing:
-    raise TypeError(f"RotationParams: unknown {unknown}, missing {missing}")
-  p = RotationParams()
-  for name in ROTATION_PARAM_NAMES:
-    setattr(p, name, int(values[name]) if name == "kind" else float(values[name]))
-  return p
-
-
-@wp.func
-def relative_yaw(obj_mat: wp.mat33, init_mat: wp.mat33) -> float:
-  """Yaw of the object about the world vertical since its start: heading of its x axis."""
-  a = wp.vec3(init_mat[0, 0], init_mat[1, 0], 0.0)
-  b = wp.vec3(obj_mat[0, 0], obj_mat[1, 0], 0.0)
-  return wp.atan2(a[0] * b[1] - a[1] * b[0], a[0] * b[0] + a[1] * b[1])
-
-
-@wp.func
-def wrap_angle(x: float) -> float:
-  return wp.atan2(wp.sin(x), wp.cos(x))
-
-
-@wp.kernel
-def rotation_start_kernel(
+def restart_potential(
+  *,
   # Data in:
-  restart: wp.array(dtype=int),
-  qpos: wp.array2d(dtype=float),
-  nhand: int,
+  reset_mask: wp.array,
   # Out:
-  total_yaw: wp.array(dtype=float),
-  prev_yaw: wp.array(dtype=float),
-  prev_q: wp.array2d(dtype=float),
+  det_prev: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
 ):
-  """A restarting world begins its half turn from zero yaw and its current joints."""
-  w = wp.tid()
-  if restart[w] == 0:
-    return
-  total_yaw[w] = 0.0
-  prev_yaw[w] = 0.0
-  for j in range(nhand):
-    prev_q[w, j] = qpos[w, j]
-
-
-@wp.kernel
-def rotation_reward_kernel(
-  # Model:
-  params: RotationParams,
-  object_body: int,
-  nhand: int,
-  # Data in:
-  xpos: wp.array2d(dtype=wp.vec3),
-  xmat: wp.array2d(dtype=wp.mat33),
-  qpos: wp.array2d(dtype=float),
-  init_pos: wp.array(dtype=wp.vec3),
-  init_xmat: wp.array(dtype=wp.mat33),
-  side: wp.array2d(dtype=float),
-  start_side: wp.array2d(dtype=float),
-  all_touch: wp.array(dtype=int),
-  order_ok: wp.array(dtype=int),
-  # In/out:
-  total_yaw: wp.array(dtype=float),
-  prev_yaw: wp.array(dtype=float),
-  prev_q: wp.array2d(dtype=float),
-  # Out:
-  reward: wp.array(dtype=float),
-  terms: wp.array2d(dtype=float),
-  terminated: wp.array(dtype=int),
-  cause: wp.array(dtype=int),
-  success: wp.array(dtype=int),
-):
-  """One tid per world: the baseline rewards (module section above)."""
-  w = wp.tid()
-  yaw = relative_yaw(xmat[w, object_body], init_xmat[w])
-  step = wrap_angle(yaw - prev_yaw[w])
-  before = total_yaw[w]
-  after = before + step
-  total_yaw[w] = after
-  prev_yaw[w] = yaw
-
-  flipped = int(1)
-  for f in range(4):
-    if side[w, f] * start_side[w, f] >= 0.0:
-      flipped = 0
-  half_turn = wp.abs(wp.pi - wp.abs(after)) < params.yaw_tolerance
-  ok_now = half_turn and flipped == 1 and all_touch[w] == 1 and order_ok[w] == 1
-
-  change = float(0.0)
-  for j in range(nhand):
-    dq = qpos[w, j] - prev_q[w, j]
-    change = change + dq * dq
-    prev_q[w, j] = qpos[w, j]
-
-  dropped = wp.length(xpos[w, object_body] - init_pos[w]) > params.drop_distance
-  t_rot = float(0.0)
-  t_bonus = float(0.0)
-  t_joint = float(0.0)
-  if params.kind == 0:
-    t_rot = params.w_rot * (wp.abs(wp.pi - wp.abs(before)) - wp.abs(wp.pi - wp.abs(after)))
-    if ok_now:
-      t_bonus = params.bonus
-  else:
-    rate = wp.clamp(params.direction * step / params.control_dt, -params.rate_clip, params.rate_clip)
-    t_rot = params.w_rot * rate
-    t_joint = -params.w_joint * change
-  t_drop = float(0.0)
-  c = int(0)
-  if dropped:
-    t_drop = -params.c_drop
-    c = CAUSE_DROPPED
-  terms[w, 0] = t_rot
-  terms[w, 1] = t_bonus
-  terms[w, 2] = t_joint
-  terms[w, 3] = t_drop
-  reward[w] = t_rot + t_bonus + t_joint + t_drop
-  cause[w] = c
-  done = int(0)
-  if c != 0:
-    done = 1
-  terminated[w] = done
-  ok = int(0)
-  if ok_now and done == 0:
-    ok = 1
-  success[w] = ok
+  """Marks the restarted worlds (reset_mask != 0) so that their first step pays no change of
+  potential: an episode's det terms then sum to the change over that episode alone. One thread
+  per world."""
+  wp.launch(_restart_potential, dim=reset_mask.shape[0], inputs=[reset_mask], outputs=[det_prev], device=device)

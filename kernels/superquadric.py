@@ -4,8 +4,9 @@ collision mesh, and (below) the signed distance used by the reward.
 Object frame: x = depth (thin), y = width (long), z = height (up); half-extents a.
     F(x, y, z) = (|x/a1|^(2/e2) + |y/a2|^(2/e2))^(e2/e1) + |z/a3|^(2/e1),  surface F = 1.
 
-Signed distance (Warp: sq_signed_distance, sq_signed_distance_grad; NumPy wrappers
-signed_distance, signed_distance_grad). Method: nearest surface point by damped Newton.
+Signed distance (Warp funcs sq_signed_distance, sq_signed_distance_grad; launchers over warp
+arrays signed_distance_wp, signed_distance_grad_wp; NumPy wrappers signed_distance,
+signed_distance_grad). Method: nearest surface point by damped Newton.
   * q = |p|: the shape is symmetric in its three planes, so the nearest point lies in q's
     octant; sd = -|q - s*| inside (ln F(q) < 0), +|q - s*| outside.
   * s* minimises |q - s(t, w)|^2 over Barr's angles in log-tan form, eta = atan(e^t),
@@ -37,7 +38,7 @@ signed_distance, signed_distance_grad). Method: nearest surface point by damped 
     gradient needs the point.
   * Fixed work: (5 x _NEWTON_ITERS + _POLISH_ITERS) steps x at most _BACKTRACKS trial
     points; no loop bound depends on data. Against a float64 reference (dense sampling +
-    pattern search, tests/test_superquadric.py): worst error ~6e-9 m over the shape grid
+    pattern search, tests/kernels/test_superquadric.py): worst error ~6e-9 m over the shape grid
     (e1 = 0.1) within 3 cm of the surface, i.e. float32 rounding; ~1e-7 relative at 1 m;
     ~2e-5 m for e near 2 (vertices sit at parameter infinity, convergence is linear).
   * The gradient is normalize(±(q - s*) + _GRAD_BLEND n(s*)), n the closed-form normal at
@@ -308,19 +309,70 @@ def sq_signed_distance_grad(p: wp.vec3, a: wp.vec3, e1: float, e2: float) -> wp.
 
 
 @wp.kernel
-def signed_distance_kernel(
-  points: wp.array(dtype=wp.vec3), a: wp.vec3, e1: float, e2: float, out: wp.array(dtype=float)
+def _signed_distance(
+  # Model:
+  a: wp.vec3,
+  e1: float,
+  e2: float,
+  # Data in:
+  points: wp.array(dtype=wp.vec3),
+  # Out:
+  out: wp.array(dtype=float),
 ):
   tid = wp.tid()
   out[tid] = sq_signed_distance(points[tid], a, e1, e2)
 
 
+def signed_distance_wp(
+  *,
+  # Model:
+  a: wp.vec3,
+  e1: float,
+  e2: float,
+  # Data in:
+  points: wp.array,
+  # Out:
+  out: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """Signed distances of object-frame points to one superquadric, on warp arrays (no copies,
+  capturable); signed_distance is the checked NumPy front end. One thread per point."""
+  wp.launch(_signed_distance, dim=points.shape[0], inputs=[a, e1, e2, points], outputs=[out], device=device)
+
+
 @wp.kernel
-def signed_distance_grad_kernel(
-  points: wp.array(dtype=wp.vec3), a: wp.vec3, e1: float, e2: float, out: wp.array(dtype=wp.vec3)
+def _signed_distance_grad(
+  # Model:
+  a: wp.vec3,
+  e1: float,
+  e2: float,
+  # Data in:
+  points: wp.array(dtype=wp.vec3),
+  # Out:
+  out: wp.array(dtype=wp.vec3),
 ):
   tid = wp.tid()
   out[tid] = sq_signed_distance_grad(points[tid], a, e1, e2)
+
+
+def signed_distance_grad_wp(
+  *,
+  # Model:
+  a: wp.vec3,
+  e1: float,
+  e2: float,
+  # Data in:
+  points: wp.array,
+  # Out:
+  out: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """Gradients of the signed distance (outward unit normals at the nearest points) on warp
+  arrays (no copies, capturable); signed_distance_grad is the checked NumPy front end. One
+  thread per point."""
+  wp.launch(_signed_distance_grad, dim=points.shape[0], inputs=[a, e1, e2, points], outputs=[out], device=device)
 
 
 def _checked_inputs(points, half_extents, eps1, eps2) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -360,7 +412,7 @@ def _checked_inputs(points, half_extents, eps1, eps2) -> tuple[np.ndarray, np.nd
   return pts32, a.astype(np.float32), eps[0], eps[1]
 
 
-def _launch(kernel, dtype, points, half_extents, eps1, eps2, device) -> np.ndarray:
+def _evaluate(launcher, dtype, points, half_extents, eps1, eps2, device) -> np.ndarray:
   pts, a, e1, e2 = _checked_inputs(points, half_extents, eps1, eps2)
   n = pts.shape[0]
   if n == 0:
@@ -368,17 +420,17 @@ def _launch(kernel, dtype, points, half_extents, eps1, eps2, device) -> np.ndarr
   with wp.ScopedDevice(device):
     p_wp = wp.array(pts, dtype=wp.vec3)
     out = wp.empty(n, dtype=dtype)
-    wp.launch(kernel, dim=n, inputs=[p_wp, wp.vec3(*a), e1, e2], outputs=[out])
+    launcher(a=wp.vec3(*a), e1=e1, e2=e2, points=p_wp, out=out)
     return out.numpy()
 
 
 def signed_distance(points, half_extents, eps1, eps2, device="cpu") -> np.ndarray:
   """(N,) float32 signed distances of object-frame points (N, 3), negative inside,
-  computed by signed_distance_kernel on `device`."""
-  return _launch(signed_distance_kernel, float, points, half_extents, eps1, eps2, device)
+  computed by signed_distance_wp on `device`."""
+  return _evaluate(signed_distance_wp, float, points, half_extents, eps1, eps2, device)
 
 
 def signed_distance_grad(points, half_extents, eps1, eps2, device="cpu") -> np.ndarray:
   """(N, 3) float32 gradients (outward unit normals at the nearest points) of the signed
-  distance, computed by signed_distance_grad_kernel on `device`."""
-  return _launch(signed_distance_grad_kernel, wp.vec3, points, half_extents, eps1, eps2, device)
+  distance, computed by signed_distance_grad_wp on `device`."""
+  return _evaluate(signed_distance_grad_wp, wp.vec3, points, half_extents, eps1, eps2, device)

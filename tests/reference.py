@@ -323,7 +323,7 @@ def order_margin(p_tips: np.ndarray) -> np.ndarray:
 
 def contact_state(object_body, tip_sites, tip_radius, crossing_finger, half_extents, eps, xpos, xmat, site_xpos,
                   site_xmat, link_contact, start_side, stage, sdf=None):
-  """All outputs of contact_state_kernel (float64 / int32), plus diagnostics: p_obj
+  """All outputs of the contact_state kernel (float64 / int32), plus diagnostics: p_obj
   [w, 4, 3] object-frame tips, sdf [w, 4], outline_F (the crossing tip's outline value)
   and order_margin (the closest angular tie between two tips). Pass a previous result's
   sdf to skip the (slow) distance computation for the same tips."""

@@ -37,11 +37,10 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_
   stage = wp.array(stage_before, dtype=int, device="cpu")
   outs = dict(side=z(n, 4), dz=z(n, 4), dtop=z(n, 4), dfar=z(n, 4), dx=z(n, 4), theta=z(n, 4), touch=z(n, 4, dtype=int),
               order_ok=z(n, dtype=int), all_touch=z(n, dtype=int), desired=z(n, dtype=int), stage_out=z(n, dtype=int))
-  wp.launch(cs.contact_state_kernel, dim=n, device="cpu",
-            inputs=[s.object_body, env._tip_sites, env._tip_radius, env.cfg.crossing_finger, env._half_extents,
-                    env._eps, d.xpos, d.xmat, d.site_xpos, d.site_xmat, s.link_contact,
-                    wp.array(start_side, dtype=float, device="cpu"), stage],
-            outputs=list(outs.values()))
+  cs.contact_state(object_body=s.object_body, tip_sites=env._tip_sites, tip_radius=env._tip_radius,
+                   crossing_finger=env.cfg.crossing_finger, half_extents=env._half_extents, eps=env._eps, xpos=d.xpos,
+                   xmat=d.xmat, site_xpos=d.site_xpos, site_xmat=d.site_xmat, link_contact=s.link_contact,
+                   start_side=wp.array(start_side, dtype=float, device="cpu"), stage=stage, **outs, device="cpu")
   for name, arr in outs.items():
     in_loop = getattr(env, f"_{name}").numpy()
     np.testing.assert_array_equal(arr.numpy()[keep], in_loop[keep], err_msg=f"{name} APRICOT_TEST_SEED={test_seed}")
@@ -49,11 +48,11 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_
 
   reward, terms = z(n), z(n, len(rw.TERM_NAMES))
   term, cause, success = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
-  wp.launch(rw.reward_kernel, dim=n, device="cpu",
-            inputs=[env.params, env.cfg.crossing_finger, s.object_body, d.xpos, d.xmat,
-                    wp.array(init_pos, dtype=wp.vec3, device="cpu"), wp.array(init_xmat, dtype=wp.mat33, device="cpu"),
-                    outs["stage_out"], outs["dz"], outs["dtop"], outs["dfar"], outs["dx"], outs["theta"], det_prev],
-            outputs=[reward, terms, term, cause, success])
+  rw.reward(params=env.params, crossing_finger=env.cfg.crossing_finger, object_body=s.object_body, xpos=d.xpos,
+            xmat=d.xmat, init_pos=wp.array(init_pos, dtype=wp.vec3, device="cpu"),
+            init_xmat=wp.array(init_xmat, dtype=wp.mat33, device="cpu"), stage_out=outs["stage_out"], dz=outs["dz"],
+            dtop=outs["dtop"], dfar=outs["dfar"], dx=outs["dx"], theta=outs["theta"], det_prev=det_prev,
+            reward=reward, terms=terms, terminated=term, cause=cause, success=success, device="cpu")
   np.testing.assert_array_equal(reward.numpy()[keep], env.rewards.numpy()[keep])
   np.testing.assert_array_equal(terms.numpy()[keep], env.terms.numpy()[keep])
   np.testing.assert_array_equal(det_prev.numpy()[keep], env._det_prev.numpy()[keep])

@@ -13,7 +13,7 @@ import warp as wp
 
 import reference as ref
 from apricot.kernels import reward as rw
-from test_contact_state import DEVICE, NBODY, OBJECT_BODY, Script, _arr, grasp_layout, msg, reference_state, rng_for
+from kernel_cases import DEVICE, NBODY, OBJECT_BODY, Script, _arr, grasp_layout, msg, reference_state, rng_for
 
 
 ROWS = {"abc": rw.params_abc, "d": rw.params_d}
@@ -21,7 +21,7 @@ ROWS = {"abc": rw.params_abc, "d": rw.params_d}
 
 def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dfar, dx, theta,
                   det_prev=None):
-  """One reward_kernel launch; det_prev (the previous potentials, zeros if None) comes back
+  """One reward launch; det_prev (the previous potentials, zeros if None) comes back
   updated under 'det_prev'."""
   nw = len(stage_out)
   prev = _arr(np.zeros(nw, np.float32) if det_prev is None else np.asarray(det_prev, np.float32), float)
@@ -29,12 +29,11 @@ def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stag
              terminated=wp.zeros(nw, dtype=int, device=DEVICE), cause=wp.zeros(nw, dtype=int, device=DEVICE),
              success=wp.zeros(nw, dtype=int, device=DEVICE))
   f32 = lambda v: np.asarray(v, np.float32)
-  wp.launch(rw.reward_kernel, dim=nw,
-            inputs=[params, int(crossing_finger), OBJECT_BODY, _arr(f32(xpos), wp.vec3), _arr(f32(xmat), wp.mat33),
-                    _arr(f32(init_pos), wp.vec3), _arr(f32(init_xmat), wp.mat33),
-                    _arr(np.asarray(stage_out, np.int32), int), _arr(f32(dz), float), _arr(f32(dtop), float),
-                    _arr(f32(dfar), float), _arr(f32(dx), float), _arr(f32(theta), float), prev],
-            outputs=list(out.values()), device=DEVICE)
+  rw.reward(params=params, crossing_finger=int(crossing_finger), object_body=OBJECT_BODY, xpos=_arr(f32(xpos), wp.vec3),
+            xmat=_arr(f32(xmat), wp.mat33), init_pos=_arr(f32(init_pos), wp.vec3),
+            init_xmat=_arr(f32(init_xmat), wp.mat33), stage_out=_arr(np.asarray(stage_out, np.int32), int),
+            dz=_arr(f32(dz), float), dtop=_arr(f32(dtop), float), dfar=_arr(f32(dfar), float), dx=_arr(f32(dx), float),
+            theta=_arr(f32(theta), float), det_prev=prev, **out, device=DEVICE)
   return {**{k: v.numpy() for k, v in out.items()}, "det_prev": prev.numpy().copy()}
 
 
@@ -241,7 +240,7 @@ def test_det_potential_sums_to_the_change_over_an_episode():
   for t in range(steps):
     mask = (t == restart_at).astype(np.int32)
     mark = _arr(prev.copy(), float)
-    wp.launch(rw.restart_potential_kernel, dim=nw, inputs=[_arr(mask, int)], outputs=[mark], device=DEVICE)
+    rw.restart_potential(reset_mask=_arr(mask, int), det_prev=mark, device=DEVICE)
     prev = mark.numpy().copy()
     assert np.all(prev[mask == 1] == 1.0), msg("restart mark")
     inputs = random_reward_inputs(rng, nw)

@@ -30,3 +30,8 @@ def test_actor_classes_come_from_apricots_table():
   for name in ("os:system", "rsl_rl.models:MLPModel", None):
     with pytest.raises(ApricotError, match="not one of apricot's"):
       resolve_actor_class({"class_name": name})
+  cls, kwargs = resolve_actor_class({"class_name": "apricot.rl.models:TeacherActor",
+                                     "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5}})
+  assert isinstance(kwargs["distribution_cfg"]["class_name"], type)  # a class: rsl-rl resolves no name
+  with pytest.raises(ApricotError, match="action distribution 'os:system'"):
+    resolve_actor_class({"class_name": "apricot.rl.models:TeacherActor", "distribution_cfg": {"class_name": "os:system"}})

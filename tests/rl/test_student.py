@@ -167,10 +167,11 @@ def test_env_follows_the_teacher_and_faults_stop_the_run(distilled, teacher_file
   meta = json.loads(load_checkpoint(teacher_file)["config"])
   args = StudentRunConfig(task="primitive_a", teacher=str(teacher_file), num_envs=4, device="cpu")
   cfg = student_env_config(meta, args, 30)
-  assert (cfg.history, cfg.num_envs, cfg.nconmax, cfg.njmax) == (30, 4, meta["env"]["nconmax"], meta["env"]["njmax"])
+  stored = meta["env"]["sim"]
+  assert (cfg.history, cfg.sim.num_envs, cfg.sim.nconmax, cfg.sim.njmax) == (30, 4, stored["nconmax"], stored["njmax"])
   assert cfg.reward == meta["env"]["reward"] and cfg.action_scale == meta["env"]["action_scale"]
-  bigger = student_env_config(meta, dataclasses.replace(args, nconmax=meta["env"]["nconmax"] + 8, njmax=1), 30)
-  assert (bigger.nconmax, bigger.njmax) == (meta["env"]["nconmax"] + 8, meta["env"]["njmax"])
+  bigger = student_env_config(meta, dataclasses.replace(args, nconmax=stored["nconmax"] + 8, njmax=1), 30)
+  assert (bigger.sim.nconmax, bigger.sim.njmax) == (stored["nconmax"] + 8, stored["njmax"])
 
   runner = distilled.runner
   faults = runner.env.episode_stats.faults

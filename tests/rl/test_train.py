@@ -123,7 +123,8 @@ def test_cli_train_runs_and_resumes(tmp_path, bank_file):
   out = subprocess.run(cmd2, capture_output=True, text=True, timeout=900)
   assert out.returncode == 0, out.stderr[-2000:]
   assert "resumed" in out.stdout and "Learning iteration 2/3" in out.stdout
-  assert "the checkpoint was trained with --set ['num_steps_per_env=8']; this run uses --set []" in out.stdout
+  assert "resuming with the checkpoint's --set num_steps_per_env=8" in out.stdout
+  assert json.loads(load_checkpoint(tmp_path / "b" / "model_final.pt")["config"])["train"]["num_steps_per_env"] == 8
   assert load_checkpoint(tmp_path / "b" / "model_final.pt")["iteration"] == 2
 
 

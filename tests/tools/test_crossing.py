@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-import warp as wp
 
 import reference as ref
 from apricot.cli import main
@@ -68,7 +67,7 @@ def test_an_env_starts_the_crossing_where_the_bank_has_it(crossing, bank_report,
   rows = np.arange(len(bank))[-4:]  # crossing states; the first world a fresh grasp
   rows[0] = 0
   env = ApricotEnv(EnvConfig(sim=SimConfig(num_envs=4, device="cpu"), crossing_finger=R), bank, start_rows=rows)
-  stage, side = wp.to_torch(env._stage).numpy(), wp.to_torch(env._start_side).numpy()
+  stage, side = env.start_stage.numpy(), env.start_side.numpy()
   np.testing.assert_array_equal(stage, bank.stage[rows])
   np.testing.assert_array_equal(side[1:, R], bank.start_side[rows[1:], R])
   assert side[0, R] in (-1.0, 1.0)

@@ -11,7 +11,7 @@ from apricot.sim.bank import BankError
 from apricot.sim.worlds import resolve_device
 from apricot.tasks import get_task
 from apricot.tools.bench import (DEFAULT_REPEATS, DEFAULT_SIZES, DEFAULT_STEPS, DEFAULT_TRAIN_ITERATIONS, BenchConfig,
-                                 format_report, run as run_bench, write_json, write_plot)
+                                 format_report, run as run_bench, write_plot)
 
 
 def world_counts(text: str) -> tuple[int, ...]:
@@ -28,27 +28,17 @@ def world_counts(text: str) -> tuple[int, ...]:
   return tuple(sizes)
 
 
-def png_path(text: str) -> Path:
-  path = output_path(text)
-  if path.suffix.lower() != ".png":
-    raise argparse.ArgumentTypeError(f"--plot writes a PNG: give a path ending in .png, got {text!r}")
-  return path
-
-
 def run(args) -> None:
-  from apricot.sim.worlds import resolve_device
   overrides = tuple(args.set or ())
   apply_to_task(get_task(args.task), overrides)  # every input checked before anything is simulated
   if args.bank is not None and not Path(args.bank).is_file():
-    from apricot.sim.bank import BankError
-
     raise BankError(f"bank file not found: {args.bank}")
   cfg = BenchConfig(task=args.task, sizes=args.num_envs, device=args.device, steps=args.steps, repeats=args.repeats,
                     train_iterations=args.train_iterations, bank=args.bank, seed=args.seed,
                     overrides=overrides, matmul=args.matmul)
   device = resolve_device(args.device)
   print(f"apricot bench: {args.task}, worlds {','.join(map(str, cfg.resolved(device).sizes))} on {device}", flush=True)
-  report = run(cfg, args.json, log=lambda s: print(s, flush=True))
+  report = run_bench(cfg, args.json, log=lambda s: print(s, flush=True))
   print(format_report(report))
   if args.json is not None:
     print(f"wrote {args.json}")
@@ -63,7 +53,6 @@ def _defaults(table: dict) -> str:
 
 
 def register(sub) -> None:
-  """Add `apricot bench` to the CLI."""
   p = sub.add_parser("bench", help="env-step and training throughput against raw MuJoCo-Warp")
   p.add_argument("--task", default="primitive_c", metavar="NAME", help="a task name (default primitive_c)")
   p.add_argument("--num-envs", type=world_counts, default=None, metavar="N[,N...]",
@@ -79,9 +68,8 @@ def register(sub) -> None:
   p.add_argument("--json", type=output_path, default=None, metavar="OUT.json", help="write every figure as JSON")
   p.add_argument("--plot", type=png_path, default=None, metavar="OUT.png", help="write the scaling curve as a PNG")
   p.add_argument("--seed", type=non_negative_int, default=0)
-  p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                 help="change the task as `apricot train --set` does (e.g. algorithm.num_learning_epochs=2), "
-                      "to measure what a setting costs or saves; recorded in the JSON")
+  add_set(p, "change the task as `apricot train --set` does (e.g. algorithm.num_learning_epochs=2), "
+             "to measure what a setting costs or saves; recorded in the JSON")
   add_matmul(p)
-  p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when a GPU is present, else cpu)")
+  add_device(p)
   p.set_defaults(run=run)

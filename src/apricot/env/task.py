@@ -63,7 +63,7 @@ class TaskSpec:
   """'sim' (a generated grasp bank) or the name of the task whose final states start this one."""
   episode_length: int = 100
   reward_kind: str = "apricot"
-  """'apricot' (reward_kernel: RewardParams) or 'rotation' (rotation_reward_kernel: RotationParams)."""
+  """'apricot' (kernels/reward.py, RewardParams) or 'rotation' (kernels/baseline_reward.py, RotationParams)."""
   ppo: dict = dataclasses.field(default_factory=default_ppo)
 
   def ppo_config(self) -> dict:

@@ -21,6 +21,7 @@ from tensordict import TensorDict
 from apricot.sim.bank import Bank
 from apricot.errors import ApricotError
 from apricot.sim.grasp import load_grasp
+from apricot.kernels import baseline_reward as brw
 from apricot.kernels import contact_state as cs
 from apricot.kernels import episode as ep
 from apricot.kernels import observation as ob
@@ -73,8 +74,8 @@ class ApricotEnv:
     self.device = sim.torch_device
     self.frame_dim = 2 * sim.mjm.nu + sim.nhand
     self.rotation = cfg.reward_kind == "rotation"
-    self.params = rw.make_rotation_params(**cfg.reward) if self.rotation else rw.make_params(**cfg.reward)
-    self.term_names = rw.BASELINE_TERM_NAMES if self.rotation else rw.TERM_NAMES
+    self.params = brw.make_rotation_params(**cfg.reward) if self.rotation else rw.make_params(**cfg.reward)
+    self.term_names = brw.BASELINE_TERM_NAMES if self.rotation else rw.TERM_NAMES
     self.grasp_pos = wp.vec3(*load_grasp().object_pos.astype(np.float32))
 
     order = np.argsort(bank.shape_id, kind="stable").astype(np.int32)
@@ -121,6 +122,8 @@ class ApricotEnv:
     self.dones, self.time_outs, self.broken = t(self._done), t(self._time_out), t(self._broken)
     self.terminated, self.cause, self.success = t(self._terminated), t(self._cause), t(self._success)
     self.stage, self.start_side = t(self._stage_out), t(self._start_side)
+    self.start_stage = t(self._stage)
+    """The crossing stage each world carries into its next step (a bank's crossing start sets it)."""
     self.history, self.privileged = t(self._history), t(self._privileged)
     self.final_qpos, self.final_qvel, self.final_ctrl = t(self._final_qpos), t(self._final_qvel), t(self._final_ctrl)
     self.final_contacts, self.final_success = t(self._final_contacts), t(self._final_success)
@@ -145,53 +148,51 @@ class ApricotEnv:
 
   # -- the phases of one step, captured together as one graph -----------------------------
 
-  def _launch(self, kernel, inputs, outputs=()):
-    wp.launch(kernel, dim=self.num_envs, inputs=inputs, outputs=list(outputs), device=self.sim.device)
-
   def _draw_starts(self, force: bool = False) -> None:
     s = self.sim
-    self._launch(ep.episode_kernel,
-                 [self.cfg.episode_length, self.cfg.max_speed, BUFFER_OVERFLOW, self.cfg.sim.seed, int(force),
-                  self._world_shape,
-                  self._bank_start, self._bank_count, self._bank_order, self._terminated, s.data.qpos, s.data.qvel,
-                  s.data.overflow, self._counter],
-                 [self._episode_length, self._reward, self._terms, self._time_out, self._done, self._broken,
-                  self._reset_src])
+    ep.episode(max_episode_length=self.cfg.episode_length, max_speed=self.cfg.max_speed,
+               overflow_mask=BUFFER_OVERFLOW, seed=self.cfg.sim.seed, force_reset=int(force),
+               world_shape=self._world_shape, bank_start=self._bank_start, bank_count=self._bank_count,
+               bank_order=self._bank_order, terminated=self._terminated, qpos=s.data.qpos, qvel=s.data.qvel,
+               overflow=s.data.overflow, counter=self._counter, episode_length=self._episode_length,
+               reward=self._reward, terms=self._terms, time_out=self._time_out, done=self._done,
+               broken=self._broken, reset_src=self._reset_src, device=s.device)
 
   def _restart_worlds(self, keep_friction: bool = False) -> None:
     """Worlds with done != 0 take their drawn bank state; then observations for everyone."""
     s, d = self.sim, self.sim.data
-    self._launch(ep.keep_final_kernel,
-                 [s.object_geom, s.model.geom_friction, self._done, self._success, d.qpos, d.qvel, d.ctrl,
-                  s.link_contact],
-                 [self._final_qpos, self._final_qvel, self._final_ctrl, self._final_contacts, self._final_success,
-                  self._final_friction])
+    ep.keep_final(object_geom=s.object_geom, geom_friction=s.model.geom_friction, done=self._done,
+                  success=self._success, qpos=d.qpos, qvel=d.qvel, ctrl=d.ctrl, link_contact=s.link_contact,
+                  final_qpos=self._final_qpos, final_qvel=self._final_qvel, final_ctrl=self._final_ctrl,
+                  final_contacts=self._final_contacts, final_success=self._final_success,
+                  final_friction=self._final_friction, device=s.device)
     lo, hi = self.cfg.sim.friction_range
     if not keep_friction:
-      self._launch(ep.randomize_friction_kernel, [s.object_geom, lo, hi, self.cfg.sim.seed, self._done, self._counter],
-                   [s.model.geom_friction])
+      ep.randomize_friction(object_geom=s.object_geom, low=lo, high=hi, seed=self.cfg.sim.seed, done=self._done,
+                            counter=self._counter, geom_friction=s.model.geom_friction, device=s.device)
     s.reset_wp(self._done, self._reset_src, self.bank)
     mjw.kinematics(s.model, d)  # restarted worlds; the others' poses are unchanged by it
-    self._launch(cs.record_start_kernel, [s.object_body, self._tip_sites, d.xpos, d.xmat, d.site_xpos, self._done,
-                                          self._reset_src, self._bank_start_side, self._bank_stage],
-                 [self._start_side, self._init_pos, self._init_xmat, self._stage])
+    cs.record_start(object_body=s.object_body, tip_sites=self._tip_sites, xpos=d.xpos, xmat=d.xmat,
+                    site_xpos=d.site_xpos, reset_mask=self._done, reset_src=self._reset_src,
+                    bank_start_side=self._bank_start_side, bank_stage=self._bank_stage, start_side=self._start_side,
+                    init_pos=self._init_pos, init_xmat=self._init_xmat, stage=self._stage, device=s.device)
     if self.rotation:
-      self._launch(rw.rotation_start_kernel, [self._done, d.qpos, s.nhand],
-                   [self._total_yaw, self._prev_yaw, self._prev_q])
+      brw.rotation_start(restart=self._done, qpos=d.qpos, nhand=s.nhand, total_yaw=self._total_yaw,
+                        prev_yaw=self._prev_yaw, prev_q=self._prev_q, device=s.device)
     else:
-      self._launch(rw.restart_potential_kernel, [self._done], [self._det_prev])
-    self._launch(ob.observe_kernel,
-                 [s.nhand, s.object_body, s.object_geom, self.cfg.joint_noise, self.cfg.sim.seed + 1, self.grasp_pos,
-                  self._half_extents, self._eps, s.model.geom_friction, d.ctrl, d.qpos, self._last_action, d.xpos,
-                  d.xquat, s.link_contact, self._done, self._counter],
-                 [self._history, self._privileged])
-    wp.launch(ep.advance_counter_kernel, dim=1, inputs=[self._counter], device=s.device)
+      rw.restart_potential(reset_mask=self._done, det_prev=self._det_prev, device=s.device)
+    ob.observe(nhand=s.nhand, object_body=s.object_body, object_geom=s.object_geom, joint_noise=self.cfg.joint_noise,
+               seed=self.cfg.sim.seed + 1, grasp_pos=self.grasp_pos, half_extents=self._half_extents, eps=self._eps,
+               geom_friction=s.model.geom_friction, ctrl=d.ctrl, qpos=d.qpos, last_action=self._last_action,
+               xpos=d.xpos, xquat=d.xquat, link_contact=s.link_contact, restart=self._done, counter=self._counter,
+               history=self._history, privileged=self._privileged, device=s.device)
+    ep.advance_counter(counter=self._counter, device=s.device)
 
   def apply_actions(self) -> None:
     """Phase 1: the actions in `actions_buf` become joint targets (Δq, clipped to the ranges)."""
     d = self.sim.data
-    self._launch(ep.apply_actions_kernel, [self.cfg.action_scale, self._ctrl_lo, self._ctrl_hi, self._actions],
-                 [d.ctrl, self._last_action])
+    ep.apply_actions(action_scale=self.cfg.action_scale, ctrl_lo=self._ctrl_lo, ctrl_hi=self._ctrl_hi,
+                     actions=self._actions, ctrl=d.ctrl, last_action=self._last_action, device=self.sim.device)
 
   def physics(self) -> None:
     """Phase 2: the physics substeps and link contact flags, then the poses of the state they
@@ -203,22 +204,26 @@ class ApricotEnv:
   def task(self) -> None:
     """Phase 3: contact-state, reward and termination."""
     s, d = self.sim, self.sim.data
-    self._launch(cs.contact_state_kernel,
-                 [s.object_body, self._tip_sites, self._tip_radius, self.cfg.crossing_finger, self._half_extents,
-                  self._eps, d.xpos, d.xmat, d.site_xpos, d.site_xmat, s.link_contact, self._start_side, self._stage],
-                 [self._side, self._dz, self._dtop, self._dfar, self._dx, self._theta, self._touch, self._order_ok,
-                  self._all_touch, self._desired, self._stage_out])
-    outputs = [self._reward, self._terms, self._terminated, self._cause, self._success]
+    cs.contact_state(object_body=s.object_body, tip_sites=self._tip_sites, tip_radius=self._tip_radius,
+                     crossing_finger=self.cfg.crossing_finger, half_extents=self._half_extents, eps=self._eps,
+                     xpos=d.xpos, xmat=d.xmat, site_xpos=d.site_xpos, site_xmat=d.site_xmat,
+                     link_contact=s.link_contact, start_side=self._start_side, stage=self._stage, side=self._side,
+                     dz=self._dz, dtop=self._dtop, dfar=self._dfar, dx=self._dx, theta=self._theta,
+                     touch=self._touch, order_ok=self._order_ok, all_touch=self._all_touch, desired=self._desired,
+                     stage_out=self._stage_out, device=s.device)
+    outputs = dict(reward=self._reward, terms=self._terms, terminated=self._terminated, cause=self._cause,
+                   success=self._success)
     if self.rotation:
-      self._launch(rw.rotation_reward_kernel,
-                   [self.params, s.object_body, s.nhand, d.xpos, d.xmat, d.qpos, self._init_pos, self._init_xmat,
-                    self._side, self._start_side, self._all_touch, self._order_ok, self._total_yaw, self._prev_yaw,
-                    self._prev_q], outputs)
+      brw.rotation_reward(params=self.params, object_body=s.object_body, nhand=s.nhand, xpos=d.xpos, xmat=d.xmat,
+                         qpos=d.qpos, init_pos=self._init_pos, init_xmat=self._init_xmat, side=self._side,
+                         start_side=self._start_side, all_touch=self._all_touch, order_ok=self._order_ok,
+                         total_yaw=self._total_yaw, prev_yaw=self._prev_yaw, prev_q=self._prev_q, **outputs,
+                         device=s.device)
     else:
-      self._launch(rw.reward_kernel,
-                   [self.params, self.cfg.crossing_finger, s.object_body, d.xpos, d.xmat, self._init_pos,
-                    self._init_xmat, self._stage_out, self._dz, self._dtop, self._dfar, self._dx, self._theta,
-                    self._det_prev], outputs)
+      rw.reward(params=self.params, crossing_finger=self.cfg.crossing_finger, object_body=s.object_body,
+                xpos=d.xpos, xmat=d.xmat, init_pos=self._init_pos, init_xmat=self._init_xmat,
+                stage_out=self._stage_out, dz=self._dz, dtop=self._dtop, dfar=self._dfar, dx=self._dx,
+                theta=self._theta, det_prev=self._det_prev, **outputs, device=s.device)
 
   def episode(self) -> None:
     """Phase 4: episode clock, broken-world check and reset draws, masked resets from the bank,

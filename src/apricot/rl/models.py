@@ -12,7 +12,7 @@ import copy
 
 import torch
 from rsl_rl.models import MLPModel
-from rsl_rl.modules import MLP, EmpiricalNormalization
+from rsl_rl.modules import MLP, EmpiricalNormalization, GaussianDistribution, HeteroscedasticGaussianDistribution
 from tensordict import TensorDict
 
 from apricot.errors import ApricotError
@@ -62,6 +62,9 @@ class TeacherActor(MLPModel):
 ACTOR_CLASSES = {"apricot.rl.models:TeacherActor": TeacherActor, "apricot.models:TeacherActor": TeacherActor}
 """The actor classes a checkpoint may name (the second is the name checkpoints were written
 with before the package was split by role)."""
+DISTRIBUTIONS = {"GaussianDistribution": GaussianDistribution,
+                 "HeteroscedasticGaussianDistribution": HeteroscedasticGaussianDistribution}
+"""The action distributions a checkpoint's actor config may name."""
 
 
 def resolve_actor_class(actor_cfg: dict) -> tuple[type, dict]:
@@ -72,4 +75,10 @@ def resolve_actor_class(actor_cfg: dict) -> tuple[type, dict]:
     raise ApricotError(f"actor class {name!r} is not one of apricot's: {', '.join(ACTOR_CLASSES)}")
   kwargs = copy.deepcopy(actor_cfg)
   kwargs.pop("class_name")
+  dist = kwargs.get("distribution_cfg")
+  if dist is not None:
+    dist_name = dist.get("class_name") if isinstance(dist, dict) else None
+    if dist_name not in DISTRIBUTIONS:
+      raise ApricotError(f"action distribution {dist_name!r} is not one of {', '.join(DISTRIBUTIONS)}")
+    dist["class_name"] = DISTRIBUTIONS[dist_name]  # a class, so rsl-rl imports nothing by name
   return ACTOR_CLASSES[name], kwargs

@@ -20,7 +20,6 @@ the raw and env replays are interleaved round by round so both see the same drif
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import gc
