@@ -3,22 +3,21 @@ contact flags, and the crossing finger's progress through detach → crossover �
 
 Fingers are 0..3 = T, I, M, R; finger f owns links 3f + k (k = 0 proximal, 1 middle,
 2 distal), 12 links. All geometry is taken in the object frame: x = depth (thin axis),
-y = width (long axis), z = up, upper surface z = a3.
+y = width (long axis), z = up, upper surface z = a3; r_f is finger f's tip radius.
 
 Per finger f (arrays [world, 4]):
-  side   +1 if the tip's x >= 0, else -1. The mid-plane x = 0 itself counts as the +1
-         side (a measure-zero tie; side is never 0, so start sides are always ±1).
-  dz     a3 - tip z: positive while the tip is below the upper surface.
-  dtop   distance from the tip to the top face {z = a3, (x, y) inside the top outline}
-         (top_face_distance): sqrt(dz^2 + g^2), g the horizontal gap to the outline; 0
-         only on the face itself.
-  dfar   distance from the tip to the far rim of the top face, the outline point on the
-         side opposite to the finger's start side at the tip's width (far_edge_distance).
-  dx     sq_signed_distance(tip) - tip_radius[f]: the gap between the fingertip's end
-         sphere and the surface (negative when penetrating).
-  theta  angle [rad] between the finger's pointing direction (site z axis) and the
-         object's -z: 0 pointing straight down into the top, pi/2 horizontal.
-  touch  1 if any of the finger's 3 links is in contact with the object.
+  side    +1 if the tip's x >= 0, else -1 (the mid-plane x = 0 counts as +1, so start
+          sides are always ±1).
+  dz      a3 - tip z: positive while the tip's centre is below the upper surface.
+  dplane  max(|dz| - r_f, 0): the distance from the plane of the upper surface to the tip's
+          surface (the reward's d^z_F); 0 while the tip sphere cuts the plane.
+  dtop    distance from the tip's centre to the top face {z = a3, (x, y) inside the top
+          outline} (top_face_distance); 0 only on the face itself.
+  dx      sq_signed_distance(tip) - r_f: the gap between the fingertip's end sphere and the
+          surface (negative when penetrating).
+  theta   angle [rad] between the finger's pointing direction (site z axis) and the
+          object's -z: 0 pointing straight down into the top, pi/2 horizontal.
+  touch   1 if any of the finger's 3 links is in contact with the object.
 Per world:
   order_ok   seen from above (object +z), the tips (x, y) sit clockwise in the cyclic
              order T, I, M, R. Test: the clockwise angular gaps T→I, I→M, M→R, R→T,
@@ -26,24 +25,22 @@ Per world:
              the right order winds once (k = 1), any other order k >= 2, all four tips
              on one ray k = 0. We accept π < sum < 3π, which is robust to rounding.
   all_touch  all four fingers touch.
-  desired    the desired contact-state of the primitive (desired_contact_state):
-             all four touch, order_ok, and the crossing finger F's tip is on the side
-             opposite to its start side (side_F · start_side_F < 0).
+  desired    the primitive's desired contact-state (desired_contact_state): the crossing
+             finger F touches with its middle or distal link, its tip is past the mid-plane
+             (side_F · start_side_F < 0) and below the upper surface, measured from the tip's
+             surface (dz_F > r_F); the three other fingers touch; order_ok.
 
-Crossing progress of F (stored in `stage`, values 0..2) and reported stage (`stage_out`):
+The crossing finger's stage, from where it is now (stage_out, 0..3):
   over_top  = dz_F < 0 and the tip's (x, y) is inside the top outline,
               |x/a1|^(2/e2) + |y/a2|^(2/e2) <= 1 (the boundary counts as inside).
   far_side  = side_F · start_side_F < 0 and dz_F > 0.
-  Both use strict inequalities on dz, so a tip exactly level with the upper surface
-  (dz = 0) is neither over the top nor down the far side.
-  Each step: if stage == 0 and over_top: stage = 1; then if stage == 1 and far_side:
-  stage = 2. Progress only moves forward and in order: a finger that goes around the
-  end of the object (never above the top inside the outline) never reaches 2. The two
-  steps are tested in sequence, but over_top needs dz < 0 and far_side dz > 0, so one
-  call advances at most one stage: 0 → 2 in a single control step cannot happen.
-  stage_out = 3 if stage == 2 and desired holds now, else stage. Stage 3 is deliberately
-  not stored (not sticky): a sticky 3 would keep paying the attach bonus c_att after the
-  finger lets go, so losing contact drops the reported stage back to 2.
+  stage_out = 1 if over_top; 2 if far_side and F has been over the top in this episode;
+              3 if 2 and desired; else 0. A finger back on its start side is at 0 again, one
+              that went around the end of the object (never over the top) never reaches 2.
+The highest stage reached (`stage`, 0..2, stored across steps) only advances: 0 → 1 when
+over_top, 1 → 2 when far_side. It remembers that F has been over the top, and is what the
+episode logs as its progress. Strict inequalities on dz: a tip centre exactly level with the
+upper surface is neither over the top nor down the far side.
 
 record_start writes start_side, the initial object pose (for the reward's r_rot,
 r_pos and the drop test) and the stage, for the worlds whose reset_mask != 0: stage 0 and
@@ -132,21 +129,6 @@ def top_face_distance(p: wp.vec3, a: wp.vec3, e2: float) -> float:
 
 
 @wp.func
-def far_edge_distance(p: wp.vec3, a: wp.vec3, e2: float, start_side: float) -> float:
-  """Distance from p (object frame) to the far rim of the top face: the outline point
-  (-start_side x_edge(y), y, a3) on the side opposite to the finger's start side, at the
-  tip's own width y (clamped to the ends, where x_edge = 0):
-      sqrt((p_x + start_side x_edge(y))^2 + (p_z - a3)^2 + max(|y| - a2, 0)^2).
-  It falls along a crossing (up the near side to the top's height, across the top, down onto
-  the far rim); rising by h above the top to clear the near rim costs only about h^2 / (4 a1)."""
-  x_far = -start_side * top_outline_x_edge(p[1], a[0], a[1], e2)
-  gx = p[0] - x_far
-  gy = wp.max(wp.abs(p[1]) - a[1], 0.0)
-  h = p[2] - a[2]
-  return wp.sqrt(h * h + gx * gx + gy * gy)
-
-
-@wp.func
 def pointing_angle(site_mat: wp.mat33, obj_mat: wp.mat33) -> float:
   """Angle between the site's z axis and the object's -z; atan2 keeps it exact near 0."""
   d = wp.vec3(site_mat[0, 2], site_mat[1, 2], site_mat[2, 2])
@@ -177,23 +159,38 @@ def clockwise_order_ok(p_t: wp.vec3, p_i: wp.vec3, p_m: wp.vec3, p_r: wp.vec3) -
 
 
 @wp.func
-def desired_contact_state(all_touch: int, order_ok: int, side_f: float, start_side_f: float) -> int:
-  """The primitive's goal: all four fingers touch (F included), the fingers are in
-  clockwise order, and F's tip is on the side opposite to where it started."""
-  if all_touch != 0 and order_ok != 0 and side_f * start_side_f < 0.0:
+def desired_contact_state(others_touch: int, f_touch: int, order_ok: int, side_f: float, start_side_f: float,
+                          dz_f: float, radius_f: float) -> int:
+  """The primitive's goal: F touches with its middle or distal link, its tip is past the
+  mid-plane and wholly below the upper surface, the three other fingers touch, and the
+  fingers are in clockwise order."""
+  if others_touch != 0 and f_touch != 0 and order_ok != 0 and side_f * start_side_f < 0.0 and dz_f > radius_f:
     return 1
   return 0
 
 
 @wp.func
 def crossing_progress(stage: int, over_top: bool, far_side: bool) -> int:
-  """Advance the stored progress 0 -> 1 -> 2, one stage per condition, in order."""
+  """Advance the highest stage reached 0 -> 1 -> 2, one stage per condition, in order."""
   s = stage
   if s == 0 and over_top:
     s = 1
   if s == 1 and far_side:
     s = 2
   return s
+
+
+@wp.func
+def stage_now(progress: int, over_top: bool, far_side: bool, desired: int) -> int:
+  """Where the crossing finger is now: 1 over the top, 2 down the far side after having been
+  over the top, 3 there in the desired contact-state, else 0."""
+  if over_top:
+    return STAGE_OVER_TOP
+  if far_side and progress >= STAGE_OVER_TOP:
+    if desired != 0:
+      return STAGE_ATTACHED
+    return STAGE_FAR_SIDE
+  return STAGE_NOT_CROSSED
 
 
 @wp.kernel
@@ -355,8 +352,8 @@ def _contact_state(
   # Out:
   side: wp.array2d(dtype=float),
   dz: wp.array2d(dtype=float),
+  dplane: wp.array2d(dtype=float),
   dtop: wp.array2d(dtype=float),
-  dfar: wp.array2d(dtype=float),
   dx: wp.array2d(dtype=float),
   theta: wp.array2d(dtype=float),
   touch: wp.array2d(dtype=int),
@@ -365,8 +362,8 @@ def _contact_state(
   desired: wp.array(dtype=int),
   stage_out: wp.array(dtype=int),
 ):
-  """One tid per world: per-finger side/dz/dtop/dfar/dx/theta/touch, the world's contact-state,
-  and the crossing finger's progress (see the module docstring for the stage rule)."""
+  """One tid per world: per-finger side/dz/dplane/dtop/dx/theta/touch, the world's contact-state,
+  and the crossing finger's stage (see the module docstring for the stage rule)."""
   worldid = wp.tid()
   obj_pos = xpos[worldid, object_body]
   obj_mat = xmat[worldid, object_body]
@@ -379,8 +376,8 @@ def _contact_state(
     p = to_object_frame(site_xpos[worldid, site], obj_pos, obj_mat)
     side[worldid, f] = side_of(p[0])
     dz[worldid, f] = a[2] - p[2]
+    dplane[worldid, f] = wp.max(wp.abs(a[2] - p[2]) - tip_radius[f], 0.0)
     dtop[worldid, f] = top_face_distance(p, a, e[1])
-    dfar[worldid, f] = far_edge_distance(p, a, e[1], start_side[worldid, f])
     dx[worldid, f] = sq_signed_distance(p, a, e[0], e[1]) - tip_radius[f]
     theta[worldid, f] = pointing_angle(site_xmat[worldid, site], obj_mat)
     t = int(0)
@@ -399,21 +396,26 @@ def _contact_state(
   ok = clockwise_order_ok(p_t, p_i, p_m, p_r)
   order_ok[worldid] = ok
 
-  p_f = to_object_frame(site_xpos[worldid, tip_sites[crossing_finger]], obj_pos, obj_mat)
+  fing = crossing_finger
+  p_f = to_object_frame(site_xpos[worldid, tip_sites[fing]], obj_pos, obj_mat)
   side_f = side_of(p_f[0])
-  start_f = start_side[worldid, crossing_finger]
+  start_f = start_side[worldid, fing]
   dz_f = a[2] - p_f[2]
   over_top = dz_f < 0.0 and in_top_outline(p_f[0], p_f[1], a[0], a[1], e[1])
   far_side = side_f * start_f < 0.0 and dz_f > 0.0
   progress = crossing_progress(stage[worldid], over_top, far_side)
   stage[worldid] = progress
 
-  want = desired_contact_state(every, ok, side_f, start_f)
+  others = int(1)
+  for f in range(NUM_FINGERS):
+    if f != fing and touch[worldid, f] == 0:
+      others = 0
+  f_touch = int(0)
+  if link_contact[worldid, LINKS_PER_FINGER * fing + 1] != 0 or link_contact[worldid, LINKS_PER_FINGER * fing + 2] != 0:
+    f_touch = 1
+  want = desired_contact_state(others, f_touch, ok, side_f, start_f, dz_f, tip_radius[fing])
   desired[worldid] = want
-  reported = progress
-  if progress == STAGE_FAR_SIDE and want != 0:
-    reported = STAGE_ATTACHED
-  stage_out[worldid] = reported
+  stage_out[worldid] = stage_now(progress, over_top, far_side, want)
 
 
 def contact_state(
@@ -437,8 +439,8 @@ def contact_state(
   # Out:
   side: wp.array,
   dz: wp.array,
+  dplane: wp.array,
   dtop: wp.array,
-  dfar: wp.array,
   dx: wp.array,
   theta: wp.array,
   touch: wp.array,
@@ -449,7 +451,7 @@ def contact_state(
   # Device (None: the current one):
   device: wp.DeviceLike = None,
 ):
-  """The per-finger geometry, contact-state and crossing progress that the reward, the
+  """The per-finger geometry, contact-state and crossing stage that the reward, the
   termination and success are computed from (module docstring). One thread per world."""
   wp.launch(
     _contact_state,
@@ -468,6 +470,6 @@ def contact_state(
       link_contact,
       start_side,
     ],
-    outputs=[stage, side, dz, dtop, dfar, dx, theta, touch, order_ok, all_touch, desired, stage_out],
+    outputs=[stage, side, dz, dplane, dtop, dx, theta, touch, order_ok, all_touch, desired, stage_out],
     device=device,
   )

@@ -85,6 +85,8 @@ def _episode(
   max_episode_length: int,
   max_speed: float,
   overflow_mask: int,
+  overflow_penalty: float,
+  penalty_term: int,
   seed: int,
   force_reset: int,
   world_shape: wp.array(dtype=int),
@@ -109,8 +111,10 @@ def _episode(
 ):
   """Advance the episode clock; a world is done when terminated, timed out, broken (NaN or
   blown-up state) or overflowing its contact/constraint buffers (or force_reset != 0, for
-  the first episode). A broken world's reward is zeroed. Done worlds draw a stored state of
-  their own shape to restart from."""
+  the first episode). A broken world's reward is zeroed; an overflowing world's is the
+  termination penalty (-overflow_penalty, in terms[:, penalty_term]), so that a full buffer is
+  no cheaper an end than a termination. Done worlds draw a stored state of their own shape to
+  restart from."""
   w = wp.tid()
   length = episode_length[w] + 1
   bad = int(0)
@@ -123,6 +127,9 @@ def _episode(
     reward[w] = 0.0
     for k in range(terms.shape[1]):
       terms[w, k] = 0.0
+    if bad == BROKEN_OVERFLOW:
+      reward[w] = -overflow_penalty
+      terms[w, penalty_term] = -overflow_penalty
   broken[w] = bad
   out = int(0)
   if length >= max_episode_length and terminated[w] == 0 and bad == 0:
@@ -148,6 +155,8 @@ def episode(
   max_episode_length: int,
   max_speed: float,
   overflow_mask: int,
+  overflow_penalty: float,
+  penalty_term: int,
   seed: int,
   force_reset: int,
   world_shape: wp.array,
@@ -181,6 +190,8 @@ def episode(
       max_episode_length,
       max_speed,
       overflow_mask,
+      overflow_penalty,
+      penalty_term,
       seed,
       force_reset,
       world_shape,

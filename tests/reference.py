@@ -22,22 +22,17 @@ TABLE_II = {
   "d": (0.2, 0.5, 0.5, 0.1, 120.0, 15.0, 2.0, 1.0, 0.1, 0.1, 0.01),
 }
 DROP_DISTANCE = 0.04
-DET_TO_FACE = 0.0  # our default: r_det on the height below the top
-DET_FAR_EDGE = 0.0  # our default: no far-rim distance in r_det
-DET_POTENTIAL = 0.0  # our default: r_det paid per step
-DET_MAX_STAGE = 0.0  # our default: r_det at stage 0 only
-DIR_ALL_FROM_STAGE = 2.0  # our default: theta_F joins r_dir once down the far side
-ANGLE_ALL_FROM_STAGE = 0.0  # our default: the termination counts theta_F as r_dir does
+DET_TO_FACE = 0.0  # our default: r_det on d^z_F, the upper surface's plane to the tip's surface
+DET_MAX_STAGE = 1.0  # our default: r_det until the crossover is done (stages 0 and 1)
 
 
 def table_params(row: str) -> dict[str, float]:
-  """Table II as a dict with angles in radians, the default drop distance, det_to_face,
-  det_far_edge, det_potential, det_max_stage, dir_all_from_stage and angle_all_from_stage."""
+  """Table II as a dict with angles in radians, the default drop distance, det_to_face and
+  det_max_stage."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
-              w_det=w_det, det_to_face=DET_TO_FACE, det_far_edge=DET_FAR_EDGE, det_potential=DET_POTENTIAL, det_max_stage=DET_MAX_STAGE, w_att=w_att, w_dir=w_dir,
-              dir_all_from_stage=DIR_ALL_FROM_STAGE,
-              angle_all_from_stage=ANGLE_ALL_FROM_STAGE, w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
+              w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, w_att=w_att, w_dir=w_dir,
+              w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -213,15 +208,6 @@ def top_face_distance(p, a, e2) -> np.ndarray:
   return np.hypot(p[..., 2] - a[..., 2], np.hypot(gx, gy))
 
 
-def far_edge_distance(p, a, e2, start_side) -> np.ndarray:
-  """The documented far-rim distance of points p [..., 3] (object frame) with start sides
-  [...]: to the outline point (-start_side x_edge(y), y, a3), |y| clamped to a2."""
-  p, a = np.asarray(p, np.float64), np.asarray(a, np.float64)
-  x_far = -np.asarray(start_side, np.float64) * top_outline_x_edge(p[..., 1], a[..., 0], a[..., 1], e2)
-  gy = np.maximum(np.abs(p[..., 1]) - a[..., 1], 0.0)
-  return np.sqrt((p[..., 0] - x_far) ** 2 + (p[..., 2] - a[..., 2]) ** 2 + gy ** 2)
-
-
 def top_face_nearest_distance(p, a, e2, n: int = 4000) -> np.ndarray:
   """The nearest-point distance from points p (m, 3) to the top faces (a (m, 3), e2 (m,)),
   for checking top_face_distance's bound: horizontally inside the outline the height alone,
@@ -334,8 +320,9 @@ def contact_state(object_body, tip_sites, tip_radius, crossing_finger, half_exte
   out = {"p_obj": p}
   out["side"] = side(p[..., 0])
   out["dz"] = a[:, None, 2] - p[..., 2]
+  radius = np.asarray(tip_radius, np.float64)[None, :]
+  out["dplane"] = np.maximum(np.abs(out["dz"]) - radius, 0.0)
   out["dtop"] = top_face_distance(p, a[:, None, :], eps[:, None, 1].astype(np.float64))
-  out["dfar"] = far_edge_distance(p, a[:, None, :], eps[:, None, 1].astype(np.float64), start_side)
   e1 = np.repeat(eps[:, 0], 4)
   e2 = np.repeat(eps[:, 1], 4)
   if sdf is None:
@@ -343,7 +330,8 @@ def contact_state(object_body, tip_sites, tip_radius, crossing_finger, half_exte
   out["sdf"] = sdf
   out["dx"] = sdf - np.asarray(tip_radius, np.float64)[None, :]
   out["theta"] = pointing_angle(site_xmat[:, tip_sites][..., :, 2], mat[:, None])
-  touch = np.asarray(link_contact).reshape(nw, 4, 3).any(axis=2).astype(np.int32)
+  links = np.asarray(link_contact).reshape(nw, 4, 3)
+  touch = links.any(axis=2).astype(np.int32)
   out["touch"] = touch
   out["all_touch"] = touch.all(axis=1).astype(np.int32)
   out["order_ok"] = order_ok(p)
@@ -358,13 +346,17 @@ def contact_state(object_body, tip_sites, tip_radius, crossing_finger, half_exte
   out["outline_F"] = outline
   over_top = (dz_f < 0) & (outline <= 1.0)
   far_side = opposite & (dz_f > 0)
-  new = np.array(stage, dtype=np.int32, copy=True)
-  new[(new == 0) & over_top] = 1
-  new[(new == 1) & far_side] = 2
-  out["stage"] = new
-  desired = ((out["all_touch"] == 1) & (out["order_ok"] == 1) & opposite).astype(np.int32)
+  highest = np.array(stage, dtype=np.int32, copy=True)
+  highest[(highest == 0) & over_top] = 1
+  highest[(highest == 1) & far_side] = 2
+  out["stage"] = highest
+  others = np.delete(touch, f, axis=1).all(axis=1)
+  f_touch = links[:, f, 1] | links[:, f, 2]  # the middle or distal link, not the proximal one
+  below = dz_f > radius[0, f]  # the tip's surface below the upper surface
+  desired = (others & (f_touch != 0) & (out["order_ok"] == 1) & opposite & below).astype(np.int32)
   out["desired"] = desired
-  out["stage_out"] = np.where((new == 2) & (desired == 1), 3, new).astype(np.int32)
+  now = np.where(over_top, 1, np.where(far_side & (highest >= 1), np.where(desired == 1, 3, 2), 0))
+  out["stage_out"] = now.astype(np.int32)
   return out
 
 
@@ -378,49 +370,33 @@ def roll_pitch(obj_mat: np.ndarray, init_mat: np.ndarray) -> tuple[np.ndarray, n
   return np.arctan2(u[..., 1], u[..., 2]), np.arctan2(-u[..., 0], u[..., 2])
 
 
-def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, stage_out, dz, dtop, dfar, dx, theta,
-           det_prev=None):
-  """Per world: reward, weighted terms [w, 7], terminated, cause, success, the potential
-  w_det r_det ('potential'), and the continuous quantities behind the termination tests (for
-  boundary screening). With det_potential = 1 the det term is potential - det_prev (zeros if
-  None), or 0 where det_prev is positive (a restarted world)."""
+def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, stage_out, dplane, dtop, dx, theta):
+  """Per world: reward, weighted terms [w, 7], terminated, cause, success, and the continuous
+  quantities behind the termination tests (for boundary screening)."""
   P = params
   f = crossing_finger
   s = np.asarray(stage_out)
   nw = s.shape[0]
-  k = P["det_to_face"]  # 1: the distance to the top face
-  j = P["det_far_edge"]  # 1: the distance to the far rim; 0 and 0: the height below the top
-  # the stages that pay r_det: 0 .. det_max_stage (stage 0 only by default, 0 and 1 with 1)
-  paid = np.isin(s, [stage for stage in range(4) if stage <= P["det_max_stage"]])
-  r_det = np.where(paid, -(1.0 - k - j) * np.maximum(dz[:, f], 0.0) - k * dtop[:, f] - j * dfar[:, f], 0.0)
+  k = P["det_to_face"]  # 1: the distance to the top face; 0: d^z_F
+  paid = s <= P["det_max_stage"]  # until the crossover is done, by default
+  r_det = np.where(paid, -(1.0 - k) * dplane[:, f] - k * dtop[:, f], 0.0)
   r_x = np.select([s == 0, s == 1], [0.0, P["c_X1"]], P["c_X1"] + P["c_X2"])
   r_att = np.select([s < 2, s == 2], [0.0, -dx[:, f]], -dx[:, f] + P["c_att"])
   others = [g for g in range(4) if g != f]
-  # the fingers that must hold the object: all four at the stages from dir_all_from_stage on
-  # (2, down the far side, by default; 1, over the top, too), all but F before
-  all_four = np.isin(s, [stage for stage in range(4) if stage >= P["dir_all_from_stage"]])
-  theta_sum = np.where(all_four, theta.sum(axis=1), theta[:, others].sum(axis=1))
+  # the fingers that must hold the object: all but F until F spans below the upper surface
+  theta_sum = np.where(s >= 2, theta.sum(axis=1), theta[:, others].sum(axis=1))
   r_dir = -theta_sum
   roll, pitch = roll_pitch(obj_mat, init_mat)
   r_rot = -(np.abs(roll) + np.abs(pitch))
   disp = np.linalg.norm(obj_pos - init_pos, axis=1)
   r_pos = -disp
-  # the termination's sum: the same as r_dir's unless angle_all_from_stage (1..3) sets its own stage
-  angle_from = P.get("angle_all_from_stage", 0.0) or P["dir_all_from_stage"]
-  all_four_term = np.isin(s, [stage for stage in range(4) if stage >= angle_from])
-  theta_term = np.where(all_four_term, theta.sum(axis=1), theta[:, others].sum(axis=1))
-  cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_term > P["theta1"]).astype(np.int32) * 2
+  cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_sum > P["theta1"]).astype(np.int32) * 2
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)
   terminated = (cause != 0).astype(np.int32)
   r_term = np.where(terminated == 1, -P["c_term"], P["c_term"])
-  potential = P["w_det"] * r_det
-  t_det = potential
-  if P.get("det_potential", 0.0) != 0.0:
-    prev = np.zeros(nw) if det_prev is None else np.asarray(det_prev, np.float64)
-    t_det = np.where(prev > 0.0, 0.0, potential - prev)
-  terms = np.stack([t_det, r_x, P["w_att"] * r_att, P["w_dir"] * r_dir, P["w_rot"] * r_rot,
+  terms = np.stack([P["w_det"] * r_det, r_x, P["w_att"] * r_att, P["w_dir"] * r_dir, P["w_rot"] * r_rot,
                     P["w_pos"] * r_pos, r_term], axis=1)
   assert terms.shape == (nw, 7)
-  return dict(reward=terms.sum(axis=1), terms=terms, terminated=terminated, cause=cause, potential=potential,
+  return dict(reward=terms.sum(axis=1), terms=terms, terminated=terminated, cause=cause,
               success=((s == 3) & (terminated == 0)).astype(np.int32), roll=roll, pitch=pitch, disp=disp,
-              theta_sum=theta_sum, theta_term=theta_term)
+              theta_sum=theta_sum)

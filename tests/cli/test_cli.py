@@ -72,6 +72,10 @@ def test_bank_files_are_validated(tmp_path, bank_report):
   np.savez(old, **data)
   with pytest.raises(BankError, match="version"):
     load_bank(old)
+  data["version"] = np.array(1)  # made from the grasp before the upright search
+  np.savez(old, **data)
+  with pytest.raises(BankError, match="made before the upright grasp.*apricot states --out"):
+    load_bank(old)
   corrupt = tmp_path / "corrupt.npz"
   corrupt.write_bytes(good.read_bytes()[:100])
   with pytest.raises(BankError, match="not a readable"):

@@ -32,58 +32,88 @@ def test_task_overrides_change_a_copy_only():
 PRIMITIVES = ("primitive_a", "primitive_b", "primitive_c", "primitive_d")
 
 
-@pytest.mark.parametrize("field, default, task_name, alongside", [
-  ("det_to_face", 0.0, "primitive_a", ()),  # 1: r_det on the distance to the top face
-  ("det_max_stage", 0.0, "primitive_a", ("reward.det_to_face=1",)),  # 1: r_det also over the top
-  ("det_far_edge", 0.0, "primitive_c", ("reward.det_max_stage=1",)),  # 1: r_det on the distance to the far rim
-  ("dir_all_from_stage", 2.0, "primitive_d", ()),  # 1: theta_F in r_dir from stage 1
-  ("angle_all_from_stage", 0.0, "primitive_b", ()),  # 1..3: the termination's own stage for theta_F
+@pytest.mark.parametrize("field, default, value, task_name", [
+  ("det_to_face", 0.0, 1, "primitive_a"),  # 1: r_det on the distance to the top face
+  ("det_max_stage", 1.0, 0, "primitive_c"),  # 0: r_det before the crossover only
 ])
-def test_reward_options_are_task_settings(field, default, task_name, alongside):
-  """Every primitive's reward carries the option at its Table II default; `--set reward.F=1`
-  (int or float text) stores a float that reaches RewardParams and changes nothing else."""
+def test_reward_options_are_task_settings(field, default, value, task_name):
+  """Every primitive's reward carries the option at its default; `--set reward.F=V` (int or
+  float text) stores a float that reaches RewardParams and changes nothing else."""
   from apricot.kernels import reward as rw
 
   for name in PRIMITIVES:
-    assert get_task(name).reward[field] == default, name
+    assert get_task(name).reward[field] == default == rw.READINGS[field], name
   task = get_task(task_name)
-  changed = {field} | {text.split("=")[0].removeprefix("reward.") for text in alongside}
-  for text in (f"reward.{field}=1", f"reward.{field}=1.0"):
-    new = apply_to_task(task, [text, *alongside])
-    assert new.reward[field] == 1.0 and isinstance(new.reward[field], float), text
-    assert getattr(rw.make_params(**new.reward), field) == 1.0
-    assert {k: v for k, v in new.reward.items() if k not in changed} == \
-      {k: v for k, v in task.reward.items() if k not in changed}, "other fields changed"
+  for text in (f"reward.{field}={value}", f"reward.{field}={value}.0"):
+    new = apply_to_task(task, [text])
+    assert new.reward[field] == float(value) and isinstance(new.reward[field], float), text
+    assert getattr(rw.make_params(**new.reward), field) == float(value)
+    assert {k: v for k, v in new.reward.items() if k != field} == \
+      {k: v for k, v in task.reward.items() if k != field}, "other fields changed"
   assert task.reward[field] == default
   with pytest.raises(ApricotError, match="expected a float"):
     apply_to_task(task, [f"reward.{field}=word"])
 
 
-@pytest.mark.parametrize("pairs", [("reward.det_to_face=0.6", "reward.det_far_edge=0.5"), ("reward.det_far_edge=-0.1",),
-                                   ("reward.det_to_face=1.5",)])
-def test_r_det_mix_weights_out_of_range_fail(pairs):
-  with pytest.raises(ApricotError, match="each must be in"):
-    apply_to_task(get_task("primitive_a"), list(pairs))
-  new = apply_to_task(get_task("primitive_a"), ["reward.det_to_face=0.5", "reward.det_far_edge=0.5"])
-  assert (new.reward["det_to_face"], new.reward["det_far_edge"]) == (0.5, 0.5)
+@pytest.mark.parametrize("field", ["det_far_edge", "det_potential", "dir_all_from_stage", "angle_all_from_stage"])
+def test_removed_reward_options_fail_listing_the_valid_keys(field):
+  """A reward option that is gone fails before any work starts, with one line naming it and
+  listing the reward keys there are (the RewardParams fields)."""
+  from apricot.kernels import reward as rw
+
+  task = get_task("primitive_c")
+  with pytest.raises(ApricotError) as err:
+    apply_to_task(task, [f"reward.{field}=1"])
+  text = str(err.value)
+  assert "\n" not in text and f"unknown key {field!r} in reward" in text, text
+  valid = text.split("valid: ", 1)[1].split(", ")
+  assert valid == list(task.reward) and set(valid) == set(rw.PARAM_NAMES), text
+
+
+@pytest.mark.parametrize("text", ["reward.det_to_face=-0.1", "reward.det_to_face=1.5"])
+def test_r_det_mix_weight_out_of_range_fails(text):
+  with pytest.raises(ApricotError, match=r"must be in \[0, 1\]"):
+    apply_to_task(get_task("primitive_a"), [text])
+  for ok in (0.0, 0.5, 1.0):
+    assert apply_to_task(get_task("primitive_a"), [f"reward.det_to_face={ok}"]).reward["det_to_face"] == ok
+
+
+def test_action_scale_is_a_task_setting():
+  """`--set action_scale=X` changes the task's rad per step (and its env's), on a copy; a
+  scale that is not positive, or not a number, is refused."""
+  from apricot.sim.worlds import SimConfig
+
+  task = get_task("primitive_b")
+  before = task.action_scale
+  new = apply_to_task(task, ["action_scale=0.03"])
+  assert new.action_scale == 0.03 and isinstance(new.action_scale, float) and before != 0.03
+  assert new.env_config(SimConfig(num_envs=2, device="cpu")).action_scale == 0.03
+  assert task.action_scale == before and task.env_config(SimConfig(num_envs=2, device="cpu")).action_scale == before
+  assert apply_to_task(task, ["action_scale=1"]).action_scale == 1.0
+  assert new.reward == task.reward and new.episode_length == task.episode_length and new.ppo == task.ppo
+  for bad, message in (("action_scale=-1", "positive number"), ("action_scale=0", "positive number"),
+                       ("action_scale=inf", "expected a float"), ("action_scale=word", "expected a float")):
+    with pytest.raises(ApricotError, match=message):
+      apply_to_task(task, [bad])
 
 
 @pytest.mark.parametrize("task_name", ["primitive_a", "primitive_d"])
-def test_reward_configs_from_before_the_options_load_with_their_defaults(task_name):
-  """A saved reward config lacking any of the later fields (an older checkpoint) loads with the
-  reward it was trained with."""
+def test_reward_configs_without_the_readings_load_with_their_defaults(task_name):
+  """A saved reward config lacking any of the fields the paper gives no number for (READINGS)
+  loads with our defaults for them, which are the tasks' own."""
   import itertools
 
   from apricot.kernels import reward as rw
 
   task = get_task(task_name)
-  later = tuple(rw.ADDED_LATER)
-  for k in range(1, len(later) + 1):
-    for lacking in itertools.combinations(later, k):
+  readings = tuple(rw.READINGS)
+  assert set(readings) == {"det_to_face", "det_max_stage", "drop_distance"}, readings
+  for k in range(1, len(readings) + 1):
+    for lacking in itertools.combinations(readings, k):
       old = {key: v for key, v in task.reward.items() if key not in lacking}
       loaded = rw.params_to_dict(rw.make_params(**old))
       assert loaded == task.reward, lacking
-      assert all(loaded[key] == rw.ADDED_LATER[key] for key in lacking), lacking
+      assert all(loaded[key] == rw.READINGS[key] for key in lacking), lacking
 
 
 @pytest.mark.parametrize("pair, message", [

@@ -72,9 +72,14 @@ def test_training_survives_nan_worlds(bank_report, tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_overflowing_worlds_are_reset_and_a_persistent_overflow_stops_the_run(bank_report, tmp_path):
   env = ApricotEnv(EnvConfig(sim=SimConfig(num_envs=4, device="cpu", nconmax=1, njmax=6)), bank_report.bank)
-  env.step(torch.zeros(4, env.num_actions))
-  assert int(((env.broken & 2) != 0).sum()) > 0
-  assert bool(env.dones[(env.broken & 2) != 0].all())
+  _, rewards, dones, _ = env.step(torch.zeros(4, env.num_actions))
+  over = (env.broken & 2) != 0
+  assert int(over.sum()) > 0
+  assert bool(dones[over].all()) and not bool(env.time_outs[over].any())  # terminal for the learner
+  c_term = env.cfg.reward["c_term"]
+  assert torch.allclose(rewards[over], torch.full_like(rewards[over], -c_term))  # no cheaper than a termination
+  term = env.term_names.index("term")
+  assert torch.allclose(env.terms[over].sum(dim=1), rewards[over]) and bool((env.terms[over, term] == -c_term).all())
   bank = tmp_path / "bank.npz"
   save_bank(bank, bank_report.bank)
   with pytest.raises(ApricotError, match="raise --nconmax / --njmax"):

@@ -15,6 +15,7 @@ import warp as wp
 
 import reference as ref
 from apricot.kernels import contact_state as cs
+from apricot.kernels import reward as rw
 
 DEVICE = "cpu"
 SEED = int(os.environ.get("APRICOT_TEST_SEED") or np.random.SeedSequence().entropy % (2**31))
@@ -120,11 +121,11 @@ def launch_record_start(data, reset_mask, start_side, init_pos, init_xmat, stage
 
 
 def launch_contact_state(data, a, eps, tip_radius, link_contact, start_side, stage, crossing_finger):
-  """One contact_state launch. `stage` is a warp int array updated in place (the
-  stored progress, as in a rollout); returns the outputs as NumPy plus 'stage'."""
+  """One contact_state launch. `stage` is a warp int array updated in place (the highest
+  stage reached, as in a rollout); returns the outputs as NumPy plus 'stage'."""
   nw = data["xpos"].shape[0]
   out = dict(side=wp.zeros((nw, 4), dtype=float, device=DEVICE), dz=wp.zeros((nw, 4), dtype=float, device=DEVICE),
-             dtop=wp.zeros((nw, 4), dtype=float, device=DEVICE), dfar=wp.zeros((nw, 4), dtype=float, device=DEVICE),
+             dplane=wp.zeros((nw, 4), dtype=float, device=DEVICE), dtop=wp.zeros((nw, 4), dtype=float, device=DEVICE),
              dx=wp.zeros((nw, 4), dtype=float, device=DEVICE), theta=wp.zeros((nw, 4), dtype=float, device=DEVICE),
              touch=wp.zeros((nw, 4), dtype=int, device=DEVICE), order_ok=wp.zeros(nw, dtype=int, device=DEVICE),
              all_touch=wp.zeros(nw, dtype=int, device=DEVICE), desired=wp.zeros(nw, dtype=int, device=DEVICE),
@@ -147,6 +148,28 @@ def reference_state(data, a, eps, tip_radius, link_contact, start_side, stage, c
   return ref.contact_state(OBJECT_BODY, TIP_SITES, np.asarray(tip_radius, np.float64), crossing_finger,
                            a.astype(np.float64), eps.astype(np.float64), d["xpos"], d["xmat"], d["site_xpos"],
                            d["site_xmat"], link_contact, start_side, np.asarray(stage), sdf=sdf)
+
+
+def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dplane, dtop, dx, theta):
+  """One reward launch (pose arrays [w, NBODY, ...]); returns the outputs as NumPy."""
+  nw = len(stage_out)
+  out = dict(reward=wp.zeros(nw, dtype=float, device=DEVICE), terms=wp.zeros((nw, 7), dtype=float, device=DEVICE),
+             terminated=wp.zeros(nw, dtype=int, device=DEVICE), cause=wp.zeros(nw, dtype=int, device=DEVICE),
+             success=wp.zeros(nw, dtype=int, device=DEVICE))
+  f32 = lambda v: np.asarray(v, np.float32)
+  rw.reward(params=params, crossing_finger=int(crossing_finger), object_body=OBJECT_BODY, xpos=_arr(f32(xpos), wp.vec3),
+            xmat=_arr(f32(xmat), wp.mat33), init_pos=_arr(f32(init_pos), wp.vec3),
+            init_xmat=_arr(f32(init_xmat), wp.mat33), stage_out=_arr(np.asarray(stage_out, np.int32), int),
+            dplane=_arr(f32(dplane), float), dtop=_arr(f32(dtop), float), dx=_arr(f32(dx), float),
+            theta=_arr(f32(theta), float), **out, device=DEVICE)
+  return {k: v.numpy() for k, v in out.items()}
+
+
+def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dplane, dtop, dx, theta):
+  """reference.reward on the same inputs, rounded to float32 as the kernel sees them."""
+  d = lambda v: np.asarray(v, np.float32).astype(np.float64)
+  return ref.reward(params, f, d(xpos)[:, OBJECT_BODY], d(xmat)[:, OBJECT_BODY], d(init_pos), d(init_xmat),
+                    stage_out, d(dplane), d(dtop), d(dx), d(theta))
 
 
 def touching_links(rng, touch):
@@ -186,9 +209,20 @@ class Script:
     self.stage = _arr(st, int)
     return d
 
-  def step(self, tips, theta, touch):
+  def step(self, tips, theta, touch, f_links=None):
+    """One contact_state launch on the given object-frame tips. The touching fingers get random
+    link flags; the crossing finger F, when it touches, always with its middle or distal link
+    (so that its touch counts for `desired`), or exactly with f_links (proximal, middle, distal)."""
     d = self.data(tips, theta)
-    links = touching_links(self.rng, np.broadcast_to(touch, (self.nw, 4)))
+    touch = np.broadcast_to(touch, (self.nw, 4)).astype(bool)
+    links = touching_links(self.rng, touch).reshape(self.nw, 4, 3)
+    f = self.f
+    if f_links is None:
+      links[np.arange(self.nw), f, self.rng.integers(1, 3, self.nw)] = 1
+    else:
+      links[:, f] = np.asarray(f_links, np.int32)
+    links[:, f] *= touch[:, f, None]
+    links = links.reshape(self.nw, 12)
     got = launch_contact_state(d, self.a, self.eps, self.tip_radius, links, self.start_side, self.stage, self.f)
     return d, links, got
 
@@ -205,9 +239,11 @@ def random_state_inputs(rng, nw):
                    rng.uniform(-a64[:, 1] - m, a64[:, 1] + m, (4, nw)).T,
                    rng.uniform(a64[:, 2] - 0.04, a64[:, 2] + m, (4, nw)).T], axis=-1)
   # A third of the worlds start from the (clockwise) grasp layout with noise, so that
-  # order_ok, desired and stage 3 occur often.
+  # order_ok, desired and stage 3 occur often; their tips 0 to 25 mm below the top, so that
+  # some crossing tips are below it with their surface above it (dz_F < r_F: not desired).
   grasp = rng.random(nw) < 1 / 3
-  tips[grasp] = grasp_layout(a[grasp], tip_radius, 0.02) + rng.uniform(-0.004, 0.004, (grasp.sum(), 4, 3))
+  z_below = rng.uniform(0.0, 0.025, grasp.sum())
+  tips[grasp] = grasp_layout(a[grasp], tip_radius, z_below) + rng.uniform(-0.004, 0.004, (grasp.sum(), 4, 3))
   rot = ref.random_rotations(rng, nw * 4).reshape(nw, 4, 3, 3)
   data = world_data(rng, pos, mat, tips, rot)
   touch = np.where(rng.random((nw, 1)) < 0.5, True, rng.random((nw, 4)) < 0.6)

@@ -1,7 +1,7 @@
 """kernels/contact_state.py against the NumPy references in tests/reference.py: contact
 flags, start records, the contact-state on random worlds, stage boundaries, pointing angles,
-the clockwise order and scripted trajectories (the top-face and far-rim distances are in
-test_top_face.py).
+the clockwise order and scripted trajectories (the top-face and plane distances are in
+test_top_face.py, hand-built crossing stages and desired states in test_crossing_stage.py).
 
 Random inputs are fresh every run: the seed is drawn per run (override with
 APRICOT_TEST_SEED) and printed in every assertion message.
@@ -146,6 +146,9 @@ def test_contact_state_matches_reference_on_random_worlds():
   data, a, eps, tip_radius, links, start_side, stage0 = random_state_inputs(rng, nw)
   seen_stage = np.zeros(4, int)
   seen_step = {"0->1": 0, "1->2": 0, "stay0": 0, "stay1": 0}
+  # the stage now against the highest one reached: back at 0 after having crossed, over the top
+  # again after having been down the far side; desired lost on the height alone
+  seen_now = {"reached >= 1, now 0": 0, "reached 2, now 1": 0, "surface above the top": 0}
   ambiguous = 0
   r = None
   clear_end = None
@@ -157,7 +160,7 @@ def test_contact_state_matches_reference_on_random_worlds():
     clear_end = away_from_the_ends(r["p_obj"], a)
     np.testing.assert_allclose(got["dz"], r["dz"], atol=2e-6, err_msg=msg(tag, "dz"))
     np.testing.assert_allclose(got["dtop"][clear_end], r["dtop"][clear_end], atol=3e-6, err_msg=msg(tag, "dtop"))
-    np.testing.assert_allclose(got["dfar"][clear_end], r["dfar"][clear_end], atol=3e-6, err_msg=msg(tag, "dfar"))
+    np.testing.assert_allclose(got["dplane"], r["dplane"], atol=2e-6, err_msg=msg(tag, "dplane"))
     np.testing.assert_allclose(got["theta"], r["theta"], atol=2e-5, err_msg=msg(tag, "theta"))
     np.testing.assert_allclose(got["dx"], r["dx"], atol=1e-3, err_msg=msg(tag, "dx vs reference distance (1 mm)"))
     np.testing.assert_array_equal(got["touch"], r["touch"], err_msg=msg(tag, "touch"))
@@ -168,13 +171,18 @@ def test_contact_state_matches_reference_on_random_worlds():
     # Discrete outputs only where no input sits within rounding of a decision boundary.
     p_f = r["p_obj"][:, f]
     clear = ((r["order_margin"] > 1e-4) & (np.abs(p_f[:, 0]) > 1e-6) & (np.abs(r["dz"][:, f]) > 1e-6)
-             & (np.abs(r["outline_F"] - 1.0) > 1e-4))
+             & (np.abs(r["dz"][:, f] - tip_radius[f]) > 1e-6) & (np.abs(r["outline_F"] - 1.0) > 1e-4))
     ambiguous += int((~clear).sum())
     for k in ("order_ok", "desired", "stage", "stage_out"):
       np.testing.assert_array_equal(got[k][clear], r[k][clear], err_msg=msg(tag, k))
     assert np.all(got["stage"] <= 2) and np.all(got["stage"] >= stage0), \
       msg(tag, "stored progress left 0..2 or went back")
     seen_stage += np.bincount(got["stage_out"][clear], minlength=4)
+    now = got["stage_out"][clear]
+    seen_now["reached >= 1, now 0"] += int(np.sum((got["stage"][clear] >= 1) & (now == 0)))
+    seen_now["reached 2, now 1"] += int(np.sum((got["stage"][clear] == 2) & (now == 1)))
+    lifted = (r["dz"][:, f] > 0) & (r["dz"][:, f] < tip_radius[f]) & (r["all_touch"] == 1) & (r["order_ok"] == 1)
+    seen_now["surface above the top"] += int(np.sum(lifted[clear] & (now == 2)))
     seen_step["0->1"] += int(np.sum((stage0 == 0) & (got["stage"] == 1)))
     seen_step["1->2"] += int(np.sum((stage0 == 1) & (got["stage"] == 2)))
     seen_step["stay0"] += int(np.sum((stage0 == 0) & (got["stage"] == 0)))
@@ -182,6 +190,7 @@ def test_contact_state_matches_reference_on_random_worlds():
   assert ambiguous < 0.05 * 4 * nw, msg(f"{ambiguous} worlds too close to a boundary to compare")
   assert np.all(seen_stage >= 3), msg("random worlds did not cover every reported stage:", seen_stage)
   assert min(seen_step.values()) >= 3, msg("random worlds did not cover the transitions:", seen_step)
+  assert min(seen_now.values()) >= 3, msg("random worlds did not cover the stage-now cases:", seen_now)
   assert 0 < np.sum(r["order_ok"]) < nw, msg("order_ok constant over the random worlds")
 
 
@@ -215,37 +224,42 @@ def test_dx_is_sdf_of_the_object_frame_tip_minus_radius():
 # ----------------------------------------------------------------------------- boundaries
 
 def test_stage_boundaries_exact():
-  """Identity object pose at the origin, so object-frame coordinates are exact floats."""
-  cases = []  # (e2, tip (in units of a unless absolute), start side of F, stored stage, expected stage)
+  """Identity object pose at the origin, so object-frame coordinates are exact floats. Each
+  case: the stored (highest) stage before the step, the one after it and the stage now."""
+  cases = []  # (name, tip, start side of F, stage before, stage reached, stage now, e2)
 
-  def add(name, xyz, start, stage, expect, e2=0.5):
-    cases.append((name, xyz, start, stage, expect, e2))
+  def add(name, xyz, start, stage, reached, now, e2=0.5):
+    cases.append((name, xyz, start, stage, reached, now, e2))
 
   a1, a2, a3 = np.float32(0.0125), np.float32(WIDTH / 2), np.float32(HEIGHT / 2)
   up, down = np.float32(0.005), np.float32(0.01)
   half = np.float32(0.5)
-  add("dz == 0 over the top: not above", (half * a1, 0, a3), 1, 0, 0)
-  add("just above, inside", (half * a1, 0, a3 + up), 1, 0, 1)
-  add("dz == 0 on the far side: not below", (-a1 - down, 0, a3), 1, 1, 1)
-  add("just below on the far side", (-a1 - down, 0, a3 - down), 1, 1, 2)
-  add("on the outline at y = a2", (0, a2, a3 + up), 1, 0, 1)
-  add("on the outline at x = a1", (a1, 0, a3 + up), 1, 0, 1)
-  add("just outside at y", (0, a2 * np.float32(1.0001), a3 + up), 1, 0, 0)
-  add("just outside at x", (a1 * np.float32(1.0001), 0, a3 + up), 1, 0, 0)
-  add("e2=0.1 corner inside", (np.float32(0.96) * a1, np.float32(0.96) * a2, a3 + up), 1, 0, 1, 0.1)
-  add("e2=0.1 corner outside", (np.float32(0.98) * a1, np.float32(0.98) * a2, a3 + up), 1, 0, 0, 0.1)
-  add("e2=1 diagonal inside", (np.float32(0.7) * a1, np.float32(0.7) * a2, a3 + up), 1, 0, 1, 1.0)
-  add("e2=1 diagonal outside", (np.float32(0.71) * a1, np.float32(0.71) * a2, a3 + up), 1, 0, 0, 1.0)
-  add("centre of the top", (0, 0, a3 + up), 1, 0, 1)
-  add("x == 0 counts as +1: opposite of start -1", (0, a2 + down, a3 - down), -1, 1, 2)
-  add("x == 0 counts as +1: same side as start +1", (0, a2 + down, a3 - down), 1, 1, 1)
-  add("0 -> 2 in one step is not allowed", (-a1 - down, 0, a3 - down), 1, 0, 0)
-  add("stage 2 never goes back", (a1 + down, 0, a3 + up), 1, 2, 2)
-  add("stage 1 never goes back", (a1 + down, 0, a3 - down), 1, 1, 1)
+  add("dz == 0 over the top: not above", (half * a1, 0, a3), 1, 0, 0, 0)
+  add("just above, inside", (half * a1, 0, a3 + up), 1, 0, 1, 1)
+  add("dz == 0 on the far side: not below", (-a1 - down, 0, a3), 1, 1, 1, 0)
+  add("just below on the far side", (-a1 - down, 0, a3 - down), 1, 1, 2, 2)
+  add("on the outline at y = a2", (0, a2, a3 + up), 1, 0, 1, 1)
+  add("on the outline at x = a1", (a1, 0, a3 + up), 1, 0, 1, 1)
+  add("just outside at y", (0, a2 * np.float32(1.0001), a3 + up), 1, 0, 0, 0)
+  add("just outside at x", (a1 * np.float32(1.0001), 0, a3 + up), 1, 0, 0, 0)
+  add("e2=0.1 corner inside", (np.float32(0.96) * a1, np.float32(0.96) * a2, a3 + up), 1, 0, 1, 1, 0.1)
+  add("e2=0.1 corner outside", (np.float32(0.98) * a1, np.float32(0.98) * a2, a3 + up), 1, 0, 0, 0, 0.1)
+  add("e2=1 diagonal inside", (np.float32(0.7) * a1, np.float32(0.7) * a2, a3 + up), 1, 0, 1, 1, 1.0)
+  add("e2=1 diagonal outside", (np.float32(0.71) * a1, np.float32(0.71) * a2, a3 + up), 1, 0, 0, 0, 1.0)
+  add("centre of the top", (0, 0, a3 + up), 1, 0, 1, 1)
+  add("x == 0 counts as +1: opposite of start -1", (0, a2 + down, a3 - down), -1, 1, 2, 2)
+  add("x == 0 counts as +1: same side as start +1", (0, a2 + down, a3 - down), 1, 1, 1, 0)
+  add("0 -> 2 in one step is not allowed", (-a1 - down, 0, a3 - down), 1, 0, 0, 0)
+  add("reached 2, now above the top beside it: 0", (a1 + down, 0, a3 + up), 1, 2, 2, 0)
+  add("reached 2, back over the top: 1", (half * a1, 0, a3 + up), 1, 2, 2, 1)
+  add("reached 2, down the far side again: 2", (-a1 - down, 0, a3 - down), 1, 2, 2, 2)
+  add("reached 2, dz == 0 on the far side: 0", (-a1 - down, 0, a3), 1, 2, 2, 0)
+  add("reached 1, back on the start side: 0", (a1 + down, 0, a3 - down), 1, 1, 1, 0)
+  add("reached 1, over the top again: 1", (-half * a1, 0, a3 + up), 1, 1, 1, 1)
   nw = len(cases)
   f = 3
   a = np.tile(np.array([a1, a2, a3], np.float32), (nw, 1))
-  eps = np.array([[E1, c[5]] for c in cases], np.float32)
+  eps = np.array([[E1, c[6]] for c in cases], np.float32)
   tips = np.tile(np.array([[-0.02, 0.0, 0.04], [0.02, 0.03, 0.04], [0.02, 0.0, 0.04], [0.02, -0.03, 0.04]],
                           np.float32), (nw, 1, 1))
   tips[:, f] = np.array([c[1] for c in cases], np.float32)
@@ -257,11 +271,16 @@ def test_stage_boundaries_exact():
   stage0 = np.array([c[3] for c in cases], np.int32)
   got = launch_contact_state(data, a, eps, np.full(4, 0.008), np.zeros((nw, 12)), start_side, _arr(stage0, int), f)
   for w, c in enumerate(cases):
-    assert got["stage"][w] == c[4] and got["stage_out"][w] == c[4], msg(c[0], "got stage", got["stage"][w])
+    assert got["stage"][w] == c[4] and got["stage_out"][w] == c[5], \
+      msg(c[0], "got stage reached", got["stage"][w], "stage now", got["stage_out"][w])
   assert got["dz"][0, f] == 0.0 and got["dz"][2, f] == 0.0, msg("dz must be exactly 0 at z == a3")
   x0 = [w for w, c in enumerate(cases) if c[1][0] == 0]
   assert np.all(got["side"][x0, f] == 1.0), msg("side at x == 0")
   np.testing.assert_array_equal(got["theta"], 0.0, err_msg=msg("pointing straight down has theta == 0 exactly"))
+  r = reference_state(data, a, eps, np.full(4, 0.008), np.zeros((nw, 12), np.int32), start_side, stage0, f,
+                      sdf=np.zeros((nw, 4)))
+  np.testing.assert_array_equal(r["stage"], [c[4] for c in cases], err_msg=msg("reference: stage reached"))
+  np.testing.assert_array_equal(r["stage_out"], [c[5] for c in cases], err_msg=msg("reference: stage now"))
 
 
 def test_pointing_angle_extremes():
@@ -306,7 +325,7 @@ def test_clockwise_order():
       w = i * reps + k
       tips[w, :, 0] = xy[:, 0] * (a[w, 0] + 0.008)
       tips[w, :, 1] = xy[:, 1]
-      tips[w, :, 2] = a[w, 2] - rng.uniform(0.005, 0.03, 4)
+      tips[w, :, 2] = a[w, 2] - rng.uniform(0.01, 0.03, 4)  # tips wholly below the top (r = 8 mm)
   data = world_data(rng, pos, mat, tips, frames_with_angle(rng, np.full((nw, 4), 0.1)))
   start_side = np.where(np.repeat(base[None, :, 0], nw, 0) > 0, 1.0, -1.0)
   got = launch_contact_state(data, a, eps, np.full(4, 0.008), np.ones((nw, 12)), start_side,
@@ -341,6 +360,8 @@ def test_clockwise_order_rejects_tips_on_one_ray():
 # ----------------------------------------------------------------------------- trajectories
 
 def test_going_around_the_end_never_reaches_stage_2():
+  """R goes around the end of the object (below and above the top's height, never over the
+  face) and comes down on the far side in the desired contact-state: still stage 0."""
   rng = rng_for("around")
   f = 3  # the ring finger, starting on +x at y = -0.03
   nw = 8
@@ -360,15 +381,23 @@ def test_going_around_the_end_never_reaches_stage_2():
       assert np.all(got["stage_out"] == 0) and np.all(got["stage"] == 0), msg(z_name, got["stage_out"])
     # now come down on the far side, next to the face: still not crossed
     tips[:, f] = np.stack([-g, np.full(nw, -0.03), a[:, 2] - 0.015], 1)
-    _, _, got = s.step(tips, 0.1, [1, 1, 1, 1])
-    assert np.all(got["side"][:, f] == -1) and np.all(got["dz"][:, f] > 0), msg("the tip is down on the far side")
+    d, links, got = s.step(tips, 0.1, [1, 1, 1, 1], f_links=(0, 0, 1))
+    assert np.all(got["side"][:, f] == -1) and np.all(got["dz"][:, f] > s.tip_radius[f]), \
+      msg("the tip is wholly down on the far side")
     assert np.all(got["desired"] == 1), msg("the contact-state itself is the desired one")
-    assert np.all(got["stage_out"] == 0), msg("went around the end", z_name, got["stage_out"])
+    assert np.all(got["stage_out"] == 0) and np.all(got["stage"] == 0), msg("went around the end", z_name,
+                                                                             got["stage_out"])
+    r = reference_state(d, s.a, s.eps, s.tip_radius, links, s.start_side, np.zeros(nw, np.int32), f,
+                        sdf=np.zeros((nw, 4)))
+    assert np.all(r["desired"] == 1) and np.all(r["stage_out"] == 0), msg("reference", z_name, r["stage_out"])
     tips[:, f] = np.stack([g, np.full(nw, -0.03), a[:, 2] - 0.015], 1)
     s.step(tips, 0.1, [1, 1, 1, 1])
 
 
 def test_stage_3_is_not_sticky():
+  """Stage 3 only while in the desired contact-state: losing any contact drops it to 2. And
+  every stage is the one of now: back over the top is 1, back on the start side 0, down the
+  far side again 2 or 3, while the stage reached stays 2."""
   rng = rng_for("sticky")
   f = 3
   nw = 8
@@ -377,15 +406,20 @@ def test_stage_3_is_not_sticky():
   tips = grasp_layout(s.a, s.tip_radius)
   tips[:, f, 0] *= -1  # R starts on +x
   s.start(tips, 0.1)
+  over = np.stack([np.zeros(nw), np.full(nw, -0.03), a[:, 2] + 0.01], 1)
+  far = np.stack([-a[:, 0] - s.tip_radius[f], np.full(nw, -0.03), a[:, 2] - 0.015], 1)
+  start = np.stack([a[:, 0] + s.tip_radius[f], np.full(nw, -0.03), a[:, 2] - 0.015], 1)
+  script = [(over, [1, 1, 1, 0])]
+  script += [(far, touch) for touch in ([1, 1, 1, 0], [1, 1, 1, 1], [1, 1, 1, 0], [1, 1, 1, 1], [0, 1, 1, 1],
+                                        [1, 1, 1, 1])]
+  script += [(over, [1, 1, 1, 0]), (start, [1, 1, 1, 1]), (far, [1, 1, 1, 1])]
   seq = []
-  tips[:, f] = np.stack([np.zeros(nw), np.full(nw, -0.03), a[:, 2] + 0.01], 1)  # over the top
-  seq.append(s.step(tips, 0.1, [1, 1, 1, 0])[2])
-  tips[:, f] = np.stack([-a[:, 0] - s.tip_radius[f], np.full(nw, -0.03), a[:, 2] - 0.015], 1)  # down the far side
-  for touch in ([1, 1, 1, 0], [1, 1, 1, 1], [1, 1, 1, 0], [1, 1, 1, 1], [0, 1, 1, 1], [1, 1, 1, 1]):
+  for tip, touch in script:
+    tips[:, f] = tip
     seq.append(s.step(tips, 0.1, touch)[2])
   stages = np.array([g["stage_out"] for g in seq])
   stored = np.array([g["stage"] for g in seq])
-  np.testing.assert_array_equal(stages, np.repeat(np.array([[1, 2, 3, 2, 3, 2, 3]]).T, nw, 1),
-                                err_msg=msg("reported stages (losing any contact drops 3 to 2)"))
-  np.testing.assert_array_equal(stored, np.repeat(np.array([[1, 2, 2, 2, 2, 2, 2]]).T, nw, 1),
-                                err_msg=msg("stored progress"))
+  np.testing.assert_array_equal(stages, np.repeat(np.array([[1, 2, 3, 2, 3, 2, 3, 1, 0, 3]]).T, nw, 1),
+                                err_msg=msg("stages now (losing any contact drops 3 to 2)"))
+  np.testing.assert_array_equal(stored, np.repeat(np.array([[1, 2, 2, 2, 2, 2, 2, 2, 2, 2]]).T, nw, 1),
+                                err_msg=msg("stage reached"))

@@ -13,28 +13,24 @@ import warp as wp
 
 import reference as ref
 from apricot.kernels import reward as rw
-from kernel_cases import DEVICE, NBODY, OBJECT_BODY, Script, _arr, grasp_layout, msg, reference_state, rng_for
+from kernel_cases import (
+  DEVICE,
+  NBODY,
+  OBJECT_BODY,
+  Script,
+  _arr,
+  grasp_layout,
+  launch_reward,
+  msg,
+  reference_reward,
+  reference_state,
+  rng_for,
+)
 
 
 ROWS = {"abc": rw.params_abc, "d": rw.params_d}
-
-
-def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dfar, dx, theta,
-                  det_prev=None):
-  """One reward launch; det_prev (the previous potentials, zeros if None) comes back
-  updated under 'det_prev'."""
-  nw = len(stage_out)
-  prev = _arr(np.zeros(nw, np.float32) if det_prev is None else np.asarray(det_prev, np.float32), float)
-  out = dict(reward=wp.zeros(nw, dtype=float, device=DEVICE), terms=wp.zeros((nw, 7), dtype=float, device=DEVICE),
-             terminated=wp.zeros(nw, dtype=int, device=DEVICE), cause=wp.zeros(nw, dtype=int, device=DEVICE),
-             success=wp.zeros(nw, dtype=int, device=DEVICE))
-  f32 = lambda v: np.asarray(v, np.float32)
-  rw.reward(params=params, crossing_finger=int(crossing_finger), object_body=OBJECT_BODY, xpos=_arr(f32(xpos), wp.vec3),
-            xmat=_arr(f32(xmat), wp.mat33), init_pos=_arr(f32(init_pos), wp.vec3),
-            init_xmat=_arr(f32(init_xmat), wp.mat33), stage_out=_arr(np.asarray(stage_out, np.int32), int),
-            dz=_arr(f32(dz), float), dtop=_arr(f32(dtop), float), dfar=_arr(f32(dfar), float), dx=_arr(f32(dx), float),
-            theta=_arr(f32(theta), float), det_prev=prev, **out, device=DEVICE)
-  return {**{k: v.numpy() for k, v in out.items()}, "det_prev": prev.numpy().copy()}
+REMOVED = ("det_far_edge", "det_potential", "dir_all_from_stage", "angle_all_from_stage")
+"""RewardParams fields that are gone: a config that still sets one is refused."""
 
 
 def bodies(rng, obj_pos, obj_mat):
@@ -46,14 +42,6 @@ def bodies(rng, obj_pos, obj_mat):
   return xpos.astype(np.float32), xmat.astype(np.float32)
 
 
-def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dz, dtop, dfar, dx, theta,
-                     det_prev=None):
-  d = lambda v: np.asarray(v, np.float32).astype(np.float64)
-  prev = None if det_prev is None else d(det_prev)
-  return ref.reward(params, f, d(xpos)[:, OBJECT_BODY], d(xmat)[:, OBJECT_BODY], d(init_pos), d(init_xmat),
-                    stage_out, d(dz), d(dtop), d(dfar), d(dx), d(theta), det_prev=prev)
-
-
 # ----------------------------------------------------------------------------- parameters
 
 def test_table_ii_rows_and_overrides():
@@ -63,6 +51,8 @@ def test_table_ii_rows_and_overrides():
     assert set(got) == set(want), msg(row, sorted(got))
     for k in want:
       assert got[k] == pytest.approx(want[k], rel=1e-6), msg(row, k, got[k], want[k])
+  assert set(rw.RewardParams.vars) == set(rw.PARAM_NAMES) == set(ref.table_params("abc")), \
+    msg("the struct's fields", list(rw.RewardParams.vars))
   p = rw.params_abc(theta2=0.3, drop_distance=0.05)
   got = rw.params_to_dict(p)
   assert got["theta2"] == pytest.approx(0.3) and got["drop_distance"] == pytest.approx(0.05), msg(got)
@@ -71,21 +61,7 @@ def test_table_ii_rows_and_overrides():
   with pytest.raises(TypeError, match="theta_2"):
     rw.params_d(theta_2=0.1)
   assert rw.params_to_dict(rw.params_d(det_to_face=1.0))["det_to_face"] == 1.0, msg("det_to_face override")
-  assert rw.params_to_dict(rw.params_d(det_max_stage=1.0))["det_max_stage"] == 1.0, msg("det_max_stage override")
-  assert rw.params_to_dict(rw.params_d(dir_all_from_stage=1.0))["dir_all_from_stage"] == 1.0, \
-    msg("dir_all_from_stage override")
-  assert rw.params_to_dict(rw.params_d(det_far_edge=1.0))["det_far_edge"] == 1.0, msg("det_far_edge override")
-  assert rw.params_to_dict(rw.params_d(angle_all_from_stage=3.0))["angle_all_from_stage"] == 3.0, \
-    msg("angle_all_from_stage override")
-  assert set(rw.ADDED_LATER) == {"det_to_face", "det_far_edge", "det_potential", "det_max_stage",
-                                 "dir_all_from_stage", "angle_all_from_stage"}, \
-    msg(rw.ADDED_LATER)
-  for lacking in (("det_max_stage",), ("det_to_face", "det_max_stage"), ("dir_all_from_stage",), ("det_far_edge",),
-                  ("det_to_face", "det_max_stage", "dir_all_from_stage")):  # configs from before the fields
-    old = {k: v for k, v in rw.TABLE_II["abc"].items() if k not in lacking}
-    assert rw.params_to_dict(rw.make_params(**old)) == rw.params_to_dict(rw.params_abc()), msg("older config", lacking)
-  with pytest.raises(TypeError, match="missing"):
-    rw.make_params(**{k: v for k, v in rw.TABLE_II["abc"].items() if k != "w_det"})
+  assert rw.params_to_dict(rw.params_d(det_max_stage=0.0))["det_max_stage"] == 0.0, msg("det_max_stage override")
   for name, row in (("a", "abc"), ("B", "abc"), ("primitive_c", "abc"), ("d", "d")):
     expect = rw.params_abc() if row == "abc" else rw.params_d()
     assert rw.params_to_dict(rw.params_for(name)) == rw.params_to_dict(expect), msg("params_for", name)
@@ -94,9 +70,42 @@ def test_table_ii_rows_and_overrides():
   assert rw.TERM_NAMES == ref.TERM_NAMES, msg(rw.TERM_NAMES)
 
 
+def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
+  """The fields the paper gives no number for (READINGS) may be left out of a config and take
+  our defaults; the fields that are gone, and unknown or missing ones, raise a TypeError that
+  lists the fields."""
+  import itertools
+  import re
+
+  assert rw.READINGS == {"det_to_face": ref.DET_TO_FACE, "det_max_stage": ref.DET_MAX_STAGE,
+                         "drop_distance": ref.DROP_DISTANCE}, msg(rw.READINGS)
+  for row, make in (("abc", rw.params_abc), ("d", rw.params_d)):
+    full = rw.params_to_dict(make())
+    assert set(rw.TABLE_II[row]) == set(rw.PARAM_NAMES) - set(rw.READINGS), msg(row, sorted(rw.TABLE_II[row]))
+    for k in range(len(rw.READINGS) + 1):
+      for lacking in itertools.combinations(rw.READINGS, k):
+        cfg = {key: v for key, v in full.items() if key not in lacking}
+        assert rw.params_to_dict(rw.make_params(**cfg)) == full, msg(row, "lacking", lacking)
+    other = dict(det_to_face=0.25, det_max_stage=0.0, drop_distance=0.03)  # given ones win over the defaults
+    assert rw.params_to_dict(rw.make_params(**{**rw.TABLE_II[row], **other})) == {**full, **other}, msg(row)
+  fields = re.escape("fields are " + ", ".join(rw.PARAM_NAMES))
+  full = rw.params_to_dict(rw.params_abc())
+  for name in REMOVED:
+    for make in (lambda **kw: rw.make_params(**full, **kw), rw.params_abc, rw.params_d):
+      with pytest.raises(TypeError, match=fields) as err:
+        make(**{name: 0.0})
+      assert name in str(err.value), msg(name, str(err.value))
+  with pytest.raises(TypeError, match=r"missing \['w_det'\].*" + fields):
+    rw.make_params(**{k: v for k, v in rw.TABLE_II["abc"].items() if k != "w_det"})
+  assert not hasattr(rw, "restart_potential") and not hasattr(rw, "ADDED_LATER"), msg("removed API still there")
+
+
 # ----------------------------------------------------------------------------- random worlds
 
 def random_reward_inputs(rng, nw):
+  """Random poses and contact-state outputs at every stage: (xpos, xmat, init_pos, init_mat,
+  stage, dplane, dtop, dx, theta); dplane = max(|dz| - r, 0) of random heights dz and tip radii
+  r (0 in about a third of the worlds), dtop >= |dz|."""
   init_pos = rng.uniform(-0.1, 0.1, (nw, 3))
   init_mat = ref.random_rotations(rng, nw)
   rel = np.stack([ref.rot_z(rng.uniform(-np.pi, np.pi)) @ ref.rot_x(rng.uniform(-0.3, 0.3))
@@ -107,11 +116,11 @@ def random_reward_inputs(rng, nw):
   xpos, xmat = bodies(rng, obj_pos, obj_mat)
   stage = rng.integers(0, 4, nw)
   dz = rng.uniform(-0.03, 0.03, (nw, 4))
+  dplane = np.maximum(np.abs(dz) - rng.uniform(0.006, 0.012, (1, 4)), 0.0)
   dtop = np.hypot(dz, rng.uniform(0.0, 0.03, (nw, 4)) * (rng.random((nw, 4)) < 0.7))
-  dfar = np.hypot(dz, rng.uniform(0.0, 0.06, (nw, 4)))
   dx = rng.uniform(-0.005, 0.03, (nw, 4))
   theta = rng.uniform(0.0, 0.8, (nw, 4))
-  return xpos, xmat, init_pos, init_mat, stage, dz, dtop, dfar, dx, theta
+  return xpos, xmat, init_pos, init_mat, stage, dplane, dtop, dx, theta
 
 
 def test_reward_matches_reference_on_random_worlds():
@@ -120,22 +129,14 @@ def test_reward_matches_reference_on_random_worlds():
   rows = [("abc", rw.params_abc(), ref.table_params("abc")), ("d", rw.params_d(), ref.table_params("d"))]
   custom = dict(c_X1=rng.uniform(0, 1), c_X2=rng.uniform(0, 1), c_att=rng.uniform(0, 2), c_term=rng.uniform(0, 1),
                 theta1=rng.uniform(1.4, 2.4), theta2=rng.uniform(0.15, 0.3), w_det=rng.uniform(0, 3),
-                det_to_face=rng.uniform(0, 1), det_far_edge=rng.uniform(0, 1), det_max_stage=float(rng.integers(0, 2)), w_att=rng.uniform(0, 3),
-                w_dir=rng.uniform(0, 1), dir_all_from_stage=float(rng.integers(1, 3)),
-                angle_all_from_stage=float(rng.integers(0, 4)), w_rot=rng.uniform(0, 1),
-                w_pos=rng.uniform(0, 1), drop_distance=rng.uniform(0.02, 0.045))
+                det_to_face=rng.uniform(0, 1), det_max_stage=float(rng.integers(0, 2)), w_att=rng.uniform(0, 3),
+                w_dir=rng.uniform(0, 1), w_rot=rng.uniform(0, 1), w_pos=rng.uniform(0, 1),
+                drop_distance=rng.uniform(0.02, 0.045))
   rows.append(("custom", rw.params_abc(**custom), custom))
-  for row in ("abc", "d"):  # r_det on the distance to the top face
-    rows.append((f"{row}, det_to_face=1", ROWS[row](det_to_face=1.0),
-                 {**ref.table_params(row), "det_to_face": 1.0}))
-    rows.append((f"{row}, det_to_face=1, det_max_stage=1", ROWS[row](det_to_face=1.0, det_max_stage=1.0),
-                 {**ref.table_params(row), "det_to_face": 1.0, "det_max_stage": 1.0}))
-    rows.append((f"{row}, det_far_edge=1, det_max_stage=1", ROWS[row](det_far_edge=1.0, det_max_stage=1.0),
-                 {**ref.table_params(row), "det_far_edge": 1.0, "det_max_stage": 1.0}))
-    rows.append((f"{row}, dir_all_from_stage=1", ROWS[row](dir_all_from_stage=1.0),
-                 {**ref.table_params(row), "dir_all_from_stage": 1.0}))
-    rows.append((f"{row}, angle_all_from_stage=3", ROWS[row](angle_all_from_stage=3.0),
-                 {**ref.table_params(row), "angle_all_from_stage": 3.0}))
+  for row in ("abc", "d"):
+    for face, max_stage in ((1.0, 1.0), (rng.uniform(0, 1), 0.0), (0.0, 0.0)):
+      keys = dict(det_to_face=face, det_max_stage=max_stage)
+      rows.append((f"{row}, {keys}", ROWS[row](**keys), {**ref.table_params(row), **keys}))
   causes = np.zeros(3, int)
   alive = success = ambiguous = 0
   for name, params, ref_params in rows:
@@ -145,7 +146,7 @@ def test_reward_matches_reference_on_random_worlds():
       want = reference_reward(ref_params, f, *inputs)
       tag = f"params {name}, crossing finger {f}"
       np.testing.assert_allclose(got["reward"], got["terms"].sum(axis=1), atol=1e-6, err_msg=msg(tag, "reward != sum"))
-      clear = ((np.abs(want["theta_term"] - ref_params["theta1"]) > 1e-5)
+      clear = ((np.abs(want["theta_sum"] - ref_params["theta1"]) > 1e-5)
                & (np.abs(np.abs(want["roll"]) - ref_params["theta2"]) > 1e-5)
                & (np.abs(want["disp"] - ref_params["drop_distance"]) > 1e-6))
       ambiguous += int((~clear).sum())
@@ -166,26 +167,24 @@ def test_reward_matches_reference_on_random_worlds():
 @pytest.mark.parametrize("det_max_stage", [0.0, 1.0])
 def test_det_max_stage_sets_the_stages_that_pay_r_det(det_max_stage):
   """r_det at s <= det_max_stage: stage 0 always, stage 1 only with det_max_stage = 1, stage
-  >= 2 never; on random worlds at every stage, for the height, the face distance, the far-rim
-  distance and a mix of the three."""
+  >= 2 never; on random worlds at every stage, for d^z_F (dplane), the face distance and a
+  random mix of the two."""
   rng = rng_for(f"det_max_stage{det_max_stage}")
   nw = 400
+  d32 = lambda v: np.asarray(v, np.float32).astype(np.float64)
   for row in ("abc", "d"):
-    mix = rng.uniform(0.1, 0.45, 2)
-    for face, far in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), tuple(mix)):
-      params = ROWS[row](det_to_face=face, det_far_edge=far, det_max_stage=det_max_stage)
-      P = {**ref.table_params(row), "det_to_face": face, "det_far_edge": far, "det_max_stage": det_max_stage}
+    for face in (0.0, 1.0, rng.uniform(0.1, 0.9)):
+      params = ROWS[row](det_to_face=face, det_max_stage=det_max_stage)
+      P = {**ref.table_params(row), "det_to_face": face, "det_max_stage": det_max_stage}
       for f in range(4):
         inputs = random_reward_inputs(rng, nw)
-        stage, dz, dtop, dfar = inputs[4], inputs[5], inputs[6], inputs[7]
+        stage, dplane, dtop = inputs[4], inputs[5], inputs[6]
         assert set(np.unique(stage)) == {0, 1, 2, 3}, msg("not every stage drawn", np.unique(stage))
-        tag = f"row {row}, det_to_face {face:.3f}, det_far_edge {far:.3f}, det_max_stage {det_max_stage}, crossing finger {f}"
+        tag = f"row {row}, det_to_face {face:.3f}, det_max_stage {det_max_stage}, crossing finger {f}"
         got = launch_reward(params, f, *inputs)["terms"][:, 0]
         want = reference_reward(P, f, *inputs)["terms"][:, 0]
         np.testing.assert_allclose(got, want, atol=3e-6, err_msg=msg(tag, "r_det vs the reference"))
-        d32 = lambda v: np.asarray(v, np.float32).astype(np.float64)
-        det = -P["w_det"] * ((1.0 - face - far) * np.maximum(d32(dz[:, f]), 0.0) + face * d32(dtop[:, f])
-                             + far * d32(dfar[:, f]))
+        det = -P["w_det"] * ((1.0 - face) * d32(dplane[:, f]) + face * d32(dtop[:, f]))
         for s in range(4):
           at = stage == s
           if s <= det_max_stage:
@@ -194,122 +193,23 @@ def test_det_max_stage_sets_the_stages_that_pay_r_det(det_max_stage):
             assert np.sum(got[at] != 0.0) > 0.3 * np.sum(at), msg(tag, f"too few worlds with r_det at stage {s}")
           else:
             assert np.all(got[at] == 0.0), msg(tag, f"r_det at stage {s}", got[at][got[at] != 0.0])
+        if face == 0.0:  # d^z_F alone: nothing while the tip sphere cuts the plane of the top
+          cut = dplane[:, f] == 0.0
+          assert np.all(got[cut] == 0.0) and np.sum(cut & (stage <= det_max_stage)) >= 10, \
+            msg(tag, "r_det with dplane == 0")
 
 
-def test_det_potential_pays_the_change_of_w_det_r_det():
-  """det_potential = 1 on random worlds at every stage, for the height, the face and the
-  far-rim distance: the det term is w_det r_det now minus det_prev, 0 where det_prev is the
-  restart mark; det_prev comes back as w_det r_det now; every other term is unchanged."""
-  rng = rng_for("det_potential")
-  nw = 400
-  for row in ("abc", "d"):
-    for face, far, max_stage in ((0.0, 0.0, 0.0), (1.0, 0.0, 1.0), (0.0, 1.0, 1.0), (0.3, 0.5, 0.0)):
-      keys = dict(det_to_face=face, det_far_edge=far, det_max_stage=max_stage)
-      params, plain = ROWS[row](det_potential=1.0, **keys), ROWS[row](**keys)
-      P = {**ref.table_params(row), "det_potential": 1.0, **keys}
-      for f in range(4):
-        inputs = random_reward_inputs(rng, nw)
-        prev = -rng.uniform(0.0, 0.5, nw) * P["w_det"] * 0.04
-        restarted = rng.random(nw) < 0.2
-        prev[restarted] = 1.0  # RESTART_POTENTIAL
-        tag = f"row {row}, face {face}, far {far}, det_max_stage {max_stage}, crossing finger {f}"
-        got = launch_reward(params, f, *inputs, det_prev=prev)
-        per_step = launch_reward(plain, f, *inputs)
-        want = reference_reward(P, f, *inputs, det_prev=prev)
-        np.testing.assert_allclose(got["terms"], want["terms"], atol=3e-6, err_msg=msg(tag, "terms vs the reference"))
-        np.testing.assert_allclose(got["det_prev"], per_step["terms"][:, 0], atol=1e-7, err_msg=msg(tag, "det_prev"))
-        np.testing.assert_allclose(got["terms"][~restarted, 0],
-                                   per_step["terms"][~restarted, 0] - np.float32(prev[~restarted]), atol=3e-6,
-                                   err_msg=msg(tag, "the change of the potential"))
-        assert np.all(got["terms"][restarted, 0] == 0.0), msg(tag, "first step after a restart")
-        np.testing.assert_array_equal(got["terms"][:, 1:], per_step["terms"][:, 1:], err_msg=msg(tag, "other terms"))
-        assert np.sum(per_step["terms"][:, 0] != 0.0) > 0.02 * nw, msg(tag, "too few worlds with r_det")
-
-
-def test_det_potential_sums_to_the_change_over_an_episode():
-  """Steps of random stages and distances, carried like the env does (det_prev from the
-  restart mark on): the det terms of an episode sum to its last potential minus its first, so
-  ending early earns nothing from them; a restart in the middle starts a new sum."""
-  rng = rng_for("det_potential_episode")
-  nw, steps, f = 64, 12, 3
-  params = rw.params_abc(w_det=10.0, det_far_edge=1.0, det_max_stage=1.0, det_potential=1.0)
-  plain = rw.params_abc(w_det=10.0, det_far_edge=1.0, det_max_stage=1.0)
-  prev = np.ones(nw, np.float32)  # every world restarted before step 0
-  restart_at = rng.integers(2, steps - 2, nw)
-  det, potential = np.zeros((steps, nw)), np.zeros((steps, nw))
-  for t in range(steps):
-    mask = (t == restart_at).astype(np.int32)
-    mark = _arr(prev.copy(), float)
-    rw.restart_potential(reset_mask=_arr(mask, int), det_prev=mark, device=DEVICE)
-    prev = mark.numpy().copy()
-    assert np.all(prev[mask == 1] == 1.0), msg("restart mark")
-    inputs = random_reward_inputs(rng, nw)
-    got = launch_reward(params, f, *inputs, det_prev=prev)
-    det[t], potential[t] = got["terms"][:, 0], launch_reward(plain, f, *inputs)["terms"][:, 0]
-    prev = got["det_prev"]
-  for w in range(nw):
-    r = restart_at[w]
-    for lo, hi in ((0, r), (r, steps)):
-      total = det[lo:hi, w].sum()
-      assert det[lo, w] == 0.0, msg("first step of an episode", w, lo)
-      assert abs(total - (potential[hi - 1, w] - potential[lo, w])) < 1e-5, \
-        msg("episode sum", w, lo, hi, total, potential[hi - 1, w] - potential[lo, w])
-  assert np.std(potential) > 0.05, msg("potentials did not vary", np.std(potential))
-
-
-@pytest.mark.parametrize("dir_from", [1.0, 2.0])
-def test_angle_all_from_stage_sets_the_termination_alone(dir_from):
-  """angle_all_from_stage = 1, 2, 3: the finger-angle cause sums all four fingers from that
-  stage on and the three others before, whatever dir_all_from_stage is; r_dir and every other
-  term stay as with 0 (which follows dir_all_from_stage). Random worlds at every stage, crossing
-  fingers pointing down, horizontal or curled."""
-  rng = rng_for(f"angle_all_from_stage{dir_from}")
+def test_r_dir_counts_theta_F_from_stage_2():
+  """r_dir and the finger-angle termination sum the three fingers other than F at s < 2 and
+  all four at s >= 2, on random worlds at every stage; some crossing fingers point straight
+  down (theta_F = 0), some are curled into the palm, pointing up (and end the episode at once
+  from stage 2 on, but not before)."""
+  rng = rng_for("r_dir_stages")
   nw = 400
   d32 = lambda v: np.asarray(v, np.float32).astype(np.float64)
   for row in ("abc", "d"):
-    follow = ROWS[row](dir_all_from_stage=dir_from)
-    for angle_from in (1.0, 2.0, 3.0):
-      params = ROWS[row](dir_all_from_stage=dir_from, angle_all_from_stage=angle_from)
-      P = {**ref.table_params(row), "dir_all_from_stage": dir_from, "angle_all_from_stage": angle_from}
-      t1 = P["theta1"]
-      for f in range(4):
-        inputs = list(random_reward_inputs(rng, nw))
-        stage = inputs[4]
-        theta = rng.uniform(0.0, 0.5, (nw, 4))
-        theta[:, f] = rng.choice([0.0, 1.6, 2.8], nw) + rng.uniform(0.0, 0.3, nw)
-        inputs[9] = theta
-        tag = f"row {row}, dir_all_from_stage {dir_from}, angle_all_from_stage {angle_from}, crossing finger {f}"
-        got, base = launch_reward(params, f, *inputs), launch_reward(follow, f, *inputs)
-        want = reference_reward(P, f, *inputs)
-        th = d32(theta)
-        all_sum, others_sum = th.sum(axis=1), th.sum(axis=1) - th[:, f]
-        term_sum = np.where(stage >= angle_from, all_sum, others_sum)
-        clear = (np.abs(all_sum - t1) > 1e-5) & (np.abs(others_sum - t1) > 1e-5)
-        bit = (got["cause"] & 2) > 0
-        np.testing.assert_array_equal(bit[clear], (term_sum > t1)[clear], err_msg=msg(tag, "finger-angle cause"))
-        np.testing.assert_array_equal(got["cause"][clear], want["cause"][clear], err_msg=msg(tag, "cause vs reference"))
-        np.testing.assert_array_equal(got["terms"][:, :6], base["terms"][:, :6], err_msg=msg(tag, "terms but r_term"))
-        for s in range(4):
-          at = stage == s
-          assert np.sum(at & clear & (all_sum > t1) & (others_sum <= t1)) >= 5, msg(tag, f"stage {s} coverage")
-        if angle_from == dir_from:
-          np.testing.assert_array_equal(got["cause"], base["cause"], err_msg=msg(tag, "same stage as r_dir"))
-
-
-@pytest.mark.parametrize("from_stage", [1.0, 2.0])
-def test_dir_all_from_stage_sets_the_stages_that_count_theta_F(from_stage):
-  """r_dir and the finger-angle termination sum all four fingers at s >= dir_all_from_stage and
-  the three others before, on random worlds at every stage; some crossing fingers point
-  straight down (theta_F = 0), some are curled into the palm, pointing up. Against the other
-  setting (2 vs 1) only stage 1 differs: r_dir exactly where theta_F != 0, the cause bit
-  exactly where theta_F takes the sum across theta1."""
-  rng = rng_for(f"dir_all_from_stage{from_stage}")
-  nw = 400
-  d32 = lambda v: np.asarray(v, np.float32).astype(np.float64)
-  for row in ("abc", "d"):
-    params = ROWS[row](dir_all_from_stage=from_stage)
-    other = ROWS[row](dir_all_from_stage=3.0 - from_stage)
-    P = {**ref.table_params(row), "dir_all_from_stage": from_stage}
+    params = ROWS[row]()
+    P = ref.table_params(row)
     t1 = P["theta1"]
     for f in range(4):
       inputs = list(random_reward_inputs(rng, nw))
@@ -320,41 +220,33 @@ def test_dir_all_from_stage_sets_the_stages_that_count_theta_F(from_stage):
       theta[kind < 0.2, f] = 0.0  # pointing straight down
       curled = kind > 0.8
       theta[curled, f] = rng.uniform(2.5, 2.9, curled.sum())  # curled into the palm, pointing up
-      inputs[9] = theta
-      tag = f"row {row}, dir_all_from_stage {from_stage}, crossing finger {f}"
+      inputs[8] = theta
+      tag = f"row {row}, crossing finger {f}"
       got = launch_reward(params, f, *inputs)
-      alt = launch_reward(other, f, *inputs)
       want = reference_reward(P, f, *inputs)
       th = d32(theta)
       all_sum, others_sum = th.sum(axis=1), th.sum(axis=1) - th[:, f]
-      expect_sum = np.where(stage >= from_stage, all_sum, others_sum)
+      expect_sum = np.where(stage >= 2, all_sum, others_sum)
       np.testing.assert_allclose(want["theta_sum"], expect_sum, atol=1e-12, err_msg=msg(tag, "reference sum"))
-      dir_got, dir_alt = got["terms"][:, 3], alt["terms"][:, 3]
-      np.testing.assert_allclose(dir_got, -P["w_dir"] * expect_sum, atol=3e-6, err_msg=msg(tag, "r_dir"))
-      np.testing.assert_allclose(dir_got, want["terms"][:, 3], atol=3e-6, err_msg=msg(tag, "r_dir vs the reference"))
-      bit, bit_alt, bit_want = ((c & 2) > 0 for c in (got["cause"], alt["cause"], want["cause"]))
+      np.testing.assert_allclose(got["terms"][:, 3], -P["w_dir"] * expect_sum, atol=3e-6, err_msg=msg(tag, "r_dir"))
+      np.testing.assert_allclose(got["terms"][:, 3], want["terms"][:, 3], atol=3e-6,
+                                 err_msg=msg(tag, "r_dir vs the reference"))
+      bit, bit_want = ((c & 2) > 0 for c in (got["cause"], want["cause"]))
       clear = (np.abs(all_sum - t1) > 1e-5) & (np.abs(others_sum - t1) > 1e-5)
       assert np.sum(~clear) < 0.01 * nw, msg(tag, "worlds at theta1", np.sum(~clear))
       np.testing.assert_array_equal(bit[clear], (expect_sum > t1)[clear], err_msg=msg(tag, "finger-angle cause"))
       np.testing.assert_array_equal(bit[clear], bit_want[clear], err_msg=msg(tag, "cause vs the reference"))
       for s in range(4):
         at = stage == s
-        n_all, n_others = np.sum(at & clear & (all_sum > t1)), np.sum(at & clear & (others_sum > t1))
-        if s >= from_stage:
-          assert np.all(bit[at & clear] == (all_sum > t1)[at & clear]), msg(tag, f"all four at stage {s}")
-        else:
-          assert np.all(bit[at & clear] == (others_sum > t1)[at & clear]), msg(tag, f"three at stage {s}")
-        assert n_others >= 3 and n_all - n_others >= 3, msg(tag, f"stage {s}: too few terminations", n_all, n_others)
-        if s == 1:  # the two settings disagree here
-          moved = th[:, f] != 0.0
-          np.testing.assert_array_equal(dir_got[at] != dir_alt[at], moved[at], err_msg=msg(tag, "r_dir differs"))
-          crosses = (others_sum <= t1) & (all_sum > t1)
-          np.testing.assert_array_equal((bit != bit_alt)[at & clear], crosses[at & clear],
-                                        err_msg=msg(tag, "cause bit differs"))
-          assert np.sum(at & ~moved) >= 5 and np.sum(at & crosses & clear) >= 5, msg(tag, "stage 1 coverage")
-        else:
-          np.testing.assert_array_equal(dir_got[at], dir_alt[at], err_msg=msg(tag, f"r_dir at stage {s}"))
-          np.testing.assert_array_equal(got["cause"][at], alt["cause"][at], err_msg=msg(tag, f"cause at stage {s}"))
+        by_f = at & clear & (all_sum > t1) & (others_sum <= t1)  # theta_F alone takes the sum across theta1
+        assert np.sum(by_f) >= 3 and np.sum(at & clear & (others_sum > t1)) >= 3, msg(tag, f"stage {s} coverage")
+        assert np.all(bit[by_f] == (s >= 2)), msg(tag, f"theta_F in the termination at stage {s}")
+        down = at & (th[:, f] == 0.0)
+        moved = at & (th[:, f] > 0.0)
+        assert down.sum() >= 3 and moved.sum() >= 3, msg(tag, f"stage {s} coverage of theta_F")
+        shift = got["terms"][:, 3] + P["w_dir"] * others_sum  # theta_F's share of w_dir r_dir
+        np.testing.assert_allclose(shift[moved], -P["w_dir"] * th[moved, f] if s >= 2 else 0.0, atol=3e-6,
+                                   err_msg=msg(tag, f"theta_F in r_dir at stage {s}"))
 
 
 # ----------------------------------------------------------------------------- roll / pitch
@@ -422,6 +314,7 @@ def test_termination_boundaries():
     cases.append(("sum theta just above", np.full(4, (t1 + d_ang) / 4), np.eye(3), np.zeros(3), 3, 2))
     cases.append(("one finger carries the sum", "holder", np.eye(3), np.zeros(3), 1, 2))
     cases.append(("the crossing finger turning away is no termination", "crosser", np.eye(3), np.zeros(3), 1, 0))
+    cases.append(("the crossing finger counts down the far side", "crosser", np.eye(3), np.zeros(3), 2, 2))
     cases.append(("roll just below", quiet, ref.rot_x(t2 - d_ang), np.zeros(3), 2, 0))
     cases.append(("roll just above", quiet, ref.rot_x(t2 + d_ang), np.zeros(3), 3, 4))
     cases.append(("negative roll just above", quiet, ref.rot_x(-t2 - d_ang), np.zeros(3), 0, 4))
@@ -442,11 +335,10 @@ def test_termination_boundaries():
     special = {"holder": np.where(np.arange(4) == holder, t1 + d_ang, 0.0),
                "crosser": np.where(np.arange(4) == f, t1 + d_ang, 0.0)}
     theta = np.stack([special[c[1]] if isinstance(c[1], str) else c[1] for c in cases])
-    dz, dx = rng.uniform(-0.02, 0.02, (2, nw, 4))
-    dtop = np.abs(dz) + 0.01
-    dfar = np.abs(dz) + 0.02
-    got = launch_reward(params, f, xpos, xmat, init_pos, init_mat, stage, dz, dtop, dfar, dx, theta)
-    want = reference_reward(P, f, xpos, xmat, init_pos, init_mat, stage, dz, dtop, dfar, dx, theta)
+    dplane, dx = rng.uniform(0.0, 0.02, (nw, 4)), rng.uniform(-0.005, 0.02, (nw, 4))
+    dtop = dplane + 0.01
+    got = launch_reward(params, f, xpos, xmat, init_pos, init_mat, stage, dplane, dtop, dx, theta)
+    want = reference_reward(P, f, xpos, xmat, init_pos, init_mat, stage, dplane, dtop, dx, theta)
     for w, c in enumerate(cases):
       tag = f"params {name}: {c[0]}"
       assert got["cause"][w] == c[5] and want["cause"][w] == c[5], msg(tag, "cause", got["cause"][w], want["cause"][w])
@@ -468,35 +360,32 @@ def test_drop_distance_is_strict():
   xpos[:, OBJECT_BODY] = disp
   xmat = np.tile(np.eye(3, dtype=np.float32), (nw, NBODY, 1, 1))
   got = launch_reward(params, 0, xpos, xmat, np.zeros((nw, 3)), np.tile(np.eye(3), (nw, 1, 1)), np.full(nw, 3),
-                      np.zeros((nw, 4)), np.zeros((nw, 4)), np.zeros((nw, 4)), np.zeros((nw, 4)), np.full((nw, 4), 0.1))
+                      np.zeros((nw, 4)), np.zeros((nw, 4)), np.zeros((nw, 4)), np.full((nw, 4), 0.1))
   np.testing.assert_array_equal(got["cause"], [0, 0, 1], err_msg=msg("exactly at / one ulp above drop_distance"))
 
 
 # ----------------------------------------------------------------------------- scripted crossing
 
-@pytest.mark.parametrize("crossing_finger,row,face,max_stage,dir_from,far",
-                         [(3, "abc", 0.0, 0.0, 2.0, 0.0), (1, "d", 0.0, 0.0, 2.0, 0.0), (3, "abc", 1.0, 0.0, 2.0, 0.0),
-                          (1, "d", 1.0, 0.0, 2.0, 0.0), (3, "abc", 1.0, 1.0, 2.0, 0.0), (1, "d", 1.0, 1.0, 2.0, 0.0),
-                          (3, "abc", 1.0, 1.0, 1.0, 0.0), (1, "d", 0.0, 0.0, 1.0, 0.0), (3, "abc", 0.0, 1.0, 2.0, 1.0),
-                          (0, "d", 0.0, 1.0, 2.0, 1.0)])
-def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, face, max_stage, dir_from, far):
+@pytest.mark.parametrize("crossing_finger,row,face,max_stage",
+                         [(3, "abc", 0.0, 1.0), (1, "d", 0.0, 1.0), (3, "abc", 1.0, 1.0), (1, "d", 1.0, 1.0),
+                          (3, "abc", 0.0, 0.0), (1, "d", 1.0, 0.0), (0, "d", 0.0, 1.0), (2, "abc", 1.0, 0.0)])
+def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, face, max_stage):
   """F lifts off its start side, rises above the top, moves in towards the footprint,
-  crosses it, comes down on the far side and attaches, then loses and regains contact; the
-  object stays put. face = det_to_face: r_det on the height below the top or on the
-  distance to the top face; max_stage = det_max_stage: r_det at stage 0 only, or also over
-  the top (stage 1); dir_from = dir_all_from_stage: theta_F joins r_dir down the far side
-  (stage 2) or already over the top; far = det_far_edge: r_det on the distance to the far rim
-  (with face = 0), which also pays for moving across the top."""
-  rng = rng_for(f"trajectory{crossing_finger}{face}{max_stage}{dir_from}{far}")
+  crosses it, passes the far rim above the top's height, comes down on the far side and
+  attaches, loses and regains contact, goes back over the top and back to its start side; the
+  object stays put. Every step is paid on the stage F is in now. face = det_to_face: r_det on
+  d^z_F (the plane of the top to the tip's surface) or on the distance to the top face;
+  max_stage = det_max_stage: r_det at stage 0 only, or also over the top (stage 1)."""
+  rng = rng_for(f"trajectory{crossing_finger}{row}{face}{max_stage}")
   f = crossing_finger
-  params = ROWS[row](det_to_face=face, det_far_edge=far, det_max_stage=max_stage, dir_all_from_stage=dir_from)
-  P = {**ref.table_params(row), "det_to_face": face, "det_far_edge": far, "det_max_stage": max_stage,
-       "dir_all_from_stage": dir_from}
+  params = ROWS[row](det_to_face=face, det_max_stage=max_stage)
+  P = {**ref.table_params(row), "det_to_face": face, "det_max_stage": max_stage}
   nw = 6
   s = Script(rng, nw, f)
   a = s.a.astype(np.float64)
   a1, a3 = a[:, 0], a[:, 2]
-  g = a1 + s.tip_radius[f]
+  r_f = s.tip_radius[f]
+  g = a1 + r_f
   tips = grasp_layout(s.a, s.tip_radius)  # the final (clockwise) layout; F starts mirrored
   s0 = -np.sign(tips[0, f, 0])
   tips[:, f, 0] *= -1
@@ -510,48 +399,51 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, fa
   everyone = np.ones(4, int)
   without_f = everyone.copy()
   without_f[f] = 0
-  lift = [a3 - 0.010, a3 - 0.006, a3 - 0.002, a3 + 0.004, a3 + 0.008]
+  hover = a3 + 0.012  # the tip's surface 3-4.5 mm above the top
+  lift = [a3 - 0.010, a3 - 0.006, a3 - 0.002, a3 + 0.004, hover]
   script = [("touch at the start", s0 * g, z0, theta, everyone, 0)]
   script.append(("detach", s0 * (g + 0.004), z0, theta_moving, without_f, 0))
   script += [("lift", s0 * (g + 0.004), z, theta_moving, without_f, 0) for z in lift]
-  script += [("move in above the top", s0 * x, a3 + 0.008, theta_moving, without_f, 0)
+  script += [("move in above the top", s0 * x, hover, theta_moving, without_f, 0)
              for x in (g + 0.001, a1 + 0.001)]  # still outside the outline: |x| > a1
-  script += [("over the top", x, a3 + 0.008, theta_moving, without_f, 1)
-             for x in (s0 * 0.5 * a1, 0.0 * a1, -s0 * 0.5 * a1, -s0 * (g + 0.004))]
+  script += [("over the top", x, hover, theta_moving, without_f, 1)
+             for x in (s0 * 0.5 * a1, 0.0 * a1, -s0 * 0.5 * a1)]
+  script.append(("beyond the far rim, above the top", -s0 * (g + 0.004), hover, theta_moving, without_f, 0))
   script += [("down the far side", -s0 * (g + 0.004), z, theta_moving, without_f, 2) for z in (a3 - 0.003, z0)]
   script.append(("approach", -s0 * (g + 0.002), z0, theta_moving, without_f, 2))
   script.append(("attach", -s0 * g, z0, theta, everyone, 3))
   script.append(("contact lost", -s0 * g, z0, theta, without_f, 2))
   script.append(("contact regained", -s0 * g, z0, theta, everyone, 3))
+  script.append(("back over the top", -s0 * 0.5 * a1, hover, theta_moving, without_f, 1))
+  script.append(("back on the start side", s0 * g, z0, theta, everyone, 0))
 
   rows = []
-  prev = np.zeros(nw, np.int32)  # stored progress before the step (record_start reset it)
+  prev = np.zeros(nw, np.int32)  # the stage reached before the step (record_start reset it)
   for label, x, z, th, touch, expect in script:
     tips[:, f, 0], tips[:, f, 2] = x, z
     d, links, got = s.step(tips, th, touch)
     tag = f"step {len(rows)} ({label})"
-    assert np.all(got["stage_out"] == expect), msg(tag, "stage", got["stage_out"])
-    assert np.all(got["stage"] == min(expect, 2)), msg(tag, "stored progress", got["stage"])
-    rew = launch_reward(params, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, got["stage_out"], got["dz"],
-                        got["dtop"], got["dfar"], got["dx"], got["theta"])
+    reached = np.maximum(prev, min(expect, 2))
+    assert np.all(got["stage_out"] == expect), msg(tag, "stage now", got["stage_out"])
+    np.testing.assert_array_equal(got["stage"], reached, err_msg=msg(tag, "stage reached"))
+    rew = launch_reward(params, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, got["stage_out"], got["dplane"],
+                        got["dtop"], got["dx"], got["theta"])
     rs = reference_state(d, s.a, s.eps, s.tip_radius, links, s.start_side, prev, f)
     np.testing.assert_array_equal(rs["stage_out"], expect, err_msg=msg(tag, "reference stage"))
     prev = got["stage"]
-    want = reference_reward(P, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, rs["stage_out"], rs["dz"],
-                            rs["dtop"], rs["dfar"], rs["dx"], rs["theta"])
+    want = reference_reward(P, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, rs["stage_out"], rs["dplane"],
+                            rs["dtop"], rs["dx"], rs["theta"])
     np.testing.assert_allclose(rew["terms"], want["terms"], atol=1e-3 * max(P["w_att"], 1e-3) + 3e-6,
                                err_msg=msg(tag, "terms vs the reference chain"))
     np.testing.assert_allclose(rew["reward"], rew["terms"].sum(axis=1), atol=1e-6, err_msg=msg(tag, "reward != sum"))
     t = dict(zip(rw.TERM_NAMES, rew["terms"].T))
     dz_f = a3 - z
-    # beside the long face at the tip's y: the gap to the outline along x
-    gap = np.maximum(np.abs(x) - ref.top_outline_x_edge(tips[:, f, 1], a1, a[:, 1], s.eps[:, 1].astype(np.float64)),
-                     0.0)
     if expect <= max_stage:
-      # the far rim at the tip's y, on the side opposite to s0
-      x_far = -s0 * ref.top_outline_x_edge(tips[:, f, 1], a1, a[:, 1], s.eps[:, 1].astype(np.float64))
-      want_det = np.hypot(x - x_far, dz_f) if far else np.hypot(dz_f, gap) if face else np.maximum(dz_f, 0.0)
-      what = "r_det = -dfar_F" if far else "r_det = -dtop_F" if face else "r_det = -max(dz_F, 0)"
+      # beside the long face at the tip's y: the gap to the outline along x
+      gap = np.maximum(np.abs(x) - ref.top_outline_x_edge(tips[:, f, 1], a1, a[:, 1], s.eps[:, 1].astype(np.float64)),
+                       0.0)
+      want_det = np.hypot(dz_f, gap) if face else np.maximum(np.abs(dz_f) - r_f, 0.0)
+      what = "r_det = -dtop_F" if face else "r_det = -max(|dz_F| - r_F, 0)"
       np.testing.assert_allclose(t["det"], -P["w_det"] * want_det, atol=3e-6, err_msg=msg(tag, what))
     else:
       assert np.all(t["det"] == 0.0), msg(tag, "r_det after crossing")
@@ -561,7 +453,7 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, fa
     np.testing.assert_allclose(t["att"], want_att, atol=1e-6, err_msg=msg(tag, "r_att"))
     if expect >= 2:
       np.testing.assert_allclose(got["dx"][:, f], rs["dx"][:, f], atol=1e-3, err_msg=msg(tag, "dx_F"))
-    crossing = th[f] if expect >= dir_from else 0.0
+    crossing = th[f] if expect >= 2 else 0.0
     np.testing.assert_allclose(t["dir"], -P["w_dir"] * (th.sum() - th[f] + crossing), atol=2e-5,
                                err_msg=msg(tag, "r_dir"))
     assert np.all(np.abs(t["rot"]) < 1e-5) and np.all(np.abs(t["pos"]) < 1e-6), msg(tag, "object moved")
@@ -572,22 +464,25 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, fa
   labels = [r[0] for r in rows]
   det = np.array([r[2][:, 0] for r in rows])
   lifting = [i for i, l in enumerate(labels) if l in ("detach", "lift")]
-  below = lifting[:-2]  # the last two lift heights are above the top, beside the object (still stage 0)
-  assert np.all(np.diff(det[below], axis=0) > 0), msg("r_det must increase while lifting", det[below].T)
+  up_to_top = lifting[:4]  # detach and the lift heights below the top
+  assert np.all(np.diff(det[up_to_top], axis=0) >= 0) and np.all(det[up_to_top[0]] < det[up_to_top[1]]), \
+    msg("r_det must increase while lifting up to the top", det[up_to_top].T)
+  if face:
+    assert np.all(np.diff(det[up_to_top], axis=0) > 0), msg("dtop_F falls all the way up", det[up_to_top].T)
+  else:  # d^z_F is 0 while the tip sphere cuts the plane of the top: 6, 2 mm below and 4 mm above it
+    assert np.all(det[lifting[2:5]] == 0.0), msg("no r_det while the tip sphere cuts the plane", det[lifting].T)
+  assert np.all(det[lifting[-1]] < det[lifting[-2]]), msg("lifting far above the top must cost", det[lifting].T)
   moving_in = [lifting[-1]] + [i for i, l in enumerate(labels) if l == "move in above the top"]
-  over = [i for i, l in enumerate(labels) if l == "over the top"]
-  if max_stage >= 1:  # hovering over the face still costs w_det · dtop_F (8 mm above it here)
-    assert np.all(det[over] < -0.5 * P["w_det"] * 0.008), msg("r_det over the top", det[over].T)
-  else:
-    assert np.all(det[over] == 0.0), msg("no r_det over the top", det[over].T)
-  if far:  # the far rim pulls the tip across the top as well
-    assert np.all(np.diff(det[over[:3]], axis=0) > 0), msg("r_det must increase across the top", det[over].T)
-  if face or far:
-    assert np.all(det[lifting[-1]] < det[lifting[-2]]), msg("lifting far above the top must cost", det[lifting].T)
+  if face:
     assert np.all(np.diff(det[moving_in], axis=0) > 0), msg("r_det must increase moving in", det[moving_in].T)
   else:
-    assert np.all(det[lifting[-2:]] == 0.0), msg("no r_det for lifting beyond the top", det[lifting[-2:]].T)
-    assert np.all(det[moving_in] == 0.0), msg("the height alone: nothing for moving in", det[moving_in].T)
+    np.testing.assert_allclose(det[moving_in], np.broadcast_to(det[moving_in[0]], det[moving_in].shape), atol=1e-7,
+                               err_msg=msg("d^z_F alone: nothing for moving in at the same height"))
+  over = [i for i, l in enumerate(labels) if "over the top" in l]
+  if max_stage >= 1:  # hovering over the face still costs r_det
+    assert np.all(det[over] < -0.5 * P["w_det"] * (0.012 - r_f)), msg("r_det over the top", det[over].T)
+  else:
+    assert np.all(det[over] == 0.0), msg("no r_det over the top", det[over].T)
   approach = [labels.index("down the far side") + 1, labels.index("approach"), labels.index("attach")]
   dx_f = np.array([rows[i][3] for i in approach])
   assert np.all(np.diff(dx_f, axis=0) < 0), msg("d^x must shrink while attaching", dx_f.T)

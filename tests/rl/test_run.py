@@ -35,3 +35,43 @@ def test_actor_classes_come_from_apricots_table():
   assert isinstance(kwargs["distribution_cfg"]["class_name"], type)  # a class: rsl-rl resolves no name
   with pytest.raises(ApricotError, match="action distribution 'os:system'"):
     resolve_actor_class({"class_name": "apricot.rl.models:TeacherActor", "distribution_cfg": {"class_name": "os:system"}})
+
+
+def test_a_policy_is_judged_under_its_tasks_default_rules(tmp_path):
+  """A policy trained with a looser Θ1 and a longer episode is judged with the task's own."""
+  import dataclasses
+  import json
+  import math
+
+  from apricot.env.config import EnvConfig
+  from apricot.rl.policy import PolicyFile
+  from apricot.sim.worlds import SimConfig
+  from apricot.tasks import get_task
+
+  task = get_task("primitive_a")
+  trained = task.env_config(SimConfig(num_envs=128))
+  trained = dataclasses.replace(trained, reward={**trained.reward, "theta1": math.radians(150)}, episode_length=150,
+                                action_scale=0.03)
+  policy = PolicyFile(tmp_path / "a.pt", {"config": json.dumps({"env": trained.to_dict()})}, task.name, "teacher")
+  judged = policy.env_config(8, "cpu", 3)
+  assert judged.reward == task.reward and judged.episode_length == task.episode_length
+  assert judged.action_scale == 0.03 and judged.sim.num_envs == 8 and judged.sim.seed == 3  # the policy's own actuation
+  assert "Σθ > 120°" in policy.rules() and "trained under other settings" in policy.rules()
+  same = PolicyFile(tmp_path / "b.pt", {"config": json.dumps({"env": task.env_config(SimConfig()).to_dict()})},
+                    task.name, "teacher")
+  assert "other settings" not in same.rules()
+  assert isinstance(judged, EnvConfig)
+
+
+def test_the_reward_of_holding_still_is_reported_and_a_loss_warned_of(bank_report):
+  from apricot.env.overrides import apply_to_task
+  from apricot.rl.run import report_holding_reward
+  from apricot.tasks import get_task
+
+  said = []
+  paying = apply_to_task(get_task("primitive_a"), ["reward.c_term=1.0"])
+  assert report_holding_reward(paying, bank_report.bank, "cpu", 0, said.append) > 0
+  assert said[0].startswith("holding still earns +") and len(said) == 1
+  costly = apply_to_task(get_task("primitive_a"), ["reward.c_term=0.0", "reward.w_dir=1.0"])
+  assert report_holding_reward(costly, bank_report.bank, "cpu", 0, said.append) < 0
+  assert said[-1].startswith("warning: holding still does not pay")

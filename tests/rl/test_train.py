@@ -124,6 +124,7 @@ def test_cli_train_runs_and_resumes(tmp_path, bank_file):
   assert out.returncode == 0, out.stderr[-2000:]
   assert "resumed" in out.stdout and "Learning iteration 2/3" in out.stdout
   assert "resuming with the checkpoint's --set num_steps_per_env=8" in out.stdout
+  assert "holding still earns" in out.stdout
   assert json.loads(load_checkpoint(tmp_path / "b" / "model_final.pt")["config"])["train"]["num_steps_per_env"] == 8
   assert load_checkpoint(tmp_path / "b" / "model_final.pt")["iteration"] == 2
 

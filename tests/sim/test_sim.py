@@ -54,9 +54,11 @@ def _grasp_start(sim):
   return g, noisy_starts(g, sim, np.zeros(sim.cfg.num_envs, dtype=int), np.random.default_rng(0), 0.0, 0.0)
 
 
-def test_different_shapes_behave_differently(sim):
-  """Identical start pose and commands in every world: the fingers close further on the
-  thin shapes than on the thick ones, so contact geometry and joint angles differ."""
+def test_different_shapes_behave_differently():
+  """Identical start pose, commands and friction in every world: the fingers close further on
+  the thin shapes than on the thick ones, so contact geometry and joint angles differ."""
+  sim = Sim(SimConfig(num_envs=8, device="cpu", seed=2), world_shapes=np.array([0, 0, 4, 4, 8, 8, 20, 20]),
+            world_friction=np.ones(8))
   g, qpos = _grasp_start(sim)
   sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32))
   sim.qvel.zero_()

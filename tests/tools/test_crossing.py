@@ -12,7 +12,7 @@ from apricot.env.config import EnvConfig
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.eval.starts import bank_worlds
-from apricot.sim.bank import BankError, load_bank, save_bank
+from apricot.sim.bank import BANK_VERSION, BankError, load_bank, save_bank
 from apricot.sim.worlds import SimConfig
 from apricot.tools.crossing import crossing_stage, crossing_starts, policy_states, with_crossing_starts
 
@@ -78,12 +78,12 @@ def test_an_env_starts_the_crossing_where_the_bank_has_it(crossing, bank_report,
 def test_banks_without_crossing_fields_load_and_bad_ones_do_not(bank_report, tmp_path):
   b = bank_report.bank
   old = tmp_path / "old.npz"
-  np.savez(old, format=np.array("apricot-bank"), version=np.array(1), source=np.array("sim"),
+  np.savez(old, format=np.array("apricot-bank"), version=np.array(BANK_VERSION), source=np.array("sim"),
            **{k: getattr(b, k) for k in ("qpos", "qvel", "ctrl", "shape_id", "friction", "contacts")})
   loaded = load_bank(old)
   assert loaded.stage.shape == (len(b),) and not loaded.stage.any() and not loaded.start_side.any()
   bad = tmp_path / "bad.npz"
-  np.savez(bad, format=np.array("apricot-bank"), version=np.array(1), source=np.array("sim"),
+  np.savez(bad, format=np.array("apricot-bank"), version=np.array(BANK_VERSION), source=np.array("sim"),
            stage=np.full(len(b), 3), **{k: getattr(b, k) for k in ("qpos", "qvel", "ctrl", "shape_id", "friction",
                                                                    "contacts")})
   with pytest.raises(BankError, match="stage must be"):

@@ -37,7 +37,8 @@ def test_ring_finger_reach_from_a_held_grasp(bank_report):
       assert np.isnan(r.far_gap_min)
     if r.far_side:
       assert 0.0 <= r.far_flexion_min <= 1.5708 + 1e-6, r
-  assert finger_reach(bank_report.bank, rows[:1], "R", points=5) == results[:1], "not deterministic"
+  again = finger_reach(bank_report.bank, rows[:1], "R", points=5)
+  assert [repr(r) for r in again] == [repr(r) for r in results[:1]], "not deterministic"  # repr: nan == nan
 
 
 def test_thumb_grid_moves_its_four_joints_over_the_top(bank_report):

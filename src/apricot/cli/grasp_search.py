@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import time
 from pathlib import Path
 
 from apricot.cli.args import add_device, non_negative_int, output_path, positive_int
@@ -10,12 +12,23 @@ from apricot.files import atomic_write
 from apricot.sim.grasp import load_grasp, search
 
 
+def _non_negative_float(text: str) -> float:
+  try:
+    value = float(text)
+  except ValueError:
+    value = -1.0
+  if not value >= 0.0:
+    raise argparse.ArgumentTypeError(f"expected a non-negative number, got {text!r}")
+  return value
+
+
 def run(args) -> None:
   init = load_grasp(args.init) if args.init else None
+  start = time.time()
   grasp = search(iterations=args.iterations, population=args.population, device=args.device,
-                 seed=args.seed, init=init, log=lambda s: print(s, flush=True))
+                 seed=args.seed, init=init, angle_weight=args.angle_weight, log=lambda s: print(s, flush=True))
   atomic_write(args.out, lambda tmp: Path(tmp).write_text(json.dumps(grasp.to_json(), indent=1)))
-  print(f"wrote {args.out}")
+  print(f"wrote {args.out} in {time.time() - start:.0f} s")
 
 
 def register(sub) -> None:
@@ -25,5 +38,7 @@ def register(sub) -> None:
   p.add_argument("--iterations", type=positive_int, default=8)
   p.add_argument("--population", type=positive_int, default=24)
   p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--angle-weight", type=_non_negative_float, default=0.5,
+                 help="score charged per radian of the holding fingers' mean summed pointing angle (default 0.5)")
   add_device(p)
   p.set_defaults(run=run)

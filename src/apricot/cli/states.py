@@ -9,10 +9,14 @@ from apricot.cli.args import add_device, non_negative_int, output_path, positive
 from apricot.errors import ApricotError
 from apricot.eval.rollout import chain_bank
 from apricot.rl.checkpoint import load_checkpoint
-from apricot.rl.run import obtain_bank
+from apricot.rl.run import obtain_bank, report_holding_reward
 from apricot.sim.bank import BankConfig, format_report, generate_bank, save_bank
 from apricot.sim.shapes import ALL_SHAPES, SHAPE_SETS
 from apricot.tasks import get_task
+
+
+GRASP_TASK = "primitive_a"
+"""The task that starts from the grasp bank: its reward judges holding still at the grasps."""
 
 
 def run(args) -> None:
@@ -31,6 +35,7 @@ def run(args) -> None:
     raise ApricotError("no grasp held; nothing written")
   save_bank(args.out, report.bank)
   print(f"wrote {len(report.bank)} states to {args.out} in {report.seconds:.1f} s")
+  report_holding_reward(get_task(GRASP_TASK), report.bank, args.device, args.seed)
 
 
 def _chain_states(args) -> None:
@@ -51,6 +56,7 @@ def _chain_states(args) -> None:
     raise ApricotError(f"no episode of {source.name} succeeded; nothing written")
   save_bank(args.out, bank)
   print(f"wrote {len(bank)} states for {args.task} to {args.out}")
+  report_holding_reward(get_task(args.task), bank, args.device, args.seed)
 
 
 def register(sub) -> None:

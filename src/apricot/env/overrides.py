@@ -63,24 +63,29 @@ def set_in(tree: dict, key: str, value, what: str) -> None:
 
 
 def apply_to_task(task: TaskSpec, pairs) -> TaskSpec:
-  """The task with its overrides: 'reward.X' (a RewardParams field), 'episode_length', or a
-  path into the rsl-rl runner config ('algorithm.learning_rate', 'num_steps_per_env', …)."""
-  ppo, reward, episode_length = task.ppo_config(), dict(task.reward), task.episode_length
+  """The task with its overrides: 'reward.X' (a RewardParams field), 'episode_length',
+  'action_scale', or a path into the rsl-rl runner config ('algorithm.learning_rate',
+  'num_steps_per_env', …)."""
+  ppo, reward = task.ppo_config(), dict(task.reward)
+  episode_length, action_scale = task.episode_length, task.action_scale
   for text in pairs:
     key, value = parse(text)
     if key == "episode_length":
       episode_length = _checked(key, episode_length, value)
       if episode_length <= 0:
         raise ApricotError(f"--set episode_length: expected a positive integer, got {episode_length}")
+    elif key == "action_scale":
+      action_scale = _checked(key, action_scale, value)
+      if not 0.0 < action_scale < float("inf"):
+        raise ApricotError(f"--set action_scale: expected a positive number (rad per step), got {action_scale}")
     elif key.startswith("reward."):
       set_in({"reward": reward}, key, value, task.name)
     else:
       set_in(ppo, key, value, f"{task.name}'s PPO config")
-  face, far = reward.get("det_to_face", 0.0), reward.get("det_far_edge", 0.0)
-  if min(face, far) < 0.0 or face + far > 1.0:  # the weights of r_det's mix of three distances
-    raise ApricotError(f"--set reward.det_to_face={face:g} reward.det_far_edge={far:g}: each must be in [0, 1] "
-                       "and their sum at most 1")
-  return dataclasses.replace(task, ppo=ppo, reward=reward, episode_length=episode_length)
+  face = reward.get("det_to_face", 0.0)
+  if not 0.0 <= face <= 1.0:  # the weight of r_det's mix of two distances
+    raise ApricotError(f"--set reward.det_to_face={face:g}: must be in [0, 1]")
+  return dataclasses.replace(task, ppo=ppo, reward=reward, episode_length=episode_length, action_scale=action_scale)
 
 
 def apply_to_dataclass(cfg, pairs, what: str):

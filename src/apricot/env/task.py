@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 
 from apricot.env.config import EnvConfig
 from apricot.sim.worlds import SimConfig
@@ -62,6 +63,8 @@ class TaskSpec:
   initial_states: str
   """'sim' (a generated grasp bank) or the name of the task whose final states start this one."""
   episode_length: int = 100
+  action_scale: float = EnvConfig.action_scale
+  """rad of target change per control step at |a| = 1."""
   reward_kind: str = "apricot"
   """'apricot' (kernels/reward.py, RewardParams) or 'rotation' (kernels/baseline_reward.py, RotationParams)."""
   ppo: dict = dataclasses.field(default_factory=default_ppo)
@@ -69,7 +72,17 @@ class TaskSpec:
   def ppo_config(self) -> dict:
     return copy.deepcopy(self.ppo)
 
+  def rules(self) -> str:
+    """The termination and success rules in words, for the evaluation reports."""
+    if self.reward_kind == "rotation":
+      return (f"dropped beyond {100 * self.reward['drop_distance']:g} cm, {self.episode_length} steps, "
+              "success by the half-turn test")
+    r = self.reward
+    return (f"Σθ > {math.degrees(r['theta1']):.0f}°, |roll| > {math.degrees(r['theta2']):.0f}°, dropped beyond "
+            f"{100 * r['drop_distance']:g} cm; {self.episode_length} steps; success = the desired contact-state "
+            "at the episode's end")
+
   def env_config(self, sim: SimConfig) -> EnvConfig:
     """The environment this task trains in, over the given worlds."""
     return EnvConfig(sim=sim, crossing_finger=self.crossing_finger or 0, reward=dict(self.reward),
-                     reward_kind=self.reward_kind, episode_length=self.episode_length)
+                     reward_kind=self.reward_kind, episode_length=self.episode_length, action_scale=self.action_scale)

@@ -76,6 +76,9 @@ class ApricotEnv:
     self.rotation = cfg.reward_kind == "rotation"
     self.params = brw.make_rotation_params(**cfg.reward) if self.rotation else rw.make_params(**cfg.reward)
     self.term_names = brw.BASELINE_TERM_NAMES if self.rotation else rw.TERM_NAMES
+    self.penalty_term = "drop" if self.rotation else "term"
+    """The term that carries the termination penalty, which an overflowing world pays too."""
+    self.termination_penalty = float(cfg.reward["c_drop"] if self.rotation else cfg.reward["c_term"])
     self.grasp_pos = wp.vec3(*load_grasp().object_pos.astype(np.float32))
 
     order = np.argsort(bank.shape_id, kind="stable").astype(np.int32)
@@ -100,12 +103,11 @@ class ApricotEnv:
       self._stage, self._stage_out = z(n, dtype=int), z(n, dtype=int)
       self._start_side = z(n, 4)
       self._init_pos, self._init_xmat = z(n, dtype=wp.vec3), z(n, dtype=wp.mat33)
-      self._side, self._dz, self._dtop, self._dfar = z(n, 4), z(n, 4), z(n, 4), z(n, 4)
+      self._side, self._dz, self._dplane, self._dtop = z(n, 4), z(n, 4), z(n, 4), z(n, 4)
       self._dx, self._theta = z(n, 4), z(n, 4)
       self._touch = z(n, 4, dtype=int)
       self._order_ok, self._all_touch, self._desired = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
       self._reward, self._terms = z(n), z(n, len(self.term_names))
-      self._det_prev = z(n)
       self._total_yaw, self._prev_yaw, self._prev_q = z(n), z(n), z(n, sim.nhand)
       self._terminated, self._cause, self._success = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
       self._episode_length, self._time_out = z(n, dtype=int), z(n, dtype=int)
@@ -151,7 +153,8 @@ class ApricotEnv:
   def _draw_starts(self, force: bool = False) -> None:
     s = self.sim
     ep.episode(max_episode_length=self.cfg.episode_length, max_speed=self.cfg.max_speed,
-               overflow_mask=BUFFER_OVERFLOW, seed=self.cfg.sim.seed, force_reset=int(force),
+               overflow_mask=BUFFER_OVERFLOW, overflow_penalty=self.termination_penalty,
+               penalty_term=self.term_names.index(self.penalty_term), seed=self.cfg.sim.seed, force_reset=int(force),
                world_shape=self._world_shape, bank_start=self._bank_start, bank_count=self._bank_count,
                bank_order=self._bank_order, terminated=self._terminated, qpos=s.data.qpos, qvel=s.data.qvel,
                overflow=s.data.overflow, counter=self._counter, episode_length=self._episode_length,
@@ -179,8 +182,6 @@ class ApricotEnv:
     if self.rotation:
       brw.rotation_start(restart=self._done, qpos=d.qpos, nhand=s.nhand, total_yaw=self._total_yaw,
                         prev_yaw=self._prev_yaw, prev_q=self._prev_q, device=s.device)
-    else:
-      rw.restart_potential(reset_mask=self._done, det_prev=self._det_prev, device=s.device)
     ob.observe(nhand=s.nhand, object_body=s.object_body, object_geom=s.object_geom, joint_noise=self.cfg.joint_noise,
                seed=self.cfg.sim.seed + 1, grasp_pos=self.grasp_pos, half_extents=self._half_extents, eps=self._eps,
                geom_friction=s.model.geom_friction, ctrl=d.ctrl, qpos=d.qpos, last_action=self._last_action,
@@ -208,7 +209,7 @@ class ApricotEnv:
                      crossing_finger=self.cfg.crossing_finger, half_extents=self._half_extents, eps=self._eps,
                      xpos=d.xpos, xmat=d.xmat, site_xpos=d.site_xpos, site_xmat=d.site_xmat,
                      link_contact=s.link_contact, start_side=self._start_side, stage=self._stage, side=self._side,
-                     dz=self._dz, dtop=self._dtop, dfar=self._dfar, dx=self._dx, theta=self._theta,
+                     dz=self._dz, dplane=self._dplane, dtop=self._dtop, dx=self._dx, theta=self._theta,
                      touch=self._touch, order_ok=self._order_ok, all_touch=self._all_touch, desired=self._desired,
                      stage_out=self._stage_out, device=s.device)
     outputs = dict(reward=self._reward, terms=self._terms, terminated=self._terminated, cause=self._cause,
@@ -222,8 +223,8 @@ class ApricotEnv:
     else:
       rw.reward(params=self.params, crossing_finger=self.cfg.crossing_finger, object_body=s.object_body,
                 xpos=d.xpos, xmat=d.xmat, init_pos=self._init_pos, init_xmat=self._init_xmat,
-                stage_out=self._stage_out, dz=self._dz, dtop=self._dtop, dfar=self._dfar, dx=self._dx,
-                theta=self._theta, det_prev=self._det_prev, **outputs, device=s.device)
+                stage_out=self._stage_out, dplane=self._dplane, dtop=self._dtop, dx=self._dx, theta=self._theta,
+                **outputs, device=s.device)
 
   def episode(self) -> None:
     """Phase 4: episode clock, broken-world check and reset draws, masked resets from the bank,
@@ -269,13 +270,18 @@ class ApricotEnv:
     extras = {"time_outs": self.time_outs.clone(), "log": self.episode_stats.update(self)}
     return self.get_observations(), self.rewards.clone(), self.dones.clone(), extras
 
-  def overflow_report(self) -> str:
-    """What filled up, with the observed peaks, naming the setting to raise."""
+  def buffer_peaks(self) -> tuple[int, int]:
+    """(most contacts in one world, most constraint rows in one world) at the current state."""
     d = self.sim.data
     nacon = int(d.nacon.numpy()[0])
     worlds = d.contact.worldid.numpy()[: min(nacon, d.naconmax)]
     peak_con = int(np.bincount(worlds, minlength=1).max()) if len(worlds) else 0
-    peak_efc = int(self.sim.nefc.max())
+    return peak_con, int(self.sim.nefc.max())
+
+  def overflow_report(self) -> str:
+    """What filled up, with the observed peaks, naming the setting to raise."""
+    d = self.sim.data
+    peak_con, peak_efc = self.buffer_peaks()
     return (f"contact/constraint buffers overflow persistently: peak {peak_con} contacts in one world "
             f"(nconmax {self.cfg.sim.nconmax} per world, {d.naconmax} shared), peak {peak_efc} constraint rows "
             f"(njmax {self.cfg.sim.njmax}); raise --nconmax / --njmax")

@@ -82,7 +82,7 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
     if len(ids) == 0 or stopped:
       break
     if log:
-      log(f"{policy.task}: {len(ids)} worlds, one episode each ...")
+      log(f"{policy.task}: {len(ids)} worlds, one episode each; {policy.rules()} ...")
     env = ApricotEnv(policy.env_config(len(ids), device, seed), current, start_rows=np.arange(len(ids)))
     actor = Actor(policy, env)
     def hook(env, new, ids=ids):

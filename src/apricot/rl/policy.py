@@ -33,8 +33,20 @@ class PolicyFile:
   stage: str
 
   def env_config(self, num_envs: int, device, seed: int) -> EnvConfig:
-    """The env the policy was trained in, over num_envs worlds of this device and seed."""
-    return env_config_of(self.ckpt, num_envs=num_envs, device=device, seed=seed)
+    """The env a policy is judged in: the one it was trained in (action scale, noise, history,
+    buffers), over num_envs worlds of this device and seed, under its task's default reward,
+    termination and success rules and episode length, whatever `--set` changed in training."""
+    trained = env_config_of(self.ckpt, num_envs=num_envs, device=device, seed=seed)
+    task = get_task(self.task)
+    return dataclasses.replace(trained, reward=dict(task.reward), episode_length=task.episode_length)
+
+  def rules(self) -> str:
+    """One line: the rules this policy is judged by, and whether its training changed them."""
+    task = get_task(self.task)
+    trained = env_config_of(self.ckpt)
+    changed = trained.reward != task.reward or trained.episode_length != task.episode_length
+    return (f"{self.path.name} judged under {task.name}'s default rules ({task.rules()})"
+            + ("; it was trained under other settings" if changed else ""))
 
 
 def load_policy(path: str | Path) -> PolicyFile:

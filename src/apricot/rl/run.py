@@ -7,6 +7,8 @@ import dataclasses
 import os
 import time
 
+import torch
+
 from apricot.env.task import TaskSpec
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
@@ -121,6 +123,29 @@ def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | N
   report = generate_bank(BankConfig(num_envs=worlds, device=device, seed=seed))
   log(format_report(report))
   return report.bank
+
+
+def holding_reward(task: TaskSpec, bank: Bank, device: str | None, seed: int = 0, worlds: int = 64,
+                   steps: int = 5) -> float:
+  """The task's reward per step for holding still (zero actions: the targets stay where the
+  start states put them), averaged over `steps` steps of up to `worlds` of its starts. Where it
+  is not positive, ending an episode pays more than holding the object."""
+  env = ApricotEnv(task.env_config(SimConfig(num_envs=max(1, min(worlds, len(bank))), device=device, seed=seed)),
+                   bank)
+  zeros = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+  total = torch.zeros((), device=env.device)
+  for _ in range(steps):
+    total += env.step(zeros)[1].mean()
+  return float(total) / steps
+
+
+def report_holding_reward(task: TaskSpec, bank: Bank, device: str | None, seed: int, log=print) -> float:
+  value = holding_reward(task, bank, device, seed)
+  log(f"holding still earns {value:+.4f} per step under {task.name}'s reward")
+  if value <= 0:
+    log(f"warning: holding still does not pay under {task.name}'s reward ({value:+.4f} per step): ending an episode "
+        "is cheaper than holding the object; check the grasp bank (apricot states) and the reward settings")
+  return value
 
 
 def bank_origin(bank: Bank) -> str:

@@ -19,7 +19,7 @@ from apricot.errors import ApricotError
 from apricot.rl.checkpoint import checkpoint_meta, load_checkpoint, run_state, restore_run_state, save_checkpoint
 from apricot.rl.precision import set_matmul
 from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, StopTraining, budget_line, distributed_rank,
-                            obtain_bank, resumed_overrides)
+                            obtain_bank, report_holding_reward, resumed_overrides)
 from apricot.tasks import get_task
 
 class ApricotRunner(OnPolicyRunner):
@@ -122,6 +122,8 @@ def train(args: RunConfig, log=print) -> Path | None:
     args = dataclasses.replace(args, overrides=resumed_overrides(stored, args.overrides, log))
   task = apply_to_task(get_task(args.task), args.overrides)
   bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
+  if task.reward_kind == "apricot":
+    report_holding_reward(task, bank, args.device, args.seed, log)
   env_cfg = task.env_config(args.sim_config())
   env = ApricotEnv(env_cfg, bank)
   set_matmul(args.matmul, str(env.device))

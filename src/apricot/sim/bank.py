@@ -21,7 +21,9 @@ from apricot.sim.shapes import ALL_SHAPES, shape_ids
 from apricot.sim.worlds import NLINKS, Sim, SimConfig
 
 BANK_FORMAT = "apricot-bank"
-BANK_VERSION = 1
+BANK_VERSION = 2
+"""2: banks of the upright grasp (grasp file version 2). Version-1 banks hold the old grasp,
+whose fingers point far from −z."""
 
 
 class BankError(ApricotError):
@@ -93,6 +95,9 @@ def load_bank(path: str | Path, nq: int | None = None, nv: int | None = None, nu
     raise BankError(f"bank file {path} is not a readable .npz: {exc}") from None
   if str(data.get("format", "")) != BANK_FORMAT:
     raise BankError(f"{path} is not an apricot bank (format tag missing or wrong)")
+  if int(data.get("version", -1)) == 1:
+    raise BankError(f"{path} is out of date: the bank was made before the upright grasp (bank version 1); "
+                    f"rebuild it with `apricot states --out {path}`")
   if int(data.get("version", -1)) != BANK_VERSION:
     raise BankError(f"{path} has bank version {int(data.get('version', -1))}; this apricot reads version {BANK_VERSION}")
   missing = [k for k in _ARRAYS if k not in data and k not in _OPTIONAL]
@@ -141,6 +146,8 @@ class BankReport:
   kept: np.ndarray
   shapes: np.ndarray  # shape ids of the set
   seconds: float
+  theta: np.ndarray | None = None
+  """(len(bank), 4) pointing angles θ of T, I, M, R at each kept state [rad] (docs/design.md §5)."""
 
 
 def generate_bank(cfg: BankConfig, grasp: Grasp | None = None) -> BankReport:
@@ -158,20 +165,35 @@ def generate_bank(cfg: BankConfig, grasp: Grasp | None = None) -> BankReport:
   qpos = noisy_starts(grasp, sim, world_shapes, rng, cfg.pos_noise, cfg.yaw_noise)
   lo, hi = sim.mjm.actuator_ctrlrange[:, 0], sim.mjm.actuator_ctrlrange[:, 1]
   target = np.clip(grasp.ctrl + rng.uniform(-cfg.ctrl_noise, cfg.ctrl_noise, (cfg.num_envs, sim.mjm.nu)), lo, hi)
-  held = settle_and_hold(sim, qpos, target, cfg.control_iters, cfg.criteria).held
+  hold = settle_and_hold(sim, qpos, target, cfg.control_iters, cfg.criteria)
+  held = hold.held
   bank = Bank(qpos=sim.qpos.cpu().numpy(), qvel=sim.qvel.cpu().numpy(), ctrl=sim.ctrl.cpu().numpy(),
               shape_id=world_shapes.astype(np.int32), friction=sim.world_friction.astype(np.float32),
               contacts=sim.contacts.cpu().numpy().astype(np.int8)).select(held)
   tried = np.array([(world_shapes == s).sum() for s in ids])
   kept = np.array([(world_shapes[held] == s).sum() for s in ids])
-  return BankReport(bank=bank, tried=tried, kept=kept, shapes=ids, seconds=time.time() - start_time)
+  return BankReport(bank=bank, tried=tried, kept=kept, shapes=ids, seconds=time.time() - start_time,
+                    theta=hold.theta[held])
 
 
 def format_report(report: BankReport) -> str:
-  lines = [f"{'shape':<14}{'kept':>8}{'tried':>8}{'rate':>8}"]
+  """Keep rate and mean Σθ of the holding fingers T, I, M per shape, then each finger's mean θ."""
+  theta = report.theta
+  if theta is None:
+    theta = np.full((len(report.bank), 4), np.nan)
+  theta = np.degrees(theta)
+  tim = theta[:, :3].sum(axis=1)
+  ids = report.bank.shape_id
+
+  def mean(x) -> str:
+    return f"{np.mean(x):.1f}" if len(x) else "-"
+
+  lines = [f"{'shape':<14}{'kept':>8}{'tried':>8}{'rate':>8}{'sum T+I+M':>12}"]
   for sid, t, k in zip(report.shapes, report.tried, report.kept):
     rate = k / t if t else float("nan")
-    lines.append(f"{ALL_SHAPES[sid].name:<14}{k:>8d}{t:>8d}{rate:>8.1%}")
+    lines.append(f"{ALL_SHAPES[sid].name:<14}{k:>8d}{t:>8d}{rate:>8.1%}{mean(tim[ids == sid]) + ' deg':>12}")
   total_t, total_k = report.tried.sum(), report.kept.sum()
-  lines.append(f"{'all':<14}{total_k:>8d}{total_t:>8d}{total_k / max(total_t, 1):>8.1%}")
+  lines.append(f"{'all':<14}{total_k:>8d}{total_t:>8d}{total_k / max(total_t, 1):>8.1%}{mean(tim) + ' deg':>12}")
+  lines.append("mean pointing angle over the bank: "
+               + ", ".join(f"{f} {mean(theta[:, i])} deg" for i, f in enumerate("TIMR")))
   return "\n".join(lines)

@@ -71,6 +71,7 @@ def build_spec(cfg: SceneConfig = SceneConfig(), shapes: tuple[Shape, ...] = ALL
   geom.contype = 1
   geom.conaffinity = 2
   geom.condim = 3
+  geom.priority = 1  # hand-object contacts take the object's friction (drawn per world), not max() of both
   geom.rgba = (0.85, 0.55, 0.25, 1.0)
   return spec
 

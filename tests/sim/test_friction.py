@@ -1,0 +1,30 @@
+"""Every world's drawn object friction is the friction of its hand-object contacts."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from apricot.sim.grasp import load_grasp, noisy_starts
+from apricot.sim.worlds import Sim, SimConfig
+
+
+def test_contacts_use_the_worlds_object_friction():
+  """Worlds with object friction 0.7 and 1.3 (the hand's geoms have 1.0): MuJoCo's default
+  max() would give 1.0 and 1.3; the object's geom priority gives each world its own."""
+  friction = np.array([0.7, 1.3, 0.7, 1.3], dtype=np.float32)
+  sim = Sim(SimConfig(num_envs=4, device="cpu", seed=0), world_shapes=np.array([0, 0, 4, 4]),
+            world_friction=friction)
+  grasp = load_grasp()
+  qpos = noisy_starts(grasp, sim, sim.world_shapes, np.random.default_rng(0), 0.0, 0.0)
+  sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32))
+  sim.ctrl.copy_(torch.as_tensor(np.tile(grasp.ctrl, (4, 1)), dtype=torch.float32))
+  for _ in range(3):
+    sim.step(graph=False)
+  d = sim.data
+  n = min(int(d.nacon.numpy()[0]), d.naconmax)
+  geom, world, mu = d.contact.geom.numpy()[:n], d.contact.worldid.numpy()[:n], d.contact.friction.numpy()[:n]
+  with_object = (geom == sim.object_geom).any(axis=1)
+  assert with_object.sum() >= 4 and set(world[with_object]) == {0, 1, 2, 3}
+  np.testing.assert_allclose(mu[with_object, 0], friction[world[with_object]], rtol=1e-6)
+  np.testing.assert_allclose(mu[with_object, 1], friction[world[with_object]], rtol=1e-6)
