@@ -93,6 +93,11 @@ def _episode(
   bank_start: wp.array(dtype=int),
   bank_count: wp.array(dtype=int),
   bank_order: wp.array(dtype=int),
+  archive_start: wp.array(dtype=int),
+  archive_count: wp.array(dtype=int),
+  archive_cdf: wp.array(dtype=float),
+  archive_row: wp.array(dtype=int),
+  archive_share: wp.array(dtype=float),
   # Data in:
   terminated: wp.array(dtype=int),
   qpos: wp.array2d(dtype=float),
@@ -114,7 +119,10 @@ def _episode(
   the first episode). A broken world's reward is zeroed; an overflowing world's is the
   termination penalty (-overflow_penalty, in terms[:, penalty_term]), so that a full buffer is
   no cheaper an end than a termination. Done worlds draw a stored state of their own shape to
-  restart from."""
+  restart from: from the curriculum's archive with probability archive_share[0] (where it holds
+  states of that shape; by weight: archive_cdf is the running sum of the weights within each
+  shape's segment archive_start[s] .. + archive_count[s], rows archive_row), else uniformly from
+  the task's own bank. The first episodes (force_reset) always start from the own bank."""
   w = wp.tid()
   length = episode_length[w] + 1
   bad = int(0)
@@ -145,7 +153,21 @@ def _episode(
     state = wp.rand_init(seed, counter[0] * episode_length.shape[0] + w)
     k = int(wp.randf(state) * float(bank_count[s]))
     k = wp.min(k, bank_count[s] - 1)
-    reset_src[w] = bank_order[bank_start[s] + k]
+    row = bank_order[bank_start[s] + k]
+    n = archive_count[s]
+    if force_reset == 0 and n > 0:
+      if wp.randf(state) < archive_share[0]:
+        lo = archive_start[s]
+        hi = lo + n - 1
+        v = wp.randf(state) * archive_cdf[hi]
+        while lo < hi:
+          mid = (lo + hi) // 2
+          if archive_cdf[mid] <= v:
+            lo = mid + 1
+          else:
+            hi = mid
+        row = archive_row[lo]
+    reset_src[w] = row
   episode_length[w] = length
 
 
@@ -163,6 +185,11 @@ def episode(
   bank_start: wp.array,
   bank_count: wp.array,
   bank_order: wp.array,
+  archive_start: wp.array,
+  archive_count: wp.array,
+  archive_cdf: wp.array,
+  archive_row: wp.array,
+  archive_share: wp.array,
   # Data in:
   terminated: wp.array,
   qpos: wp.array,
@@ -182,7 +209,8 @@ def episode(
   device: wp.DeviceLike = None,
 ):
   """Decides which worlds end their episode (terminated, timed out, broken or force_reset) and
-  which stored state each restarts from, so that the reset needs no host. One thread per world."""
+  which stored state each restarts from (the own bank, or the curriculum's archive by weight),
+  so that the reset needs no host. One thread per world."""
   wp.launch(
     _episode,
     dim=episode_length.shape[0],
@@ -198,6 +226,11 @@ def episode(
       bank_start,
       bank_count,
       bank_order,
+      archive_start,
+      archive_count,
+      archive_cdf,
+      archive_row,
+      archive_share,
       terminated,
       qpos,
       qvel,

@@ -109,7 +109,7 @@ def test_sigkill_during_save_leaves_the_previous_checkpoint_loadable(tmp_path):
   time.sleep(1.5)  # several 160 MB saves are under way by now
   os.kill(proc.pid, signal.SIGKILL)
   proc.wait()
-  ckpt = load_checkpoint(path)
+  ckpt = torch.load(path, weights_only=True)  # whole and readable (a stand-in dict, not a run's checkpoint)
   assert ckpt["iteration"] >= 0 and ckpt["w"].numel() in (3, 40_000_000)
   leftovers = [p.name for p in tmp_path.iterdir() if p.name != "ckpt.pt"]
   assert all(name.endswith(".tmp") for name in leftovers)

@@ -150,8 +150,9 @@ def test_sigterm_saves_the_last_finished_iteration(tmp_path, bank_file):
     if proc.poll() is None:
       proc.kill()
   out = "".join(seen) + rest
-  assert proc.returncode == 0, out[-2000:]
-  assert "interrupted: saving the last finished iteration" in out
+  assert proc.returncode == 143, out[-2000:]  # 128 + SIGTERM: a scheduler sees an unfinished job
+  assert "interrupted (SIGTERM): saving the last finished iteration" in out
+  assert f"is saved in {tmp_path / 'model_final.pt'}" in out
   assert load_checkpoint(tmp_path / "model_final.pt")["iteration"] >= 1
 
 
@@ -222,7 +223,7 @@ def test_chain_refuses_the_wrong_order(teacher, tmp_path, bank_file):
   (["--task", "primitive_a", "--set", "reward.c_term=high"], "expected a float (now 0.1), got 'high'"),
   (["--task", "primitive_a", "--set", "num_steps_per_env"], "--set expects KEY=VALUE"),
   (["--task", "primitive_a", "--matmul", "bf16"], "invalid choice: 'bf16'"),
-  (["--task", "primitive_a", "--stage", "student", "--teacher", "t.pt", "--set", "history=2.5"],
+  (["--task", "primitive_a", "--stage", "student", "--teacher", __file__, "--set", "history=2.5"],
    "expected a int (now 30), got 2.5"),
 ])
 @pytest.mark.slow

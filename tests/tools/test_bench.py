@@ -22,7 +22,7 @@ from apricot.tools import bench
 NUMBERS = ("raw_ms", "env_step_ms", "env_graph_ms", "physics_ms", "task_kernels_ms", "episode_ms", "policy_ms",
            "raw_control_steps_per_s", "raw_physics_steps_per_s", "env_control_steps_per_s", "env_physics_steps_per_s",
            "env_graph_control_steps_per_s", "env_raw_ratio", "policy_samples_per_s", "train_samples_per_s",
-           "train_env_ratio")
+           "train_env_ratio", "env_step_noisy_ms", "env_noisy_control_steps_per_s", "train_env_noisy_ratio")
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +61,7 @@ def test_json_holds_positive_finite_figures(bench_run):
   _, _, out = bench_run
   report = json.loads(out["json"].read_text())
   assert report["format"] == bench.FORMAT and report["complete"] is True
-  assert report["task"] == "primitive_c" and report["device"] == "cpu" and report["actions"] == "zeros"
+  assert report["task"] == "primitive_c" and report["device"] == "cpu" and report["actions"].startswith("zeros")
   assert report["overrides"] == ["algorithm.num_learning_epochs=2"] and report["matmul"] == "tf32"
   assert report["bank"]["source"] == str(out["bank"]) and report["bank"]["states"] > 0
   assert [r["worlds"] for r in report["results"]] == [4, 8]
@@ -74,6 +74,8 @@ def test_json_holds_positive_finite_figures(bench_run):
     assert r["env_physics_steps_per_s"] == pytest.approx(dec * r["env_control_steps_per_s"])
     assert r["env_control_steps_per_s"] == pytest.approx(1e3 * n / r["env_step_ms"])
     assert r["env_raw_ratio"] == pytest.approx(r["raw_ms"] / r["env_step_ms"])
+    assert r["env_noisy_control_steps_per_s"] == pytest.approx(1e3 * n / r["env_step_noisy_ms"])
+    assert r["noisy_action_std"] == 0.5
     assert r["train_samples_per_iteration"] == 24 * n and len(r["train_iteration_s"]) == 1
     collect, update = r["train_collect_s"][0], r["train_update_s"][0]  # rsl-rl's split, inside the iteration
     assert 0 < collect and 0 < update and collect + update <= r["train_iteration_s"][0] + 1e-3

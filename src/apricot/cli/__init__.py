@@ -3,6 +3,7 @@ Bad input ends in one line on stderr and exit code 2."""
 
 from __future__ import annotations
 
+import signal
 import sys
 
 from apricot.cli import (bench, compare, crossing_starts, curves, evaluate, export, grasp_search, play, reach, scene,
@@ -35,7 +36,9 @@ def main(argv: list[str] | None = None) -> int:
   except ApricotError as exc:
     print(f"apricot: error: {exc}", file=sys.stderr)
     return EXIT_USAGE
-  except KeyboardInterrupt:
-    print("apricot: interrupted", file=sys.stderr)
-    return 130
+  except KeyboardInterrupt as exc:  # 128 + the signal: 130 for Ctrl-C, 143 for SIGTERM
+    code = getattr(exc, "exit_code", 130)
+    note = getattr(exc, "note", "")
+    print(f"apricot: interrupted ({signal.Signals(code - 128).name})" + (f": {note}" if note else ""), file=sys.stderr)
+    return code
   return 0

@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from apricot.cli.args import add_device, add_matmul, add_set, non_negative_int, output_path, png_path, positive_int
+from apricot.cli.args import (add_device, add_matmul, add_set, input_file, output_path, png_path, positive_int,
+                              refuse_inputs_as_outputs, seed)
 from apricot.env.overrides import apply_to_task
-from apricot.sim.bank import BankError
+from apricot.rl.validate import validate_task
+from apricot.sim.bank import BankError, load_bank, validate_bank
 from apricot.sim.worlds import resolve_device
 from apricot.tasks import get_task
 from apricot.tools.bench import (DEFAULT_REPEATS, DEFAULT_SIZES, DEFAULT_STEPS, DEFAULT_TRAIN_ITERATIONS, BenchConfig,
@@ -29,10 +31,13 @@ def world_counts(text: str) -> tuple[int, ...]:
 
 
 def run(args) -> None:
+  refuse_inputs_as_outputs({"--json": args.json, "--plot": args.plot}, {"--bank": args.bank})
   overrides = tuple(args.set or ())
-  apply_to_task(get_task(args.task), overrides)  # every input checked before anything is simulated
+  validate_task(apply_to_task(get_task(args.task), overrides))  # every input checked before anything is simulated
   if args.bank is not None and not Path(args.bank).is_file():
     raise BankError(f"bank file not found: {args.bank}")
+  if args.bank is not None:
+    validate_bank(load_bank(args.bank), shape_set=None, where=args.bank)
   cfg = BenchConfig(task=args.task, sizes=args.num_envs, device=args.device, steps=args.steps, repeats=args.repeats,
                     train_iterations=args.train_iterations, bank=args.bank, seed=args.seed,
                     overrides=overrides, matmul=args.matmul)
@@ -63,11 +68,11 @@ def register(sub) -> None:
                  help=f"timed repeats, the median is reported ({_defaults(DEFAULT_REPEATS)})")
   p.add_argument("--train-iterations", type=positive_int, default=None, metavar="N",
                  help=f"timed PPO iterations after one warm-up ({_defaults(DEFAULT_TRAIN_ITERATIONS)})")
-  p.add_argument("--bank", default=None, metavar="FILE",
+  p.add_argument("--bank", type=input_file("bank file"), default=None, metavar="FILE",
                  help="initial-state bank (.npz); default: a small generated grasp bank")
   p.add_argument("--json", type=output_path, default=None, metavar="OUT.json", help="write every figure as JSON")
   p.add_argument("--plot", type=png_path, default=None, metavar="OUT.png", help="write the scaling curve as a PNG")
-  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--seed", type=seed, default=0)
   add_set(p, "change the task as `apricot train --set` does (e.g. algorithm.num_learning_epochs=2), "
              "to measure what a setting costs or saves; recorded in the JSON")
   add_matmul(p)

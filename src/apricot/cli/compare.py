@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import json
 
-from apricot.cli.args import add_device, output_path
-from apricot.cli.evaluate import NUM_ENVS_HELP, add_start_args
+from apricot.cli.args import add_device, output_path, refuse_inputs_as_outputs
+from apricot.cli.evaluate import NUM_ENVS_HELP, add_start_args, check_bank, check_half_turn
 from apricot.eval.chain import run_chain, summarize
 from apricot.eval.compare import format_table, load_methods, method_row, table_csv
 from apricot.eval.halfturn import HalfTurnConfig
@@ -15,7 +15,12 @@ from apricot.files import save_text
 
 
 def run(args) -> None:
+  files = [f.strip() for text in args.method for f in text.partition("=")[2].split(",")]
+  refuse_inputs_as_outputs({"--csv": args.csv, "--json": args.json}, {"--method": files, "--bank": args.bank})
   methods = load_methods(args.method, args.bank is not None)
+  for m in methods:
+    check_half_turn(m.policies)
+  check_bank(args.bank)
   cfg = HalfTurnConfig(yaw_tolerance_deg=args.yaw_tolerance)
   bank, source = eval_setup(args, methods[0].policies)
   print(f"apricot compare: {len(methods)} methods from the same {len(bank)} initial states ({source}), "

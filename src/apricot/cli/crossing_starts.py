@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from apricot.cli.args import add_device, non_negative_int, output_path, positive_int
+from apricot.cli.args import add_device, input_file, output_path, positive_int, refuse_inputs_as_outputs, seed
 from apricot.errors import ApricotError
 from apricot.rl.checkpoint import env_config_of, load_checkpoint
 from apricot.sim.bank import load_bank, save_bank
@@ -13,6 +13,7 @@ from apricot.tools.crossing import FINGER_INDEX, crossing_starts, format_crossin
 
 
 def run(args) -> None:
+  refuse_inputs_as_outputs({"--out": args.out}, {"--bank": args.bank, "--from-checkpoint": args.from_checkpoint})
   _, mjm = compile_scene()
   bank = load_bank(args.bank, mjm.nq, mjm.nv, mjm.nu)
   if (bank.stage != 0).any():
@@ -44,7 +45,7 @@ def run(args) -> None:
 
 def register(sub) -> None:
   p = sub.add_parser("crossing-starts", help="add start states part-way through a crossing to a bank (for training)")
-  p.add_argument("--bank", required=True, help="initial-state bank of grasps (.npz)")
+  p.add_argument("--bank", type=input_file("bank file"), required=True, help="initial-state bank of grasps (.npz)")
   p.add_argument("--out", type=output_path, required=True, help="bank file to write: the input's states plus the new")
   p.add_argument("--finger", default="R", choices=("T", "I", "M", "R"), help="the crossing finger (default R)")
   p.add_argument("--states", type=positive_int, default=500,
@@ -52,7 +53,7 @@ def register(sub) -> None:
                       "(default 500)")
   p.add_argument("--points", type=positive_int, default=10, help="grid values per joint (default 10)")
   p.add_argument("--settle-steps", type=positive_int, default=10, help="control steps under constant targets")
-  p.add_argument("--from-checkpoint", default=None,
+  p.add_argument("--from-checkpoint", type=input_file("checkpoint"), default=None,
                  help="pose from where this teacher has the hand after --policy-steps steps from the bank's grasps "
                       "(--states worlds) instead of from the grasps")
   p.add_argument("--policy-steps", type=positive_int, default=30, help="with --from-checkpoint (default 30)")
@@ -60,6 +61,6 @@ def register(sub) -> None:
   p.add_argument("--min-across", type=float, default=None,
                  help="over the top, only poses with the tip at least this far across: -1 the near rim, 0 the "
                       "mid-plane, 1 the far rim (default: any)")
-  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--seed", type=seed, default=0)
   add_device(p)
   p.set_defaults(run=run)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from apricot.cli.args import output_path
+from apricot.cli.args import output_path, refuse_inputs_as_outputs
 from apricot.errors import ApricotError
 from apricot.files import save_figure, save_text
 from apricot.tools.curves import event_files, figure, read_scalars, to_csv
@@ -13,6 +13,7 @@ from apricot.tools.curves import event_files, figure, read_scalars, to_csv
 def run(args) -> None:
   if args.csv is None and args.png is None:
     raise ApricotError("nothing to write: give --csv and/or --png")
+  refuse_inputs_as_outputs({"--csv": args.csv, "--png": args.png}, {"RUN_DIR": args.runs})
   files = event_files([Path(f) for f in args.runs])
   scalars = read_scalars(files)
   steps = sorted({s for series in scalars.values() for s in series})

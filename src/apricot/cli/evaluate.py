@@ -8,7 +8,8 @@ import math
 
 import numpy as np
 
-from apricot.cli.args import add_device, non_negative_int, output_path, positive_float, positive_int
+from apricot.cli.args import (add_device, input_file, output_path, positive_float, positive_int, refuse_inputs_as_outputs,
+                              seed)
 from apricot.errors import ApricotError
 from apricot.eval.chain import ChainRun, check_chain, format_report, run_chain, summarize
 from apricot.eval.grid import grid_csv, grid_figure
@@ -16,8 +17,10 @@ from apricot.eval.halfturn import HalfTurnConfig
 from apricot.eval.starts import eval_setup, grasp_states
 from apricot.files import save_figure, save_text
 from apricot.rl.policy import PolicyFile, load_policy
+from apricot.sim.bank import load_bank, validate_bank
 from apricot.sim.shapes import SHAPE_SETS, shape_ids
 from apricot.sim.worlds import DEFAULT_NUM_ENVS, default_num_envs
+from apricot.tasks import get_task, tasks
 
 NUM_ENVS_HELP = f"default {DEFAULT_NUM_ENVS['cuda']} on a GPU, {DEFAULT_NUM_ENVS['cpu']} on the CPU"
 
@@ -25,17 +28,51 @@ NUM_ENVS_HELP = f"default {DEFAULT_NUM_ENVS['cuda']} on a GPU, {DEFAULT_NUM_ENVS
 def policies_from_args(args) -> list[PolicyFile]:
   if bool(args.chain) == bool(args.checkpoint):
     raise ApricotError("give either --chain A.pt,B.pt,... or --checkpoint X.pt")
-  paths = [s.strip() for s in args.chain.split(",")] if args.chain else [args.checkpoint]
+  paths = chain_paths(args)
   if any(not p for p in paths):
     raise ApricotError(f"--chain needs comma-separated checkpoint files, got {args.chain!r}")
   return [load_policy(p) for p in paths]
 
 
+def chain_paths(args) -> list[str]:
+  """The checkpoint files of --chain or --checkpoint, in order."""
+  if args.chain:
+    return [s.strip() for s in args.chain.split(",")]
+  return [str(args.checkpoint)] if args.checkpoint else []
+
+
+def check_bank(path) -> None:
+  """A --bank's contents checked before any world starts from it (any shape set: evaluation
+  may start from the grid's shapes)."""
+  if path is not None:
+    validate_bank(load_bank(path), shape_set=None, where=str(path))
+
+
+def check_half_turn(policies: list[PolicyFile]) -> None:
+  """The half-turn test judges a whole half turn: a chain of several policies must start from
+  the grasp and end with a task no other task continues from (primitive_a … primitive_d). One
+  policy (a baseline, or a primitive on its own) is judged as it is."""
+  names = [p.task for p in policies]
+  if len(names) < 2:
+    return
+  first, last = get_task(names[0]), names[-1]
+  continued = [t for t in tasks() if get_task(t).initial_states == last]
+  if first.initial_states != "sim" or continued:
+    missing = "from the grasp" if first.initial_states != "sim" else f"on to {', '.join(continued)}"
+    raise ApricotError(f"the half-turn test (--metric chain) judges a whole half turn, but {' → '.join(names)} "
+                       f"does not go {missing}; judge one primitive with --checkpoint X.pt --metric primitive")
+
+
 def run(args) -> None:
+  refuse_inputs_as_outputs({"--json": args.json, "--csv": args.csv, "--png": args.png},
+                           {"--chain/--checkpoint": chain_paths(args), "--bank": args.bank})
   policies = policies_from_args(args)
   metric = args.metric or ("chain" if args.chain else "primitive")
   if metric == "primitive" and len(policies) > 1:
     raise ApricotError("a --chain is judged by the chain metric; --metric primitive is for one --checkpoint")
+  if metric == "chain":
+    check_half_turn(policies)
+  check_bank(args.bank)
   if args.grid:
     return _grid(args, policies, metric)
   if args.csv or args.png:
@@ -87,10 +124,11 @@ def add_start_args(p, num_envs_help: str) -> None:
   """The options `eval_setup` reads (initial states, seed) and the half-turn tolerance."""
   p.add_argument("--num-envs", type=positive_int, default=None, help=num_envs_help)
   p.add_argument("--shapes", default="train", help="shape set of the generated initial states: train or grid")
-  p.add_argument("--bank", default=None, help="initial states of the first policy (.npz) instead of generated ones")
+  p.add_argument("--bank", type=input_file("bank file"), default=None,
+                 help="initial states of the first policy (.npz) instead of generated ones")
   p.add_argument("--yaw-tolerance", type=positive_float, default=HalfTurnConfig.yaw_tolerance_deg,
                  help="degrees around 180° that count as a half turn (default 15)")
-  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--seed", type=seed, default=0)
 
 
 def register(sub) -> None:

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from apricot.cli.args import add_device, non_negative_int, output_path, positive_int
-from apricot.cli.evaluate import policies_from_args
+from apricot.cli.args import add_device, input_file, output_path, positive_int, refuse_inputs_as_outputs, seed
+from apricot.cli.evaluate import chain_paths, check_bank, policies_from_args
 from apricot.errors import ApricotError
 from apricot.eval.starts import eval_setup
 from apricot.sim.shapes import ALL_SHAPES
@@ -21,10 +21,12 @@ def parse_worlds(text: str) -> list[int]:
 
 
 def run(args) -> None:
+  refuse_inputs_as_outputs({"--usd": args.usd}, {"--chain/--checkpoint": chain_paths(args), "--bank": args.bank})
   if args.usd.suffix not in USD_SUFFIXES:
     raise ApricotError(f"--usd must end in {', '.join(USD_SUFFIXES)}, got {args.usd.name}")
   worlds = parse_worlds(args.worlds)
   policies = policies_from_args(args)
+  check_bank(args.bank)
   if args.num_envs is None:
     args.num_envs = max(worlds) + 1
   if max(worlds) >= args.num_envs:
@@ -54,7 +56,7 @@ def register(sub) -> None:
   p.add_argument("--steps", type=positive_int, default=None, help="record at most this many control steps")
   p.add_argument("--num-envs", type=positive_int, default=None, help="worlds simulated (default: largest index + 1)")
   p.add_argument("--shapes", default="train", help="shape set of the generated initial states: train or grid")
-  p.add_argument("--bank", default=None, help="initial states of the first policy (.npz)")
-  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--bank", type=input_file("bank file"), default=None, help="initial states of the first policy (.npz)")
+  p.add_argument("--seed", type=seed, default=0)
   add_device(p)
   p.set_defaults(run=run)

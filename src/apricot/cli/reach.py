@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from apricot.cli.args import non_negative_int, positive_int
+from apricot.cli.args import input_file, positive_int, seed
 from apricot.sim.bank import load_bank
 from apricot.sim.scene import compile_scene
 from apricot.tools.reach import finger_reach, format_reach
@@ -20,9 +20,9 @@ def run(args) -> None:
 
 def register(sub) -> None:
   p = sub.add_parser("reach", help="where a crossing finger's tip can go from a bank's grasps (kinematic check, CPU)")
-  p.add_argument("--bank", required=True, help="initial-state bank (.npz)")
+  p.add_argument("--bank", type=input_file("bank file"), required=True, help="initial-state bank (.npz)")
   p.add_argument("--finger", default="R", choices=("T", "I", "M", "R"), help="the crossing finger (default R)")
   p.add_argument("--states", type=positive_int, default=3, help="bank states drawn at random (default 3)")
   p.add_argument("--points", type=positive_int, default=10, help="grid values per joint (default 10: 10^4 poses)")
-  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--seed", type=seed, default=0)
   p.set_defaults(run=run)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from apricot.cli.args import add_device, non_negative_int, output_path, positive_int
+from apricot.cli.args import add_device, input_file, output_path, positive_int, refuse_inputs_as_outputs, seed
 from apricot.errors import ApricotError
 from apricot.eval.rollout import chain_bank
 from apricot.rl.checkpoint import load_checkpoint
@@ -20,6 +20,7 @@ GRASP_TASK = "primitive_a"
 
 
 def run(args) -> None:
+  refuse_inputs_as_outputs({"--out": args.out}, {"--from-checkpoint": args.from_checkpoint, "--bank": args.bank})
   if args.from_checkpoint:
     return _chain_states(args)
   if args.task or args.bank:
@@ -63,13 +64,13 @@ def register(sub) -> None:
   p = sub.add_parser("states", help="generate an initial-state bank (.npz) of held grasps")
   p.add_argument("--num-envs", type=positive_int, default=1024, help="worlds simulated (default 1024)")
   p.add_argument("--out", type=output_path, required=True, help="bank file to write (.npz)")
-  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--seed", type=seed, default=0)
   p.add_argument("--shape-set", default="train", help="train or grid (default train)")
   p.add_argument("--control-iters", type=positive_int, default=50, help="hold duration in control steps")
-  p.add_argument("--from-checkpoint", default=None,
+  p.add_argument("--from-checkpoint", type=input_file("checkpoint"), default=None,
                  help="chain: roll out this policy (a teacher or a student) and keep the final states of its "
                       "successful episodes")
   p.add_argument("--task", default=None, help="with --from-checkpoint: the task these states start")
-  p.add_argument("--bank", default=None, help="with --from-checkpoint: the policy's own initial states")
+  p.add_argument("--bank", type=input_file("bank file"), default=None, help="with --from-checkpoint: the policy's own initial states")
   add_device(p)
   p.set_defaults(run=run)

@@ -3,20 +3,34 @@
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import os
-import signal
 
 import torch
 from torch.distributed.run import main as torchrun
 
-from apricot.cli.args import add_device, add_matmul, add_set, non_negative_int, positive_float, positive_int
+from apricot.cli.args import add_device, add_matmul, add_set, input_file, positive_float, positive_int, seed
 from apricot.env.overrides import apply_to_dataclass, apply_to_task
 from apricot.errors import ApricotError
+from apricot.rl import interrupts
 from apricot.rl.run import RunConfig
 from apricot.rl.student import StudentConfig, StudentRunConfig, train_student
 from apricot.rl.train import train
+from apricot.rl.validate import validate_distributed_env, validate_student_config, validate_task
 from apricot.sim.worlds import DEFAULT_NUM_ENVS, SimConfig, default_num_envs, resolve_device
 from apricot.tasks import get_task
+
+
+def share(text: str) -> float:
+  """A share of episodes: a number in (0, 1]."""
+  try:
+    value = float(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a share in (0, 1], got {text!r}") from None
+  if not 0.0 < value <= 1.0:
+    raise argparse.ArgumentTypeError(f"expected a share in (0, 1], got {text}")
+  return value
 
 
 def run(args) -> None:
@@ -25,15 +39,17 @@ def run(args) -> None:
   if args.stage == "teacher" and args.teacher is not None:
     raise ApricotError("--teacher is only for --stage student")
   resolve_device(args.device)  # fail fast on --device cuda without a GPU
+  validate_distributed_env()
   overrides = tuple(args.set or ())
+  num_envs = args.num_envs or default_num_envs(args.device)
   if args.stage == "student":
     if overrides and args.resume:
       raise ApricotError("--set with --stage student --resume: a resumed student keeps its checkpoint's "
                          "hyperparameters")
     student_cfg = apply_to_dataclass(StudentConfig(), overrides, "the student config")
+    validate_student_config(dataclasses.asdict(student_cfg))  # values φ's layers and Adam can take
   else:
-    apply_to_task(get_task(args.task), overrides)  # fail fast on a bad key or value
-  num_envs = args.num_envs or default_num_envs(args.device)
+    validate_task(apply_to_task(get_task(args.task), overrides), num_envs)  # fail fast on a bad key or value
   if args.gpus > 1 and "WORLD_SIZE" not in os.environ:
     return _launch_ranks(args)
   _interrupt_on_sigterm()
@@ -43,19 +59,20 @@ def run(args) -> None:
                 matmul=args.matmul)
   log = lambda s: print(s, flush=True)  # noqa: E731
   if args.stage == "student":
-    train_student(StudentRunConfig(**fields, teacher=args.teacher, config=student_cfg), log=log)
+    if args.curriculum == "on" and args.own_share != RunConfig.own_share:
+      raise ApricotError("--own-share is for a teacher's curriculum; a student distils from its bank")
+    train_student(StudentRunConfig(**fields, teacher=args.teacher, config=student_cfg), log=log,
+                  overwrite=args.overwrite)
     return
-  train(RunConfig(**fields), log=log)
+  train(RunConfig(**fields, curriculum=args.curriculum == "on", own_share=args.own_share), log=log,
+        overwrite=args.overwrite)
 
 
 def _interrupt_on_sigterm() -> None:
   """A scheduler's SIGTERM (preemption, `kill PID`) ends training as Ctrl-C does: the last
-  finished iteration is saved as model_final.pt."""
-
-  def interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-  signal.signal(signal.SIGTERM, interrupt)
+  finished iteration is saved as model_final.pt, then the command exits with 143 (130 for
+  Ctrl-C); a second signal waits for the save (apricot.rl.interrupts)."""
+  interrupts.install()
 
 
 def _launch_ranks(args) -> None:
@@ -82,12 +99,16 @@ def register(sub) -> None:
                  help=f"parallel worlds (default {DEFAULT_NUM_ENVS['cuda']} on a GPU, {DEFAULT_NUM_ENVS['cpu']} on the CPU)")
   p.add_argument("--max-iterations", type=positive_int, default=1000,
                  help="train until this many PPO iterations in total (a resumed run keeps counting)")
-  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--seed", type=seed, default=0)
   p.add_argument("--log-dir", default=None, help="tensorboard logs and checkpoints (default runs/TASK/DATE)")
-  p.add_argument("--resume", default=None,
+  p.add_argument("--resume", type=input_file("checkpoint"), default=None,
                  help="continue from this checkpoint (a teacher keeps the checkpoint's --set changes; --set given "
                       "now is applied on top)")
-  p.add_argument("--bank", default=None, help="initial-state bank (.npz); primitive_a generates one if omitted")
+  p.add_argument("--bank", type=input_file("bank file"), default=None,
+                 help="initial-state bank (.npz); primitive_a generates one if omitted")
+  p.add_argument("--overwrite", action="store_true",
+                 help="train into a --log-dir that holds another run, deleting its checkpoints and event files "
+                      "(without it such a folder is refused)")
   p.add_argument("--max-minutes", type=positive_float, default=None,
                  help="stop and save after the iteration that passes this wall-clock budget")
   p.add_argument("--gpus", type=positive_int, default=1,
@@ -97,11 +118,18 @@ def register(sub) -> None:
   p.add_argument("--njmax", type=positive_int, default=None, help=f"constraint rows per world (default {SimConfig.njmax})")
   p.add_argument("--stage", choices=("teacher", "student"), default="teacher",
                  help="teacher: PPO with privileged h_t; student: distil --teacher's latent into φ")
-  p.add_argument("--teacher", default=None, help="teacher checkpoint to distil (--stage student)")
+  p.add_argument("--teacher", type=input_file("checkpoint"), default=None,
+                 help="teacher checkpoint to distil (--stage student)")
   add_set(p, "change a hyperparameter (repeatable). Teacher: a path into the task's PPO config "
              "(algorithm.learning_rate=3e-4, num_steps_per_env=32, actor.distribution_cfg.init_std=0.3), "
              "reward.FIELD (reward.c_term=0.2) or episode_length=150; student: a StudentConfig field "
              "(learning_rate=1e-3). Unknown keys and wrong types are refused")
+  p.add_argument("--curriculum", choices=("on", "off"), default="on",
+                 help="teacher of a primitive: restart a share of the episodes from crossing states its own rollouts "
+                      "reached (on, default), or train from the task's own bank alone (off)")
+  p.add_argument("--own-share", type=share, default=RunConfig.own_share, metavar="F",
+                 help=f"with the curriculum: the share of episodes that start from the task's own bank, in (0, 1] "
+                      f"(default {RunConfig.own_share})")
   add_matmul(p)
   add_device(p)
   p.set_defaults(run=run)

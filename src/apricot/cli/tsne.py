@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from apricot.cli.args import add_device, non_negative_int, output_path, positive_float, positive_int
+from apricot.cli.args import (add_device, input_file, output_path, positive_float, positive_int, refuse_inputs_as_outputs,
+                              seed)
 from apricot.files import save_figure
 from apricot.rl.policy import load_policy
 from apricot.tools.tsne import collect_latents, embed, start_bank, tsne_figure
 
 
 def run(args) -> None:
+  refuse_inputs_as_outputs({"--out": args.out}, {"--checkpoint": args.checkpoint, "--bank": args.bank})
   policy = load_policy(args.checkpoint)
   bank = start_bank(policy, args.bank, args.num_envs, args.device, args.seed)
   print(f"apricot tsne: {args.num_envs} worlds of {policy.task} ({policy.stage}), {args.iterations} steps ...",
@@ -25,13 +27,13 @@ def run(args) -> None:
 
 def register(sub) -> None:
   p = sub.add_parser("tsne", help="t-SNE of the policy's latent for the training shapes → PNG")
-  p.add_argument("--checkpoint", required=True, help="a teacher (z = μ(h)) or student (ẑ = φ(o)) checkpoint")
+  p.add_argument("--checkpoint", type=input_file("checkpoint"), required=True, help="a teacher (z = μ(h)) or student (ẑ = φ(o)) checkpoint")
   p.add_argument("--out", type=output_path, required=True, help="the .png to write")
   p.add_argument("--iterations", type=positive_int, default=100, help="control steps collected (default 100)")
   p.add_argument("--num-envs", type=positive_int, default=36,
                  help="worlds, spread evenly over the 9 training shapes (default 36)")
-  p.add_argument("--bank", default=None, help="initial states (.npz); needed for tasks that start from another's")
+  p.add_argument("--bank", type=input_file("bank file"), default=None, help="initial states (.npz); needed for tasks that start from another's")
   p.add_argument("--perplexity", type=positive_float, default=30.0, help="t-SNE perplexity (capped for few samples)")
-  p.add_argument("--seed", type=non_negative_int, default=0)
+  p.add_argument("--seed", type=seed, default=0)
   add_device(p)
   p.set_defaults(run=run)

@@ -40,10 +40,12 @@ class ApricotEnv:
   """rsl-rl VecEnv: observation groups 'policy' (o_{t−2:t}), 'privileged' (h_t) and,
   with history > teacher_frames, 'student' (o_{t−H+1:t})."""
 
-  def __init__(self, cfg: EnvConfig, bank: Bank, start_rows: np.ndarray | None = None):
+  def __init__(self, cfg: EnvConfig, bank: Bank, start_rows: np.ndarray | None = None, archive_capacity: int = 0):
     """`start_rows[w]`, if given, is the bank row world w starts its first episode from (with
     that row's shape and friction): how a chain continues each world where the previous
-    primitive left it. Otherwise worlds get shapes round-robin and random rows of their shape."""
+    primitive left it. Otherwise worlds get shapes round-robin and random rows of their shape.
+    `archive_capacity` reserves room for a start-state curriculum's archive beside the bank
+    (`set_archive`); restarts draw from it with the share it is given."""
     if cfg.reward_kind not in ("apricot", "rotation"):
       raise ApricotError(f"reward_kind must be 'apricot' or 'rotation', got {cfg.reward_kind!r}")
     if not 0 <= cfg.crossing_finger <= 3:
@@ -85,10 +87,19 @@ class ApricotEnv:
     counts = np.bincount(bank.shape_id, minlength=len(ALL_SHAPES)).astype(np.int32)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
     sq = shape_params(world_shapes)
+    self.own_bank_size = len(bank)
+    """Start rows below this are the task's own bank; the archive's follow."""
+    self.archive_capacity = int(archive_capacity)
+    pad = lambda a: np.concatenate([a, np.zeros((self.archive_capacity, *a.shape[1:]), a.dtype)])  # noqa: E731
     with wp.ScopedDevice(sim.device):
-      self.bank = DeviceBank.from_numpy(bank.qpos, bank.qvel, bank.ctrl, sim.device, contacts=bank.contacts)
-      self._bank_start_side = wp.array(np.ascontiguousarray(bank.start_side, dtype=np.float32), dtype=float)
-      self._bank_stage = wp.array(np.ascontiguousarray(bank.stage, dtype=np.int32), dtype=int)
+      self.bank = DeviceBank.from_numpy(pad(bank.qpos), pad(bank.qvel), pad(bank.ctrl), sim.device,
+                                        contacts=pad(bank.contacts.astype(np.int32)))
+      self._bank_start_side = wp.array(np.ascontiguousarray(pad(bank.start_side), dtype=np.float32), dtype=float)
+      self._bank_stage = wp.array(np.ascontiguousarray(pad(bank.stage), dtype=np.int32), dtype=int)
+      cap = max(1, self.archive_capacity)
+      self._archive_start, self._archive_count = (wp.zeros(len(ALL_SHAPES), dtype=int) for _ in range(2))
+      self._archive_cdf, self._archive_row = wp.zeros(cap, dtype=float), wp.zeros(cap, dtype=int)
+      self._archive_share = wp.zeros(1, dtype=float)
       self._bank_order, self._bank_start, self._bank_count = (wp.array(a, dtype=int) for a in (order, starts, counts))
       self._world_shape = wp.array(world_shapes.astype(np.int32), dtype=int)
       self._half_extents = wp.array(sq[:, :3], dtype=wp.vec3)
@@ -126,18 +137,24 @@ class ApricotEnv:
     self.stage, self.start_side = t(self._stage_out), t(self._start_side)
     self.start_stage = t(self._stage)
     """The crossing stage each world carries into its next step (a bank's crossing start sets it)."""
+    self.start_row = t(self._reset_src)
+    """The start-pool row each world's current episode started from (< own_bank_size: the bank)."""
+    self.side, self.touch = t(self._side), t(self._touch)
     self.history, self.privileged = t(self._history), t(self._privileged)
     self.final_qpos, self.final_qvel, self.final_ctrl = t(self._final_qpos), t(self._final_qvel), t(self._final_ctrl)
     self.final_contacts, self.final_success = t(self._final_contacts), t(self._final_success)
     self.final_friction = t(self._final_friction)
     """The state each world was in when its last episode ended (before the restart)."""
     self._graph = None
-    self.episode_stats = EpisodeStats(n, self.device, self.term_names)
+    self.step_hooks: list = []
+    """Called as hook(env) after every step's graph, before the step returns (e.g. a curriculum
+    harvesting states); torch work on the device only, no host synchronisation."""
     # every world starts from a stored state of its own shape
     self._draw_starts(force=True)
     if start_rows is not None:
       self._reset_src.assign(start_rows.astype(np.int32))
     self._restart_worlds(keep_friction=start_rows is not None)
+    self.episode_stats = EpisodeStats(self)
 
   @property
   def rng_counter(self) -> int:
@@ -156,7 +173,9 @@ class ApricotEnv:
                overflow_mask=BUFFER_OVERFLOW, overflow_penalty=self.termination_penalty,
                penalty_term=self.term_names.index(self.penalty_term), seed=self.cfg.sim.seed, force_reset=int(force),
                world_shape=self._world_shape, bank_start=self._bank_start, bank_count=self._bank_count,
-               bank_order=self._bank_order, terminated=self._terminated, qpos=s.data.qpos, qvel=s.data.qvel,
+               bank_order=self._bank_order, archive_start=self._archive_start, archive_count=self._archive_count,
+               archive_cdf=self._archive_cdf, archive_row=self._archive_row, archive_share=self._archive_share,
+               terminated=self._terminated, qpos=s.data.qpos, qvel=s.data.qvel,
                overflow=s.data.overflow, counter=self._counter, episode_length=self._episode_length,
                reward=self._reward, terms=self._terms, time_out=self._time_out, done=self._done,
                broken=self._broken, reset_src=self._reset_src, device=s.device)
@@ -267,8 +286,39 @@ class ApricotEnv:
   def step(self, actions: torch.Tensor):
     self.actions_buf.copy_(actions)
     self.launch_step()
+    for hook in self.step_hooks:
+      hook(self)
     extras = {"time_outs": self.time_outs.clone(), "log": self.episode_stats.update(self)}
     return self.get_observations(), self.rewards.clone(), self.dones.clone(), extras
+
+  def set_archive(self, qpos: torch.Tensor, qvel: torch.Tensor, ctrl: torch.Tensor, contacts: torch.Tensor,
+                  shape_id: torch.Tensor, start_side: torch.Tensor, stage: torch.Tensor, weight: torch.Tensor,
+                  share: float) -> None:
+    """Put m <= archive_capacity states (device tensors, rows) into the start pool after the
+    bank; restarts then draw from them with probability `share`, a state of the world's shape by
+    `weight`. In place: the captured step keeps reading the same buffers."""
+    m = len(qpos)
+    if m > self.archive_capacity:
+      raise ApricotError(f"{m} archive states do not fit the reserved {self.archive_capacity}")
+    if not 0.0 <= share <= 1.0:
+      raise ApricotError(f"archive share must be in [0, 1], got {share}")
+    t, dev, lo = wp.to_torch, self.device, self.own_bank_size
+    for dst, src in ((self.bank.qpos, qpos), (self.bank.qvel, qvel), (self.bank.ctrl, ctrl),
+                     (self.bank.contacts, contacts), (self._bank_start_side, start_side), (self._bank_stage, stage)):
+      view = t(dst)
+      view[lo:lo + m] = src.to(device=dev, dtype=view.dtype)
+    sid = shape_id.to(device=dev, dtype=torch.int64)
+    order = torch.argsort(sid, stable=True)
+    counts = torch.bincount(sid, minlength=len(ALL_SHAPES))
+    starts = torch.cumsum(counts, 0) - counts
+    w = weight.to(device=dev, dtype=torch.float32)[order].clamp(min=0.0)
+    prefix = torch.cat([torch.zeros(1, device=dev), torch.cumsum(w, 0)])
+    cdf = prefix[1:] - torch.repeat_interleave(prefix[starts], counts)  # a running sum per shape segment
+    t(self._archive_cdf)[:m] = cdf
+    t(self._archive_row)[:m] = (order + lo).to(torch.int32)
+    t(self._archive_start).copy_(starts.to(torch.int32))
+    t(self._archive_count).copy_(counts.to(torch.int32))
+    t(self._archive_share).fill_(float(share) if m else 0.0)
 
   def buffer_peaks(self) -> tuple[int, int]:
     """(most contacts in one world, most constraint rows in one world) at the current state."""

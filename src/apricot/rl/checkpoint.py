@@ -17,6 +17,7 @@ from apricot.env.config import EnvConfig
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.files import atomic_write
+from apricot.rl.validate import validate_checkpoint
 
 CHECKPOINT_FORMAT = "apricot-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -33,8 +34,10 @@ def versions() -> dict[str, str]:
 def load_checkpoint(path: str | Path) -> dict:
   """Read an apricot checkpoint without running any code from it (weights_only=True)."""
   path = Path(path)
-  if not path.is_file():
+  if not path.exists():
     raise ApricotError(f"checkpoint not found: {path}")
+  if not path.is_file():
+    raise ApricotError(f"checkpoint {path} is not a regular file")
   try:
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
   except Exception as exc:
@@ -46,11 +49,18 @@ def load_checkpoint(path: str | Path) -> dict:
     raise ApricotError(f"{path} is not an apricot checkpoint")
   if ckpt.get("version") != CHECKPOINT_VERSION:
     raise ApricotError(f"{path} has checkpoint version {ckpt.get('version')}; this apricot reads {CHECKPOINT_VERSION}")
+  validate_checkpoint(ckpt, path)  # every field before anything uses it
   return ckpt
 
 
 def save_checkpoint(path: str | Path, ckpt: dict) -> None:
-  atomic_write(path, lambda tmp: torch.save(ckpt, tmp))
+  """Atomically; through a file object, so that a full disk arrives as an OSError (one line)."""
+
+  def write(tmp):
+    with open(tmp, "wb") as f:
+      torch.save(ckpt, f)
+
+  atomic_write(path, write)
 
 
 def run_state(stage: str, task: str, iteration: int, meta: dict, env: ApricotEnv) -> dict:

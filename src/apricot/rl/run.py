@@ -12,7 +12,7 @@ import torch
 from apricot.env.task import TaskSpec
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
-from apricot.sim.bank import Bank, BankConfig, format_report, generate_bank, load_bank
+from apricot.sim.bank import Bank, BankConfig, format_report, generate_bank, load_bank, validate_bank
 from apricot.sim.worlds import SimConfig
 
 
@@ -39,6 +39,10 @@ class RunConfig:
   """`--set KEY=VALUE` hyperparameter changes (see apricot.env.overrides)."""
   matmul: str = "tf32"
   """Float32 matmul precision of the learner's update on a GPU (see apricot.rl.precision)."""
+  curriculum: bool = True
+  """A teacher of a primitive trains with the start-state curriculum (apricot.rl.curriculum)."""
+  own_share: float = 0.5
+  """With the curriculum: the share of episodes that start from the task's own bank, in (0, 1]."""
 
   def deadline(self) -> float | None:
     return time.time() + 60 * self.max_minutes if self.max_minutes else None
@@ -108,7 +112,8 @@ def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | N
   """The task's initial states: a given bank file, or (for tasks that start from the grasp)
   a bank generated now."""
   if path is not None:
-    bank = load_bank(path)  # sizes are checked against the model by ApricotEnv
+    bank = load_bank(path)
+    validate_bank(bank, shape_set="train", where=str(path))  # training draws only the train shapes
     origin = bank_origin(bank)
     if origin != task.initial_states:
       log(f"note: {task.name} starts from {_origin_words(task.initial_states)}, but {path} holds "

@@ -41,11 +41,14 @@ from torch import nn
 
 from apricot.env.config import EnvConfig
 from apricot.env.vec_env import ApricotEnv
-from apricot.errors import ApricotError
+from apricot.errors import ApricotError, Interrupted
+from apricot.rl import interrupts
 from apricot.rl.checkpoint import load_checkpoint, restore_run_state, run_state, save_checkpoint
 from apricot.rl.models import TeacherActor, resolve_actor_class
 from apricot.rl.precision import set_matmul
 from apricot.rl.run import FaultMonitor, PersistentOverflow, RunConfig, budget_line, obtain_bank
+from apricot.rl.run_folder import claim_run_folder
+from apricot.rl.validate import nonfinite_state, validate_student_config
 from apricot.tasks import get_task
 
 
@@ -408,9 +411,9 @@ def student_env_config(teacher_meta: dict, args: StudentRunConfig, history: int)
   return dataclasses.replace(env, history=history)
 
 
-def build_runner(args: StudentRunConfig, log=print) -> StudentRunner:
-  """Check the inputs (before any heavy work), then the env, the student and its runner,
-  resumed when asked."""
+def build_runner(args: StudentRunConfig, log=print, overwrite: bool = False) -> StudentRunner:
+  """Check the inputs and claim the log dir (before any heavy work), then the env, the student
+  and its runner, resumed when asked. The runner holds the log dir's lock (`run_folder`)."""
   task = get_task(args.task)
   torch.manual_seed(args.seed)
   np.random.seed(args.seed)
@@ -424,7 +427,24 @@ def build_runner(args: StudentRunConfig, log=print) -> StudentRunner:
     if int(resume["iteration"]) + 1 >= args.max_iterations:
       raise ApricotError(f"the checkpoint is at iteration {resume['iteration']}; --max-iterations "
                          f"{args.max_iterations} leaves nothing to train")
-  bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
+  validate_student_config(dataclasses.asdict(cfg))
+  bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log) if args.bank else None
+  log_dir = Path(args.log_dir or f"runs/{task.name}_student/{time.strftime('%Y%m%d-%H%M%S')}")
+  folder = claim_run_folder(log_dir, overwrite, {"--resume": args.resume, "--teacher": args.teacher,
+                                                 "--bank": args.bank}, log)
+  try:
+    if bank is None:
+      bank = obtain_bank(task, None, args.num_envs, args.device, args.seed, log)
+    runner = _build(args, task, bank, teacher_ckpt, teacher_meta, resume, cfg, log_dir, log)
+  except BaseException:
+    folder.release()
+    raise
+  runner.run_folder = folder
+  return runner
+
+
+def _build(args: StudentRunConfig, task, bank, teacher_ckpt: dict, teacher_meta: dict, resume: dict | None,
+           cfg: StudentConfig, log_dir: Path, log=print) -> StudentRunner:
   env_cfg = student_env_config(teacher_meta, args, cfg.history)
   env = ApricotEnv(env_cfg, bank)
   set_matmul(args.matmul, str(env.device))
@@ -433,8 +453,6 @@ def build_runner(args: StudentRunConfig, log=print) -> StudentRunner:
   teacher = build_teacher(teacher_meta, teacher_ckpt["actor_state_dict"], dims, env.device)
   encoder = TemporalEncoder(env.frame_dim, cfg.history, teacher.latent_dim, cfg).to(env.device)
   policy = StudentPolicy(teacher, encoder, cfg.history, env.frame_dim).eval()
-  log_dir = Path(args.log_dir or f"runs/{task.name}_student/{time.strftime('%Y%m%d-%H%M%S')}")
-  log_dir.mkdir(parents=True, exist_ok=True)
   meta = {"task": task.name, "student": dataclasses.asdict(cfg), "env": env_cfg.to_dict(),
           "args": dataclasses.asdict(args), "teacher_config": teacher_ckpt["config"],
           "teacher_iteration": int(teacher_ckpt.get("iteration", -1))}
@@ -445,28 +463,42 @@ def build_runner(args: StudentRunConfig, log=print) -> StudentRunner:
   return runner
 
 
-def train_student(args: StudentRunConfig, log=print) -> Path:
-  runner = build_runner(args, log)
-  deadline = args.deadline()
-  stopped = None
-  try:
-    runner.learn(args.max_iterations - runner.current_learning_iteration, deadline)
-  except PersistentOverflow as exc:
-    stopped = str(exc)
-  except KeyboardInterrupt:
+def train_student(args: StudentRunConfig, log=print, overwrite: bool = False) -> Path:
+  """Distil a student into a fresh (or, with `overwrite`, a cleared) log dir; SIGINT/SIGTERM
+  save the last finished iteration, then raise Interrupted (see train())."""
+  runner = build_runner(args, log, overwrite)
+  with runner.run_folder, interrupts.catching():
+    deadline = args.deadline()
+    stopped = None
+    try:
+      runner.learn(args.max_iterations - runner.current_learning_iteration, deadline)
+    except PersistentOverflow as exc:
+      stopped = str(exc)
+    except KeyboardInterrupt as exc:
+      if runner.completed is None:
+        raise
+      log(f"interrupted ({interrupts.name(interrupts.signal_of(exc))}): saving the last finished iteration, "
+          f"{runner.completed}")
     if runner.completed is None:
-      raise
-    log(f"interrupted: saving the last finished iteration, {runner.completed}")
-  if runner.completed is None:
-    raise ApricotError("training stopped before finishing an iteration; nothing to save")
-  if runner.completed < args.max_iterations - 1 and deadline is not None and time.time() > deadline:
-    log(f"time budget of {args.max_minutes} min spent after iteration {runner.completed}")
-  runner.current_learning_iteration = runner.completed
-  final = Path(runner.log_dir) / "model_final.pt"
-  runner.save(str(final))
-  log(f"wrote {final} (iteration {runner.current_learning_iteration})")
-  if (Path(runner.log_dir) / "model_best.pt").exists():
-    log(f"model_best.pt: the student of the best same-start success so far ({100 * runner.best_success:.1f} %)")
-  if stopped:
-    raise ApricotError(stopped)
+      raise ApricotError("training stopped before finishing an iteration; nothing to save")
+    if runner.completed < args.max_iterations - 1 and deadline is not None and time.time() > deadline:
+      log(f"time budget of {args.max_minutes} min spent after iteration {runner.completed}")
+    runner.current_learning_iteration = runner.completed
+    final = Path(runner.log_dir) / "model_final.pt"
+    with interrupts.held():  # a second Ctrl-C (or a SIGTERM) now waits for the save
+      ckpt = runner.checkpoint()
+      diverged = nonfinite_state(ckpt)
+      if diverged is None:
+        save_checkpoint(final, ckpt)
+    if diverged is not None:
+      raise ApricotError(f"distillation diverged: {diverged}; {final} not written")
+    log(f"wrote {final} (iteration {runner.current_learning_iteration})")
+    if (Path(runner.log_dir) / "model_best.pt").exists():
+      log(f"model_best.pt: the student of the best same-start success so far ({100 * runner.best_success:.1f} %)")
+    if stopped:
+      raise ApricotError(stopped)
+    signum = interrupts.received()
+    if signum is not None:
+      raise Interrupted(signum, f"the last finished iteration, {runner.current_learning_iteration}, is saved in "
+                                f"{final}")
   return final

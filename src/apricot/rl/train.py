@@ -16,19 +16,25 @@ from apricot.env.overrides import apply_to_task
 from apricot.env.task import TaskSpec
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
+from apricot.rl.curriculum import Curriculum, CurriculumConfig
+from apricot.errors import Interrupted
+from apricot.rl import interrupts
 from apricot.rl.checkpoint import checkpoint_meta, load_checkpoint, run_state, restore_run_state, save_checkpoint
 from apricot.rl.precision import set_matmul
 from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, StopTraining, budget_line, distributed_rank,
                             obtain_bank, report_holding_reward, resumed_overrides)
+from apricot.rl.run_folder import RunFolder, claim_run_folder, create_folder
+from apricot.rl.validate import nonfinite_state, validate_distributed_env, validate_task
 from apricot.tasks import get_task
 
 class ApricotRunner(OnPolicyRunner):
-  """rsl-rl's runner with apricot checkpoints (atomic, weights-only, carrying the task) and
-  an optional wall-clock budget checked after every iteration."""
+  """rsl-rl's runner with apricot checkpoints (atomic, weights-only, carrying the task), an
+  optional start-state curriculum refreshed between iterations, and an optional wall-clock
+  budget checked after every iteration."""
 
   def __init__(self, env: ApricotEnv, train_cfg: dict, task: TaskSpec, meta: dict, log_dir: str | None,
-               device: str, deadline: float | None = None):
-    self.task, self.meta, self.deadline = task, meta, deadline
+               device: str, deadline: float | None = None, curriculum: Curriculum | None = None):
+    self.task, self.meta, self.deadline, self.curriculum = task, meta, deadline, curriculum
     self.completed: int | None = None
     """The last iteration whose update finished in this process."""
     self.iteration_split: tuple[float, float] | None = None
@@ -42,6 +48,7 @@ class ApricotRunner(OnPolicyRunner):
       self.iteration_split = (kwargs["collect_time"], kwargs["learn_time"])
       log_iteration(**kwargs)
       self.check_faults()
+      self.refresh_curriculum(kwargs["it"])
       if self.deadline is not None:
         if time.time() > self.deadline:
           raise StopTraining()
@@ -52,6 +59,21 @@ class ApricotRunner(OnPolicyRunner):
 
   def check_faults(self) -> None:
     self.faults.check()
+
+  def refresh_curriculum(self, it: int) -> None:
+    if self.curriculum is None:
+      return
+    figures = self.curriculum.after_iteration()
+    if figures is None or self.gpu_global_rank != 0:
+      return
+    if self.logger.writer is not None:
+      for key, value in figures.items():
+        self.logger.writer.add_scalar(key, value, it)
+    print(f"curriculum: {figures['Curriculum/archive_size']:.0f} archived starts "
+          f"({100 * figures['Curriculum/over_top_share']:.0f} % over the top, "
+          f"{100 * figures['Curriculum/far_side_share']:.0f} % down the far side; {figures['Curriculum/harvested']:.0f} "
+          f"new), success from them {100 * figures['Curriculum/start_success_mean']:.0f} %; "
+          f"{100 * figures['Curriculum/own_share']:.0f} % of episodes start from the task's own bank", flush=True)
 
   def _configure_multi_gpu(self) -> None:
     """rsl-rl's torch.distributed set-up (torchrun's RANK / LOCAL_RANK / WORLD_SIZE), with the
@@ -84,8 +106,11 @@ class ApricotRunner(OnPolicyRunner):
     return bool(same.item())
 
   def checkpoint(self) -> dict:
-    return {**run_state("teacher", self.task.name, self.current_learning_iteration, self.meta, self.env),
+    ckpt = {**run_state("teacher", self.task.name, self.current_learning_iteration, self.meta, self.env),
             **self.alg.save()}
+    if self.curriculum is not None:
+      ckpt["curriculum"] = self.curriculum.state_dict()
+    return ckpt
 
   def save(self, path: str, infos: dict | None = None) -> None:
     save_checkpoint(path, self.checkpoint())
@@ -97,12 +122,31 @@ class ApricotRunner(OnPolicyRunner):
       raise ApricotError(f"checkpoint is of task {ckpt.get('task')!r}, not {self.task.name!r}")
     self.alg.load(ckpt, None, strict=True)
     self.current_learning_iteration = restore_run_state(ckpt, self.env)
+    if self.curriculum is not None:
+      if "curriculum" in ckpt:
+        self.curriculum.load_state_dict(ckpt["curriculum"])
+        print(f"curriculum: resumed with {len(self.curriculum.archive['qpos'])} archived starts", flush=True)
+      else:
+        print("curriculum: the checkpoint holds no curriculum state; starting a fresh archive", flush=True)
 
 
-def train(args: RunConfig, log=print) -> Path | None:
+def curriculum_for(task: TaskSpec, args: RunConfig, log=print) -> CurriculumConfig | None:
+  """The run's curriculum settings, or None: switched off, or a task without a crossing finger."""
+  if not args.curriculum:
+    return None
+  if task.crossing_finger is None:
+    log(f"note: {task.name} has no crossing finger; it trains without the start-state curriculum")
+    return None
+  return CurriculumConfig(own_share=args.own_share)
+
+
+def train(args: RunConfig, log=print, overwrite: bool = False) -> Path | None:
   """Train a teacher. Under torchrun every rank runs this with its own worlds (num_envs per
   rank, seed + rank, its own GPU); gradients and normaliser statistics are all-reduced by
-  rsl-rl; rank 0 alone logs and writes checkpoints."""
+  rsl-rl; rank 0 alone logs and writes checkpoints. Every input is checked and the log dir
+  created and locked (refused if it holds another run, unless `overwrite`) before anything is
+  simulated. SIGINT/SIGTERM save the last finished iteration, then raise Interrupted."""
+  validate_distributed_env()
   rank, local_rank, world = distributed_rank()
   if world > 1:
     if args.device is not None and args.device.startswith("cuda"):
@@ -120,50 +164,74 @@ def train(args: RunConfig, log=print) -> Path | None:
       raise ApricotError(f"--resume checkpoint is of task {resume.get('task')!r}, not {args.task!r}")
     stored = checkpoint_meta(resume).get("args", {}).get("overrides", ())
     args = dataclasses.replace(args, overrides=resumed_overrides(stored, args.overrides, log))
+    if int(resume["iteration"]) + 1 >= args.max_iterations:
+      raise ApricotError(f"the checkpoint is at iteration {resume['iteration']}; "
+                         f"--max-iterations {args.max_iterations} leaves nothing to train")
   task = apply_to_task(get_task(args.task), args.overrides)
-  bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log)
-  if task.reward_kind == "apricot":
-    report_holding_reward(task, bank, args.device, args.seed, log)
-  env_cfg = task.env_config(args.sim_config())
-  env = ApricotEnv(env_cfg, bank)
-  set_matmul(args.matmul, str(env.device))
-  cfg = task.ppo_config()
+  validate_task(task, args.num_envs)
+  # a bank file is read and checked before the log dir is touched; a generated one is simulation
+  bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log) if args.bank else None
   log_dir = Path(args.log_dir or f"runs/{task.name}/{time.strftime('%Y%m%d-%H%M%S')}")
-  log_dir.mkdir(parents=True, exist_ok=True)
-  meta = {"task": task.name, "train": cfg, "env": env_cfg.to_dict(), "args": dataclasses.asdict(args)}
-  runner = ApricotRunner(env, cfg, task, meta, str(log_dir), str(env.device), args.deadline())
-  if resume is not None:
-    runner.load_checkpoint(resume)
-    log(f"resumed {args.resume} at iteration {runner.current_learning_iteration}")
-  remaining = args.max_iterations - runner.current_learning_iteration
-  if remaining <= 0:
-    raise ApricotError(f"the checkpoint is at iteration {runner.current_learning_iteration - 1}; "
-                       f"--max-iterations {args.max_iterations} leaves nothing to train")
-  stopped = None
-  try:
-    runner.learn(num_learning_iterations=remaining)
-  except PersistentOverflow as exc:
-    stopped = str(exc)
-  except StopTraining:
-    log(f"time budget of {args.max_minutes} min spent after iteration {runner.current_learning_iteration}")
-  except KeyboardInterrupt:
+  if rank == 0:
+    folder = claim_run_folder(log_dir, overwrite, {"--resume": args.resume, "--bank": args.bank}, log)
+  else:
+    folder = RunFolder(create_folder(log_dir), None)
+  with folder, interrupts.catching():
+    if bank is None:
+      bank = obtain_bank(task, None, args.num_envs, args.device, args.seed, log)
+    if task.reward_kind == "apricot":
+      report_holding_reward(task, bank, args.device, args.seed, log)
+    env_cfg = task.env_config(args.sim_config())
+    curriculum_cfg = curriculum_for(task, args, log)
+    env = ApricotEnv(env_cfg, bank, archive_capacity=curriculum_cfg.capacity if curriculum_cfg else 0)
+    curriculum = Curriculum(env, curriculum_cfg, args.seed) if curriculum_cfg else None
+    set_matmul(args.matmul, str(env.device))
+    cfg = task.ppo_config()
+    meta = {"task": task.name, "train": cfg, "env": env_cfg.to_dict(), "args": dataclasses.asdict(args)}
+    runner = ApricotRunner(env, cfg, task, meta, str(log_dir), str(env.device), args.deadline(), curriculum)
+    if resume is not None:
+      runner.load_checkpoint(resume)
+      log(f"resumed {args.resume} at iteration {runner.current_learning_iteration}")
+    remaining = args.max_iterations - runner.current_learning_iteration
+    if remaining <= 0:
+      raise ApricotError(f"the checkpoint is at iteration {runner.current_learning_iteration - 1}; "
+                         f"--max-iterations {args.max_iterations} leaves nothing to train")
+    stopped = None
+    try:
+      runner.learn(num_learning_iterations=remaining)
+    except PersistentOverflow as exc:
+      stopped = str(exc)
+    except StopTraining:
+      log(f"time budget of {args.max_minutes} min spent after iteration {runner.current_learning_iteration}")
+    except KeyboardInterrupt as exc:
+      if runner.completed is None:
+        raise
+      log(f"interrupted ({interrupts.name(interrupts.signal_of(exc))}): saving the last finished iteration, "
+          f"{runner.completed}")
     if runner.completed is None:
-      raise
-    log(f"interrupted: saving the last finished iteration, {runner.completed}")
-  if runner.completed is None:
-    raise ApricotError("training stopped before finishing an iteration; nothing to save")
-  runner.current_learning_iteration = runner.completed
-  if world > 1:
-    agree = runner.ranks_agree()
-    log(f"all {world} ranks hold the same policy weights: {agree}")
-    # leave the group together: a rank exiting with live gloo/NCCL threads aborts the process
-    torch.distributed.barrier()
-    torch.distributed.destroy_process_group()
-    if rank != 0:
-      return None
-  final = log_dir / "model_final.pt"
-  runner.save(str(final))
-  log(f"wrote {final} (iteration {runner.current_learning_iteration})")
-  if stopped:
-    raise ApricotError(stopped)
+      raise ApricotError("training stopped before finishing an iteration; nothing to save")
+    runner.current_learning_iteration = runner.completed
+    if world > 1:
+      agree = runner.ranks_agree()
+      log(f"all {world} ranks hold the same policy weights: {agree}")
+      # leave the group together: a rank exiting with live gloo/NCCL threads aborts the process
+      torch.distributed.barrier()
+      torch.distributed.destroy_process_group()
+      if rank != 0:
+        return None
+    final = log_dir / "model_final.pt"
+    with interrupts.held():  # a second Ctrl-C (or a SIGTERM) now waits for the save
+      ckpt = runner.checkpoint()
+      diverged = nonfinite_state(ckpt)
+      if diverged is None:
+        save_checkpoint(final, ckpt)
+    if diverged is not None:
+      raise ApricotError(f"training diverged: {diverged}; {final} not written")
+    log(f"wrote {final} (iteration {runner.current_learning_iteration})")
+    if stopped:
+      raise ApricotError(stopped)
+    signum = interrupts.received()
+    if signum is not None:
+      raise Interrupted(signum, f"the last finished iteration, {runner.current_learning_iteration}, is saved in "
+                                f"{final}")
   return final

@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 
 from apricot.errors import ApricotError
+from apricot.files import save_text
 from apricot.kernels.superquadric import surface_points
 from apricot.sim.shapes import ALL_SHAPES, Shape
 
@@ -137,4 +138,4 @@ def write_scene_xml(path: str | Path, cfg: SceneConfig = SceneConfig(),
   if keyframe is not None:
     spec.add_key(name="grasp", qpos=np.asarray(keyframe[0], float), ctrl=np.asarray(keyframe[1], float))
   spec.compile()
-  Path(path).write_text(spec.to_xml())
+  save_text(path, spec.to_xml())  # atomic: a full disk leaves the previous file whole

@@ -11,6 +11,9 @@ For each world count one ApricotEnv is built and every figure is taken over its 
              kinematics), task kernels (apply actions; contact state, reward) and
              episode + reset + observations
   policy     the task's actor forward on the env's observations (inference mode)
+  env noisy  env.step under the initial policy's own noisy actions (its mean plus Gaussian noise
+             of the actor's initial std, fresh each step), after the zero-action rounds: the load
+             that training's collection sees, as the hand moves and touches
   train      rsl-rl iterations (collection + PPO update) with the task's config, in samples/s
 Zero actions keep every world's joint targets where the bank put them, as the raw baseline keeps
 its ctrl: both run the same physics workload. Times are medians over repeats of back-to-back
@@ -55,7 +58,8 @@ BANK_WORLDS = (64, 1024)
 """A generated bank settles at least this many grasps (every training shape present), at most this many."""
 STEP_PARTS = ("raw", "env_step", "env_graph", "physics", "task_kernels", "episode")
 THROUGHPUT_COLUMNS = ("worlds", "raw control-steps/s", "env control-steps/s", "env physics-steps/s", "env/raw",
-                      "policy samples/s", "train samples/s", "train/env", "memory GiB")
+                      "env noisy steps/s", "policy samples/s", "train samples/s", "train/env", "train/env noisy",
+                      "memory GiB")
 BREAKDOWN_COLUMNS = ("worlds", "raw", "env.step", "env graph", "physics", "task kernels", "episode+reset+obs",
                      "policy", "contacts/world raw|env")
 ITERATION_COLUMNS = ("worlds", "samples", "iteration", "collection", "update")
@@ -168,6 +172,21 @@ def time_policy(policy, env, steps: int, repeats: int) -> list[float]:
     return [_seconds(env.sim.device, fn, steps) / steps for _ in range(repeats)]
 
 
+def time_noisy_steps(env, policy, std: float, steps: int, repeats: int) -> list[float]:
+  """Seconds of one env.step under the initial policy's own noisy actions (its mean on the
+  current observations plus Gaussian noise of the actor's initial std, fresh every step): the
+  hand moves and touches as in the first iterations of training, the load collection sees."""
+  gen = torch.Generator(device=env.device).manual_seed(0)
+  with torch.inference_mode():
+    mean = policy(env.get_observations())
+  noise = [mean + std * torch.randn(mean.shape, generator=gen, device=env.device) for _ in range(steps)]
+  calls = iter(range(10**9))
+  fn = lambda: env.step(noise[next(calls) % steps])  # noqa: E731
+  for _ in range(max(2, steps // 5)):
+    fn()
+  return [_seconds(env.sim.device, fn, steps) / steps for _ in range(repeats)]
+
+
 def time_training(runner, device: str, iterations: int) -> tuple[list[float], list[tuple[float, float]]]:
   """Seconds of each PPO iteration (collection + update), after one untimed warm-up, and
   rsl-rl's own split of each into collection and update seconds."""
@@ -225,7 +244,10 @@ def bench_size(n: int, cfg: BenchConfig, task, bank, log=print) -> dict:
   per_repeat, contacts = time_step_parts(env, cfg.steps, cfg.repeats)
   runner = make_runner(env, task, cfg.seed)
   log(f"  {n} worlds: policy inference and {_count(cfg.train_iterations, 'PPO iteration')} ...")
-  per_repeat["policy"] = time_policy(runner.get_inference_policy(str(env.device)), env, cfg.steps, cfg.repeats)
+  policy = runner.get_inference_policy(str(env.device))
+  per_repeat["policy"] = time_policy(policy, env, cfg.steps, cfg.repeats)
+  std = float(task.ppo_config()["actor"]["distribution_cfg"]["init_std"])
+  per_repeat["env_step_noisy"] = time_noisy_steps(env, policy, std, cfg.steps, cfg.repeats)
   sec = {name: statistics.median(s) for name, s in per_repeat.items()}
   iteration_s, split = time_training(runner, cfg.device, cfg.train_iterations)
   samples = runner.cfg["num_steps_per_env"] * n
@@ -235,6 +257,8 @@ def bench_size(n: int, cfg: BenchConfig, task, bank, log=print) -> dict:
           "raw_control_steps_per_s": raw, "raw_physics_steps_per_s": dec * raw,
           "env_control_steps_per_s": env_rate, "env_physics_steps_per_s": dec * env_rate,
           "env_graph_control_steps_per_s": n / sec["env_graph"], "env_raw_ratio": env_rate / raw,
+          "env_noisy_control_steps_per_s": n / sec["env_step_noisy"], "noisy_action_std": std,
+          "train_env_noisy_ratio": train / (n / sec["env_step_noisy"]),
           "policy_samples_per_s": n / sec["policy"], "train_samples_per_s": train, "train_env_ratio": train / env_rate,
           "train_samples_per_iteration": samples, "train_iteration_s": iteration_s,
           "train_collect_s": [c for c, _ in split], "train_update_s": [u for _, u in split],
@@ -277,7 +301,7 @@ def run(cfg: BenchConfig, json_out: Path | None = None, log=print) -> dict:
   report = {"format": FORMAT, "version": VERSION, "date": time.strftime("%Y-%m-%d %H:%M:%S"), "task": task.name,
             "device": cfg.device, "device_name": device_name(cfg.device), "versions": versions(),
             "steps": cfg.steps, "repeats": cfg.repeats, "train_iterations": cfg.train_iterations,
-            "actions": "zeros", "overrides": list(cfg.overrides), "matmul": cfg.matmul, "bank": bank_info,
+            "actions": "zeros; env noisy: the initial policy's mean + N(0, init_std)", "overrides": list(cfg.overrides), "matmul": cfg.matmul, "bank": bank_info,
             "complete": False, "results": []}
   for n in cfg.sizes:
     report["results"].append(bench_size(n, cfg, task, bank, log))
@@ -324,13 +348,14 @@ def format_report(report: dict) -> str:
   """The throughput table, then the per-step breakdown in ms."""
   rs = report["results"]
   thr = [[str(r["worlds"]), _rate(r["raw_control_steps_per_s"]), _rate(r["env_control_steps_per_s"]),
-          _rate(r["env_physics_steps_per_s"]), f"{r['env_raw_ratio']:.3f}", _rate(r["policy_samples_per_s"]),
-          _rate(r["train_samples_per_s"]), f"{r['train_env_ratio']:.3f}",
+          _rate(r["env_physics_steps_per_s"]), f"{r['env_raw_ratio']:.3f}", _rate(r["env_noisy_control_steps_per_s"]),
+          _rate(r["policy_samples_per_s"]), _rate(r["train_samples_per_s"]), f"{r['train_env_ratio']:.3f}",
+          f"{r['train_env_noisy_ratio']:.3f}",
           f"{r['memory']['device_used_gib']:.2f}" if r["memory"] else "n/a"] for r in rs]
   ms = [[str(r["worlds"]), *(_ms(r[f"{k}_ms"]) for k in (*STEP_PARTS, "policy")),
          f"{r['contacts_per_world_raw']:.2f}|{r['contacts_per_world_env']:.2f}"] for r in rs]
   head = (f"apricot bench: {report['task']} on {report['device_name']}; {_count(report['steps'], 'control step')} x "
-          f"{_count(report['repeats'], 'repeat')} (median), zero actions; train = median of "
+          f"{_count(report['repeats'], 'repeat')} (median), zero actions (env noisy: the initial policy's noisy actions); train = median of "
           f"{_count(report['train_iterations'], 'PPO iteration')}, matmul {report.get('matmul', 'fp32')}")
   lines = [head, "", _table(THROUGHPUT_COLUMNS, thr), "",
            "ms per control step of all worlds (each part captured in its own graph and timed separately; "

@@ -1,0 +1,186 @@
+"""A start-state curriculum harvested from the policy's own rollouts.
+
+PPO learns the step down the far side once episodes start near it, and then carries it back to
+crossings from the grasp. So while it trains, the crossing states its own rollouts reach with the
+object held — the crossing finger over the top past the mid-plane, or down the far side — are kept
+in an archive on the device, and a share of the episodes restarts from them (reverse curriculum,
+Florensa et al. 2017; an archive of visited states, as Go-Explore keeps). Each archived start
+tracks how often the policy succeeds from it, and starts are drawn with weight p(1 − p): the ones
+it succeeds from about half the time (as SGS's balanced sampler does). The rest of the episodes,
+at least `own_share` of them, start from the task's own bank: those are the figures that count.
+
+Harvesting is torch work on the device after each env step (no host round trip in the captured
+step); merging the harvest, re-weighting and handing the archive to the env happen between
+iterations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from apricot.env.vec_env import ApricotEnv
+from apricot.errors import ApricotError
+
+OVER_TOP, FAR_SIDE = 0, 1
+"""The two kinds of harvested state: over the top past the mid-plane (stage 1), down the far side (stage 2)."""
+KINDS = ("over_top", "far_side")
+
+
+@dataclasses.dataclass(frozen=True)
+class CurriculumConfig:
+  capacity: int = 32768
+  """Archived start states at most (kept on the device)."""
+  own_share: float = 0.5
+  """Share of the episodes that start from the task's own bank, in (0, 1]."""
+  refresh_every: int = 2
+  """Iterations between merging the harvest into the archive and re-weighting it."""
+  harvest_probability: float = 0.25
+  """Chance that a step's qualifying state replaces the world's slot, so that slots sample the
+  whole episode rather than its last qualifying step."""
+  memory: float = 8.0
+  """Episodes an archived start's success estimate remembers (older outcomes fade)."""
+  min_weight: float = 0.02
+  """Floor of a start's weight p(1 − p), so that solved or hopeless starts are still drawn now and then."""
+
+  def __post_init__(self):
+    if not 0.0 < self.own_share <= 1.0:
+      raise ApricotError(f"the own-bank share must be in (0, 1], got {self.own_share}")
+    if self.capacity <= 0 or self.refresh_every <= 0:
+      raise ApricotError("the curriculum's capacity and refresh interval must be positive")
+
+
+def start_weight(successes: torch.Tensor, episodes: torch.Tensor, floor: float) -> torch.Tensor:
+  """p(1 − p) with p = (s + 1) / (n + 2) (Laplace): 0.25 for an untried start, most for the
+  starts succeeded from about half the time, `floor` at least."""
+  p = (successes + 1.0) / (episodes + 2.0)
+  return (p * (1.0 - p)).clamp(min=floor)
+
+
+class Curriculum:
+  """The archive of one run's env (built with archive_capacity = cfg.capacity)."""
+
+  def __init__(self, env: ApricotEnv, cfg: CurriculumConfig, seed: int = 0):
+    if env.archive_capacity < cfg.capacity:
+      raise ApricotError(f"the env reserves {env.archive_capacity} archive rows, the curriculum needs {cfg.capacity}")
+    self.env, self.cfg = env, cfg
+    self.finger = env.cfg.crossing_finger
+    self.others = [f for f in range(4) if f != self.finger]
+    n, dev, m = env.num_envs, env.device, env.sim.mjm
+    self.generator = torch.Generator(device=dev).manual_seed(seed + 977)
+    z = lambda *s, dtype=torch.float32: torch.zeros(*s, dtype=dtype, device=dev)  # noqa: E731
+    self.slots = {"qpos": z(n, 2, m.nq), "qvel": z(n, 2, m.nv), "ctrl": z(n, 2, m.nu),
+                  "contacts": z(n, 2, env.sim.contacts.shape[1], dtype=torch.int32), "start_side": z(n, 2, 4)}
+    self.slot_valid = z(n, 2, dtype=torch.bool)
+    self.shape_id = torch.as_tensor(env.sim.world_shapes, dtype=torch.int64, device=dev)
+    self.archive = {k: v.new_zeros((0, *v.shape[2:])) for k, v in self.slots.items()}
+    self.archive.update(shape_id=z(0, dtype=torch.int64), kind=z(0, dtype=torch.int64), episodes=z(0),
+                        successes=z(0))
+    self.iterations = 0
+    env.step_hooks.append(self.harvest)
+
+  # -- every step, on the device ------------------------------------------------------------
+
+  def harvest(self, env: ApricotEnv) -> None:
+    """Keep this step's crossing states with the object held: not ended this step, not
+    terminated, the three other fingers touching; over the top past the mid-plane, or down the
+    far side. (Done worlds already hold their next start; their state is not this step's.)"""
+    f = self.finger
+    held = (env.dones == 0) & (env.terminated == 0) & (env.touch[:, self.others] != 0).all(dim=1)
+    past = env.side[:, f] * env.start_side[:, f] < 0
+    kinds = torch.stack([held & (env.stage == 1) & past, held & (env.stage == 2)], dim=1)
+    draw = torch.rand(kinds.shape, generator=self.generator, device=env.device) < self.cfg.harvest_probability
+    take = kinds & draw
+    sim = env.sim
+    for name, now in (("qpos", sim.qpos), ("qvel", sim.qvel), ("ctrl", sim.ctrl), ("contacts", sim.contacts),
+                      ("start_side", env.start_side)):
+      slot = self.slots[name]
+      mask = take.view(*take.shape, *([1] * (slot.dim() - 2)))
+      slot.copy_(torch.where(mask, now.unsqueeze(1).to(slot.dtype), slot))
+    self.slot_valid |= take
+
+  # -- between iterations -------------------------------------------------------------------
+
+  def after_iteration(self) -> dict[str, float] | None:
+    """Every refresh_every iterations: fold the outcomes into the estimates, merge the harvest,
+    re-weight and hand the archive to the env. Returns the logged figures when it refreshed."""
+    self.iterations += 1
+    if self.iterations % self.cfg.refresh_every:
+      return None
+    self._fold_outcomes()
+    harvested = self._merge_harvest()
+    self._publish()
+    return self.figures(harvested)
+
+  def _fold_outcomes(self) -> None:
+    stats, lo = self.env.episode_stats, self.env.own_bank_size
+    m = len(self.archive["episodes"])
+    n = self.archive["episodes"] + stats.row_episodes[lo:lo + m]
+    s = self.archive["successes"] + stats.row_successes[lo:lo + m]
+    fade = (self.cfg.memory / n.clamp(min=self.cfg.memory)).clamp(max=1.0)
+    self.archive["episodes"], self.archive["successes"] = n * fade, s * fade
+    stats.row_episodes.zero_()
+    stats.row_successes.zero_()
+
+  def _merge_harvest(self) -> int:
+    """Append the valid slots; beyond capacity keep the highest-weighted states (new ones are
+    untried: weight 0.25), ties broken at random."""
+    valid = self.slot_valid.reshape(-1)
+    new = {k: v.reshape(-1, *v.shape[2:])[valid] for k, v in self.slots.items()}
+    count = len(new["qpos"])
+    dev = self.env.device
+    new["shape_id"] = self.shape_id.repeat_interleave(2)[valid]
+    new["kind"] = torch.arange(2, device=dev).repeat(self.env.num_envs)[valid]
+    new["episodes"], new["successes"] = torch.zeros(count, device=dev), torch.zeros(count, device=dev)
+    merged = {k: torch.cat([self.archive[k], new[k]]) for k in self.archive}
+    if len(merged["qpos"]) > self.cfg.capacity:
+      score = self.weights(merged) + 1e-4 * torch.rand(len(merged["qpos"]), generator=self.generator, device=dev)
+      keep = torch.topk(score, self.cfg.capacity).indices
+      merged = {k: v[keep] for k, v in merged.items()}
+    self.archive = merged
+    self.slot_valid.zero_()
+    return count
+
+  def weights(self, archive: dict | None = None) -> torch.Tensor:
+    a = self.archive if archive is None else archive
+    return start_weight(a["successes"], a["episodes"], self.cfg.min_weight)
+
+  def _publish(self) -> None:
+    a = self.archive
+    stage = (a["kind"] + 1).to(torch.int32)  # the highest stage the state has reached: 1 or 2
+    self.env.set_archive(a["qpos"], a["qvel"], a["ctrl"], a["contacts"], a["shape_id"], a["start_side"], stage,
+                         self.weights(), share=1.0 - self.cfg.own_share)
+
+  def figures(self, harvested: int = 0) -> dict[str, float]:
+    a = self.archive
+    size = len(a["qpos"])
+    tried = a["episodes"] > 0.5
+    p = (a["successes"] / a["episodes"].clamp(min=1e-6))[tried]
+    return {"Curriculum/archive_size": float(size), "Curriculum/harvested": float(harvested),
+            **{f"Curriculum/{name}_share": float((a["kind"] == k).float().mean()) if size else 0.0
+               for k, name in enumerate(KINDS)},
+            "Curriculum/start_success_mean": float(p.mean()) if len(p) else 0.0,
+            "Curriculum/own_share": self.cfg.own_share}
+
+  # -- checkpoints --------------------------------------------------------------------------
+
+  def state_dict(self) -> dict:
+    return {"config": dataclasses.asdict(self.cfg), "iterations": self.iterations,
+            "archive": {k: v.cpu() for k, v in self.archive.items()}}
+
+  def load_state_dict(self, state: dict) -> None:
+    """The archive and its estimates as a checkpoint stored them; handed to the env at once."""
+    try:
+      archive = {k: state["archive"][k].to(self.env.device) for k in self.archive}
+      size = len(archive["qpos"])
+      ok = all(len(v) == size for v in archive.values()) and archive["qpos"].shape[1:] == self.archive["qpos"].shape[1:]
+    except (KeyError, TypeError, AttributeError):
+      ok = False
+    if not ok:
+      raise ApricotError("the checkpoint's curriculum state is malformed")
+    if size > self.cfg.capacity:
+      keep = torch.topk(self.weights(archive), self.cfg.capacity).indices
+      archive = {k: v[keep] for k, v in archive.items()}
+    self.archive, self.iterations = archive, int(state.get("iterations", 0))
+    self._publish()

@@ -1,0 +1,182 @@
+"""The start-state curriculum: what it harvests, how it weights starts, that the env draws from
+it in the shares asked for (inside the captured step), and that a resumed run keeps it."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from apricot.env.config import EnvConfig
+from apricot.env.vec_env import ApricotEnv
+from apricot.errors import ApricotError
+from apricot.rl.curriculum import FAR_SIDE, OVER_TOP, Curriculum, CurriculumConfig, start_weight
+from apricot.sim.worlds import SimConfig
+
+R = 3  # primitive_a's crossing finger
+
+
+def fake_env(n: int = 8, capacity: int = 16):
+  """The attributes a Curriculum reads, as plain tensors: world w is set up per test."""
+  set_calls = []
+  env = SimpleNamespace(
+    num_envs=n, device=torch.device("cpu"), archive_capacity=capacity, own_bank_size=10, step_hooks=[],
+    cfg=SimpleNamespace(crossing_finger=R),
+    sim=SimpleNamespace(mjm=SimpleNamespace(nq=5, nv=4, nu=3), world_shapes=np.arange(n) % 3,
+                        qpos=torch.arange(n * 5, dtype=torch.float32).reshape(n, 5), qvel=torch.ones(n, 4),
+                        ctrl=torch.full((n, 3), 2.0), contacts=torch.zeros(n, 12, dtype=torch.int32)),
+    dones=torch.zeros(n, dtype=torch.int32), terminated=torch.zeros(n, dtype=torch.int32),
+    touch=torch.ones(n, 4, dtype=torch.int32), side=torch.ones(n, 4), start_side=-torch.ones(n, 4),
+    stage=torch.zeros(n, dtype=torch.int32),
+    episode_stats=SimpleNamespace(row_episodes=torch.zeros(10 + capacity), row_successes=torch.zeros(10 + capacity)),
+    set_archive=lambda *args, share: set_calls.append((args, share)))
+  return env, set_calls
+
+
+def test_harvest_keeps_only_held_crossing_states_of_the_right_stage_and_side():
+  env, calls = fake_env()
+  cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, own_share=0.4))
+  assert env.step_hooks == [cur.harvest]
+  env.stage[:] = torch.tensor([1, 1, 2, 2, 2, 2, 0, 2], dtype=torch.int32)
+  env.side[1, R] = -1.0  # world 1: over the top, but still on its start side (not past the mid-plane)
+  env.dones[3] = 1  # ended this step: its state is already the next episode's start
+  env.terminated[4] = 1
+  env.touch[5, 0] = 0  # the thumb let go: the object is not held
+  env.side[7, R] = -1.0  # down the "far side" on its own start side cannot be stage 2, but stage says 2: kept
+  cur.harvest(env)
+  figures = cur.after_iteration()
+  a = cur.archive
+  assert sorted(zip(a["qpos"][:, 0].tolist(), a["kind"].tolist())) == [(0.0, OVER_TOP), (10.0, FAR_SIDE),
+                                                                        (35.0, FAR_SIDE)]
+  assert a["shape_id"].tolist() == [0, 2, 1]  # the worlds' own shapes (world w has shape w % 3)
+  assert torch.equal(a["start_side"], -torch.ones(3, 4))
+  assert figures["Curriculum/archive_size"] == 3 and figures["Curriculum/harvested"] == 3
+  (qpos, _, _, _, shape_id, start_side, stage, weight), share = calls[-1]
+  assert share == pytest.approx(0.6) and sorted(stage.tolist()) == [1, 2, 2]  # stage = the highest reached
+  assert torch.allclose(weight, torch.full((3,), 0.25))  # untried starts
+  cur.after_iteration()  # nothing new harvested: the slots were emptied
+  assert len(cur.archive["qpos"]) == 3
+
+
+def test_weights_follow_the_recorded_outcomes():
+  assert float(start_weight(torch.tensor(0.0), torch.tensor(0.0), 0.02)) == pytest.approx(0.25)
+  half, rare, never, always = (float(start_weight(torch.tensor(s), torch.tensor(8.0), 0.02)) for s in (4.0, 1.0, 0.0, 8.0))
+  assert half > rare > never and never == pytest.approx(always) and never >= 0.02
+  env, calls = fake_env()
+  cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, memory=8.0))
+  env.stage[:3] = torch.tensor([2, 2, 2], dtype=torch.int32)
+  cur.harvest(env)
+  cur.after_iteration()
+  assert len(cur.archive["qpos"]) == 3
+  stats = env.episode_stats
+  stats.row_episodes[10:13] = torch.tensor([4.0, 20.0, 0.0])  # archive rows follow the 10 bank rows
+  stats.row_successes[10:13] = torch.tensor([2.0, 0.0, 0.0])
+  cur.after_iteration()
+  a = cur.archive
+  assert a["episodes"].tolist() == pytest.approx([4.0, 8.0, 0.0])  # 20 episodes fade to the memory of 8
+  assert a["successes"].tolist() == pytest.approx([2.0, 0.0, 0.0])
+  w = calls[-1][0][-1]
+  assert float(w[0]) == pytest.approx(float(w[2]), abs=1e-6) and w[2] > w[1]  # half succeeded ~ untried > never
+  assert float(stats.row_episodes.sum()) == 0.0  # the counts were consumed
+
+
+def test_a_full_archive_keeps_the_most_learnable_starts():
+  env, _ = fake_env(n=8, capacity=4)
+  cur = Curriculum(env, CurriculumConfig(capacity=4, refresh_every=1, harvest_probability=1.0))
+  env.stage[:4] = 2
+  cur.harvest(env)
+  cur.after_iteration()
+  env.episode_stats.row_episodes[10:14] = 8.0
+  env.episode_stats.row_successes[10:14] = torch.tensor([4.0, 0.0, 8.0, 3.0])
+  env.stage[:] = 0
+  env.stage[4:6] = 2
+  cur.harvest(env)
+  cur.after_iteration()
+  kept = sorted(cur.archive["qpos"][:, 0].tolist())
+  assert kept == [0.0, 15.0, 20.0, 25.0]  # the 4/8 and 3/8 starts and the two untried ones
+
+
+def test_bad_settings_are_one_error():
+  for bad in (dict(own_share=0.0), dict(own_share=1.5), dict(capacity=0)):
+    with pytest.raises(ApricotError):
+      CurriculumConfig(**bad)
+  env, _ = fake_env(capacity=2)
+  with pytest.raises(ApricotError, match="reserves 2 archive rows"):
+    Curriculum(env, CurriculumConfig(capacity=16))
+
+
+def test_state_round_trips():
+  env, calls = fake_env()
+  cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0))
+  env.stage[:5] = 2
+  cur.harvest(env)
+  cur.after_iteration()
+  state = cur.state_dict()
+  env2, calls2 = fake_env()
+  again = Curriculum(env2, CurriculumConfig(capacity=16, refresh_every=1))
+  again.load_state_dict(state)
+  for k, v in cur.archive.items():
+    assert torch.equal(again.archive[k], v), k
+  assert len(calls2) == 1 and again.iterations == cur.iterations
+  with pytest.raises(ApricotError, match="malformed"):
+    again.load_state_dict({"archive": {"qpos": torch.zeros(2, 5)}})
+
+
+def test_the_env_draws_archived_starts_in_the_share_and_weights_asked_for(bank_report):
+  """Episodes of one step, so every world restarts every step: after the graph was captured, an
+  archive of two states per world shape (weights 3 : 1) with share 0.6 is drawn from in 60 %
+  of the restarts, 3 : 1 within each shape, and restarts carry the archived stage."""
+  bank = bank_report.bank
+  env = ApricotEnv(EnvConfig(sim=SimConfig(num_envs=8, device="cpu", seed=4), episode_length=1), bank,
+                   archive_capacity=32)
+  zeros = torch.zeros(8, env.num_actions)
+  env.step(zeros)  # the step is captured here, before the archive exists
+  rows = [int(np.flatnonzero(bank.shape_id == s)[0]) for s in np.unique(env.sim.world_shapes)]
+  pick = np.repeat(rows, 2)
+  t = lambda a, dtype=torch.float32: torch.as_tensor(np.asarray(a), dtype=dtype)  # noqa: E731
+  weight = torch.tensor([3.0, 1.0] * len(rows))
+  stage = torch.tensor([2, 1] * len(rows), dtype=torch.int32)
+  env.set_archive(t(bank.qpos[pick]), t(bank.qvel[pick]), t(bank.ctrl[pick]), t(bank.contacts[pick], torch.int32),
+                  t(bank.shape_id[pick], torch.int64), -torch.ones(len(pick), 4), stage, weight, share=0.6)
+  starts = []
+  for _ in range(80):
+    env.step(zeros)
+    starts.append(env.start_row.clone())
+  starts = torch.stack(starts).to(torch.int64) - env.own_bank_size
+  archived = starts >= 0
+  assert abs(float(archived.float().mean()) - 0.6) < 0.08
+  first = (starts[archived] % 2 == 0).float().mean()  # even archive rows carry weight 3 in their shape's pair
+  assert abs(float(first) - 0.75) < 0.08
+  env.step(zeros)
+  from_archive = env.start_row.to(torch.int64) >= env.own_bank_size
+  assert bool(from_archive.any())
+  want = stage[(env.start_row.to(torch.int64) - env.own_bank_size)[from_archive]]
+  # a fresh world from the archive carries the state's stage into its first step
+  assert torch.equal(env.start_stage[from_archive], want)
+  with pytest.raises(ApricotError, match="do not fit"):
+    env.set_archive(*(torch.zeros(33, 1) for _ in range(7)), torch.ones(33), share=0.5)
+
+
+@pytest.mark.slow
+def test_checkpoints_carry_the_curriculum_and_a_resume_restores_it(bank_file, tmp_path, capsys):
+  from apricot.rl.checkpoint import load_checkpoint, save_checkpoint
+  from apricot.rl.run import RunConfig
+  from apricot.rl.train import train
+
+  base = dict(task="primitive_a", num_envs=8, device="cpu", bank=str(bank_file), overrides=("num_steps_per_env=8",))
+  first = train(RunConfig(**base, max_iterations=2, log_dir=str(tmp_path / "a")), log=lambda s: None)
+  ckpt = load_checkpoint(first)
+  state = ckpt["curriculum"]
+  assert state["iterations"] == 2 and state["config"]["own_share"] == 0.5
+  train(RunConfig(**base, max_iterations=3, log_dir=str(tmp_path / "b"), resume=str(first)), log=lambda s: None)
+  assert "curriculum: resumed with" in capsys.readouterr().out
+  assert load_checkpoint(tmp_path / "b" / "model_final.pt")["curriculum"]["iterations"] == 3
+  del ckpt["curriculum"]
+  save_checkpoint(tmp_path / "old.pt", ckpt)
+  train(RunConfig(**base, max_iterations=3, log_dir=str(tmp_path / "c"), resume=str(tmp_path / "old.pt")),
+        log=lambda s: None)
+  assert "no curriculum state; starting a fresh archive" in capsys.readouterr().out
+  off = train(RunConfig(**base, max_iterations=1, log_dir=str(tmp_path / "d"), curriculum=False), log=lambda s: None)
+  assert "curriculum" not in load_checkpoint(off)
