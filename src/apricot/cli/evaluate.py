@@ -70,6 +70,7 @@ def run(args) -> None:
   metric = args.metric or ("chain" if args.chain else "primitive")
   if metric == "primitive" and len(policies) > 1:
     raise ApricotError("a --chain is judged by the chain metric; --metric primitive is for one --checkpoint")
+  check_chain(policies, args.bank is not None)  # the order first: it names the missing link
   if metric == "chain":
     check_half_turn(policies)
   check_bank(args.bank)
