@@ -44,9 +44,10 @@ def test_the_first_signal_interrupts_and_later_ones_are_held():
 def test_a_double_sigint_during_the_final_save_leaves_model_final(tmp_path, bank_file, monkeypatch):
   """Two SIGINTs a few milliseconds apart arrive while model_final.pt is written (injected into
   the save): the save completes, then the run ends as interrupted (exit 130)."""
+  import apricot.rl.run as run_module
   import apricot.rl.train as train_module
 
-  real = train_module.save_checkpoint
+  real = run_module.save_checkpoint
 
   def save_under_fire(path, ckpt):
     if Path(path).name == "model_final.pt":
@@ -55,7 +56,7 @@ def test_a_double_sigint_during_the_final_save_leaves_model_final(tmp_path, bank
       os.kill(os.getpid(), signal.SIGINT)
     real(path, ckpt)
 
-  monkeypatch.setattr(train_module, "save_checkpoint", save_under_fire)
+  monkeypatch.setattr(run_module, "save_checkpoint", save_under_fire)  # the final save (save_final)
   with pytest.raises(Interrupted) as info:
     train_module.train(RunConfig(task="primitive_c", num_envs=8, device="cpu", max_iterations=1, log_dir=str(tmp_path),
                                  bank=str(bank_file), overrides=("num_steps_per_env=4",)), log=lambda s: None)

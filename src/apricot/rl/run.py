@@ -12,6 +12,9 @@ import torch
 from apricot.env.task import TaskSpec
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
+from apricot.rl import interrupts
+from apricot.rl.checkpoint import save_checkpoint
+from apricot.rl.validate import nonfinite_state
 from apricot.sim.bank import Bank, BankConfig, format_report, generate_bank, load_bank, validate_bank
 from apricot.sim.worlds import SimConfig
 
@@ -100,6 +103,18 @@ class FaultMonitor:
     self.streak = self.streak + 1 if over > self.fraction * self.samples else 0
     if self.streak >= self.patience:
       raise PersistentOverflow(self.env.overflow_report())
+
+
+def save_final(checkpoint, path, what: str) -> None:
+  """Write a run's final checkpoint (`checkpoint()` builds it) while further SIGINT/SIGTERM wait
+  for the save; a state that is no longer finite is not written, and the run says it diverged."""
+  with interrupts.held():  # a second Ctrl-C (or a SIGTERM) now waits for the save
+    ckpt = checkpoint()
+    diverged = nonfinite_state(ckpt)
+    if diverged is None:
+      save_checkpoint(path, ckpt)
+  if diverged is not None:
+    raise ApricotError(f"{what} diverged: {diverged}; {path} not written")
 
 
 def budget_line(deadline: float) -> str:

@@ -46,9 +46,9 @@ from apricot.rl import interrupts
 from apricot.rl.checkpoint import load_checkpoint, restore_run_state, run_state, save_checkpoint
 from apricot.rl.models import TeacherActor, resolve_actor_class
 from apricot.rl.precision import set_matmul
-from apricot.rl.run import FaultMonitor, PersistentOverflow, RunConfig, budget_line, obtain_bank
+from apricot.rl.run import FaultMonitor, PersistentOverflow, RunConfig, budget_line, obtain_bank, save_final
 from apricot.rl.run_folder import claim_run_folder
-from apricot.rl.validate import nonfinite_state, validate_student_config
+from apricot.rl.validate import validate_student_config
 from apricot.tasks import get_task
 
 
@@ -485,13 +485,7 @@ def train_student(args: StudentRunConfig, log=print, overwrite: bool = False) ->
       log(f"time budget of {args.max_minutes} min spent after iteration {runner.completed}")
     runner.current_learning_iteration = runner.completed
     final = Path(runner.log_dir) / "model_final.pt"
-    with interrupts.held():  # a second Ctrl-C (or a SIGTERM) now waits for the save
-      ckpt = runner.checkpoint()
-      diverged = nonfinite_state(ckpt)
-      if diverged is None:
-        save_checkpoint(final, ckpt)
-    if diverged is not None:
-      raise ApricotError(f"distillation diverged: {diverged}; {final} not written")
+    save_final(runner.checkpoint, final, "distillation")
     log(f"wrote {final} (iteration {runner.current_learning_iteration})")
     if (Path(runner.log_dir) / "model_best.pt").exists():
       log(f"model_best.pt: the student of the best same-start success so far ({100 * runner.best_success:.1f} %)")

@@ -15,17 +15,17 @@ from rsl_rl.runners import OnPolicyRunner
 from apricot.env.overrides import apply_to_task
 from apricot.env.task import TaskSpec
 from apricot.env.vec_env import ApricotEnv
-from apricot.errors import ApricotError
-from apricot.rl.curriculum import Curriculum, CurriculumConfig
-from apricot.errors import Interrupted
+from apricot.errors import ApricotError, Interrupted
 from apricot.rl import interrupts
 from apricot.rl.checkpoint import checkpoint_meta, load_checkpoint, run_state, restore_run_state, save_checkpoint
+from apricot.rl.curriculum import Curriculum, CurriculumConfig
 from apricot.rl.precision import set_matmul
 from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, StopTraining, budget_line, distributed_rank,
-                            obtain_bank, report_holding_reward, resumed_overrides)
+                            obtain_bank, report_holding_reward, resumed_overrides, save_final)
 from apricot.rl.run_folder import RunFolder, claim_run_folder, create_folder
-from apricot.rl.validate import nonfinite_state, validate_distributed_env, validate_task
+from apricot.rl.validate import validate_distributed_env, validate_task
 from apricot.tasks import get_task
+
 
 class ApricotRunner(OnPolicyRunner):
   """rsl-rl's runner with apricot checkpoints (atomic, weights-only, carrying the task), an
@@ -220,13 +220,7 @@ def train(args: RunConfig, log=print, overwrite: bool = False) -> Path | None:
       if rank != 0:
         return None
     final = log_dir / "model_final.pt"
-    with interrupts.held():  # a second Ctrl-C (or a SIGTERM) now waits for the save
-      ckpt = runner.checkpoint()
-      diverged = nonfinite_state(ckpt)
-      if diverged is None:
-        save_checkpoint(final, ckpt)
-    if diverged is not None:
-      raise ApricotError(f"training diverged: {diverged}; {final} not written")
+    save_final(runner.checkpoint, final, "training")
     log(f"wrote {final} (iteration {runner.current_learning_iteration})")
     if stopped:
       raise ApricotError(stopped)
