@@ -22,18 +22,29 @@ case $phase in
     python3 "$here/bench.py" --task primitive_a --device "$device" --num-envs "${BENCH_ENVS:-1024,4096,16384,32768}" \
       "${bank[@]}" --json "$out/bench.json" --plot "$out/bench.png" 2>&1 | tee "$out/bench.log" ;;
   teacher)
-    resume=(); [ -f "$run/teacher/model_final.pt" ] && resume=(--resume "$run/teacher/model_final.pt")
+    # a resumed run writes into a fresh folder (a run folder belongs to one run); teacher/ is the latest
+    resume=(); dir="$run/teacher_1"
+    if [ -f "$run/teacher/model_final.pt" ]; then
+      prev=$(readlink -f "$run/teacher"); n=${prev##*_}; dir="$run/teacher_$((n + 1))"
+      resume=(--resume "$prev/model_final.pt")
+    fi
     apricot train --task primitive_a --device "$device" --num-envs "$envs" --max-iterations 100000 \
-      --max-minutes "$minutes" --log-dir "$run/teacher" "${resume[@]}" "${bank[@]}" "${teacher_set[@]}" 2>&1 | tee -a "$out/teacher.log"
+      --max-minutes "$minutes" --log-dir "$dir" "${resume[@]}" "${bank[@]}" "${teacher_set[@]}" 2>&1 | tee -a "$out/teacher.log"
+    ln -sfn "$(basename "$dir")" "$run/teacher"
     cp "$run/teacher/model_final.pt" "$out/teacher.pt"
-    tar czf "$out/teacher_events.tgz" -C "$run/teacher" $(cd "$run/teacher" && ls events.out.tfevents.*) ;;
+    tar czf "$out/teacher_events.tgz" -C "$run/teacher/" $(cd "$run/teacher/" && ls events.out.tfevents.*) ;;
   student)
-    resume=(); [ -f "$run/student/model_final.pt" ] && resume=(--resume "$run/student/model_final.pt")
+    resume=(); dir="$run/student_1"
+    if [ -f "$run/student/model_final.pt" ]; then
+      prev=$(readlink -f "$run/student"); n=${prev##*_}; dir="$run/student_$((n + 1))"
+      resume=(--resume "$prev/model_final.pt")
+    fi
     apricot train --task primitive_a --stage student --teacher "$run/teacher/model_final.pt" --device "$device" \
-      --num-envs "$envs" --max-iterations 100000 --max-minutes "$minutes" --log-dir "$run/student" \
+      --num-envs "$envs" --max-iterations 100000 --max-minutes "$minutes" --log-dir "$dir" \
       "${resume[@]}" "${bank[@]}" "${student_set[@]}" 2>&1 | tee -a "$out/student.log"
+    ln -sfn "$(basename "$dir")" "$run/student"
     cp "$run/student/model_final.pt" "$out/student.pt"
-    tar czf "$out/student_events.tgz" -C "$run/student" $(cd "$run/student" && ls events.out.tfevents.*) ;;
+    tar czf "$out/student_events.tgz" -C "$run/student/" $(cd "$run/student/" && ls events.out.tfevents.*) ;;
   evaluate)
     for who in teacher student; do
       [ -f "$run/$who/model_final.pt" ] || continue

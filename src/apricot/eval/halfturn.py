@@ -2,7 +2,7 @@
 states: the object yawed 180° ± tolerance about the vertical between the chain's start and its
 end, and the initial grasp type holds at the end (all four fingers touch, T on one large face and
 I, M, R on the other, clockwise T, I, M, R seen from above). Termination on the way is the
-caller's to add (apricot.evaluate does).
+caller's to add (apricot.eval.chain does).
 """
 
 from __future__ import annotations
