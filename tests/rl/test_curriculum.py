@@ -180,3 +180,41 @@ def test_checkpoints_carry_the_curriculum_and_a_resume_restores_it(bank_file, tm
   assert "no curriculum state; starting a fresh archive" in capsys.readouterr().out
   off = train(RunConfig(**base, max_iterations=1, log_dir=str(tmp_path / "d"), curriculum=False), log=lambda s: None)
   assert "curriculum" not in load_checkpoint(off)
+
+
+def test_a_banks_crossing_starts_seed_the_archive():
+  env, calls = fake_env(capacity=16)
+  cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1))
+  n = 6
+  bank = SimpleNamespace(qpos=np.arange(n * 5, dtype=np.float32).reshape(n, 5), qvel=np.ones((n, 4), np.float32),
+                         ctrl=np.zeros((n, 3), np.float32), contacts=np.ones((n, 12), np.int8),
+                         start_side=np.ones((n, 4), np.float32), shape_id=np.arange(n) % 3,
+                         stage=np.array([0, 1, 2, 0, 2, 0], np.int8))
+  assert cur.seed(bank) == 3
+  a = cur.archive
+  assert a["qpos"][:, 0].tolist() == [5.0, 10.0, 20.0] and a["kind"].tolist() == [OVER_TOP, FAR_SIDE, FAR_SIDE]
+  assert a["shape_id"].tolist() == [1, 2, 1] and float(a["episodes"].sum()) == 0.0
+  (_, _, _, _, _, _, stage, weight), share = calls[-1]
+  assert stage.tolist() == [1, 2, 2] and share == pytest.approx(0.5)
+
+
+@pytest.mark.slow
+def test_training_with_crossing_starts_in_the_bank_seeds_the_archive(bank_report, tmp_path):
+  """Crossing starts of a training bank go to the archive; the task's own bank keeps the grasps."""
+  import dataclasses as dc
+
+  from apricot.rl.checkpoint import load_checkpoint
+  from apricot.rl.run import RunConfig
+  from apricot.rl.train import train
+  from apricot.sim.bank import save_bank
+
+  b = bank_report.bank
+  stage = np.zeros(len(b), np.int8)
+  stage[:3] = 2
+  side = np.where(stage[:, None] > 0, -1.0, 0.0).repeat(4, axis=1).astype(np.float32)
+  save_bank(tmp_path / "bank.npz", dc.replace(b, stage=stage, start_side=side))
+  said = []
+  out = train(RunConfig(task="primitive_a", num_envs=8, device="cpu", bank=str(tmp_path / "bank.npz"), max_iterations=1,
+                        log_dir=str(tmp_path / "run"), overrides=("num_steps_per_env=8",)), log=said.append)
+  assert any("the bank's 3 crossing starts seed the archive" in s for s in said), said
+  assert len(load_checkpoint(out)["curriculum"]["archive"]["qpos"]) >= 3

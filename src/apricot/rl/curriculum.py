@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import torch
 
 from apricot.env.vec_env import ApricotEnv
@@ -123,15 +124,34 @@ class Curriculum:
     stats.row_episodes.zero_()
     stats.row_successes.zero_()
 
+  def seed(self, bank) -> int:
+    """Start the archive with a bank's states part-way through the crossing (`apricot
+    crossing-starts`: stage 1 over the top, 2 down the far side), as untried starts; handed to
+    the env at once. Returns how many were added."""
+    rows = np.flatnonzero(np.asarray(bank.stage) > 0)
+    dev = self.env.device
+    t = lambda a, dtype=torch.float32: torch.as_tensor(np.asarray(a)[rows], dtype=dtype, device=dev)  # noqa: E731
+    new = {"qpos": t(bank.qpos), "qvel": t(bank.qvel), "ctrl": t(bank.ctrl), "contacts": t(bank.contacts, torch.int32),
+           "start_side": t(bank.start_side), "shape_id": t(bank.shape_id, torch.int64),
+           "kind": (t(bank.stage, torch.int64) - 1).clamp(0, 1)}
+    self._merge(new)
+    self._publish()
+    return len(rows)
+
   def _merge_harvest(self) -> int:
-    """Append the valid slots; beyond capacity keep the highest-weighted states (new ones are
-    untried: weight 0.25), ties broken at random."""
+    """Append the valid slots (see _merge) and empty them."""
     valid = self.slot_valid.reshape(-1)
     new = {k: v.reshape(-1, *v.shape[2:])[valid] for k, v in self.slots.items()}
-    count = len(new["qpos"])
-    dev = self.env.device
     new["shape_id"] = self.shape_id.repeat_interleave(2)[valid]
-    new["kind"] = torch.arange(2, device=dev).repeat(self.env.num_envs)[valid]
+    new["kind"] = torch.arange(2, device=self.env.device).repeat(self.env.num_envs)[valid]
+    self._merge(new)
+    self.slot_valid.zero_()
+    return len(new["qpos"])
+
+  def _merge(self, new: dict) -> None:
+    """Append untried states (weight 0.25); beyond capacity keep the highest-weighted ones,
+    ties broken at random."""
+    count, dev = len(new["qpos"]), self.env.device
     new["episodes"], new["successes"] = torch.zeros(count, device=dev), torch.zeros(count, device=dev)
     merged = {k: torch.cat([self.archive[k], new[k]]) for k in self.archive}
     if len(merged["qpos"]) > self.cfg.capacity:
@@ -139,8 +159,6 @@ class Curriculum:
       keep = torch.topk(score, self.cfg.capacity).indices
       merged = {k: v[keep] for k, v in merged.items()}
     self.archive = merged
-    self.slot_valid.zero_()
-    return count
 
   def weights(self, archive: dict | None = None) -> torch.Tensor:
     a = self.archive if archive is None else archive

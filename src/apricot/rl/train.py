@@ -183,8 +183,20 @@ def train(args: RunConfig, log=print, overwrite: bool = False) -> Path | None:
       report_holding_reward(task, bank, args.device, args.seed, log)
     env_cfg = task.env_config(args.sim_config())
     curriculum_cfg = curriculum_for(task, args, log)
+    crossing = bank.stage > 0
+    if curriculum_cfg is not None and crossing.any():
+      if crossing.all():
+        raise ApricotError("the bank holds only crossing starts; with the curriculum the task's own bank must hold "
+                           "states it starts from (or pass --curriculum off)")
+      seeds, bank = bank.select(np.flatnonzero(crossing)), bank.select(np.flatnonzero(~crossing))
+    else:
+      seeds = None
     env = ApricotEnv(env_cfg, bank, archive_capacity=curriculum_cfg.capacity if curriculum_cfg else 0)
     curriculum = Curriculum(env, curriculum_cfg, args.seed) if curriculum_cfg else None
+    if seeds is not None:
+      added = curriculum.seed(seeds)
+      log(f"curriculum: the bank's {added} crossing starts seed the archive; the task's own bank is its other "
+          f"{len(bank)} states")
     set_matmul(args.matmul, str(env.device))
     cfg = task.ppo_config()
     meta = {"task": task.name, "train": cfg, "env": env_cfg.to_dict(), "args": dataclasses.asdict(args)}
