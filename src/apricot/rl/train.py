@@ -179,8 +179,6 @@ def train(args: RunConfig, log=print, overwrite: bool = False) -> Path | None:
   with folder, interrupts.catching():
     if bank is None:
       bank = obtain_bank(task, None, args.num_envs, args.device, args.seed, log)
-    if task.reward_kind == "apricot":
-      report_holding_reward(task, bank, args.device, args.seed, log)
     env_cfg = task.env_config(args.sim_config())
     curriculum_cfg = curriculum_for(task, args, log)
     crossing = bank.stage > 0
@@ -197,6 +195,8 @@ def train(args: RunConfig, log=print, overwrite: bool = False) -> Path | None:
       added = curriculum.seed(seeds)
       log(f"curriculum: the bank's {added} crossing starts seed the archive; the task's own bank is its other "
           f"{len(bank)} states")
+    if task.reward_kind == "apricot":
+      report_holding_reward(task, bank, args.device, args.seed, log)  # at the task's own starts
     set_matmul(args.matmul, str(env.device))
     cfg = task.ppo_config()
     meta = {"task": task.name, "train": cfg, "env": env_cfg.to_dict(), "args": dataclasses.asdict(args)}
