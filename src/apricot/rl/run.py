@@ -11,7 +11,7 @@ import torch
 
 from apricot.env.task import TaskSpec
 from apricot.env.vec_env import ApricotEnv
-from apricot.errors import ApricotError
+from apricot.errors import ApricotError, Interrupted
 from apricot.rl import interrupts
 from apricot.rl.checkpoint import save_checkpoint
 from apricot.rl.validate import nonfinite_state
@@ -115,6 +115,16 @@ def save_final(checkpoint, path, what: str) -> None:
       save_checkpoint(path, ckpt)
   if diverged is not None:
     raise ApricotError(f"{what} diverged: {diverged}; {path} not written")
+
+
+def end_run(stopped: str | None, iteration: int, final) -> None:
+  """After the final save: a persistent fault ends the run as bad input (exit 2), a signal as
+  interrupted (130/143), naming where the last finished iteration is saved."""
+  if stopped:
+    raise ApricotError(stopped)
+  signum = interrupts.received()
+  if signum is not None:
+    raise Interrupted(signum, f"the last finished iteration, {iteration}, is saved in {final}")
 
 
 def budget_line(deadline: float) -> str:

@@ -41,12 +41,13 @@ from torch import nn
 
 from apricot.env.config import EnvConfig
 from apricot.env.vec_env import ApricotEnv
-from apricot.errors import ApricotError, Interrupted
+from apricot.errors import ApricotError
 from apricot.rl import interrupts
 from apricot.rl.checkpoint import load_checkpoint, restore_run_state, run_state, save_checkpoint
 from apricot.rl.models import TeacherActor, resolve_actor_class
 from apricot.rl.precision import set_matmul
-from apricot.rl.run import FaultMonitor, PersistentOverflow, RunConfig, budget_line, obtain_bank, save_final
+from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, budget_line, end_run, obtain_bank,
+                            save_final)
 from apricot.rl.run_folder import claim_run_folder
 from apricot.rl.validate import validate_student_config
 from apricot.tasks import get_task
@@ -489,10 +490,5 @@ def train_student(args: StudentRunConfig, log=print, overwrite: bool = False) ->
     log(f"wrote {final} (iteration {runner.current_learning_iteration})")
     if (Path(runner.log_dir) / "model_best.pt").exists():
       log(f"model_best.pt: the student of the best same-start success so far ({100 * runner.best_success:.1f} %)")
-    if stopped:
-      raise ApricotError(stopped)
-    signum = interrupts.received()
-    if signum is not None:
-      raise Interrupted(signum, f"the last finished iteration, {runner.current_learning_iteration}, is saved in "
-                                f"{final}")
+    end_run(stopped, runner.current_learning_iteration, final)
   return final

@@ -15,13 +15,13 @@ from rsl_rl.runners import OnPolicyRunner
 from apricot.env.overrides import apply_to_task
 from apricot.env.task import TaskSpec
 from apricot.env.vec_env import ApricotEnv
-from apricot.errors import ApricotError, Interrupted
+from apricot.errors import ApricotError
 from apricot.rl import interrupts
 from apricot.rl.checkpoint import checkpoint_meta, load_checkpoint, run_state, restore_run_state, save_checkpoint
 from apricot.rl.curriculum import Curriculum, CurriculumConfig
 from apricot.rl.precision import set_matmul
 from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, StopTraining, budget_line, distributed_rank,
-                            obtain_bank, report_holding_reward, resumed_overrides, save_final)
+                            end_run, obtain_bank, report_holding_reward, resumed_overrides, save_final)
 from apricot.rl.run_folder import RunFolder, claim_run_folder, create_folder
 from apricot.rl.validate import validate_distributed_env, validate_task
 from apricot.tasks import get_task
@@ -234,10 +234,5 @@ def train(args: RunConfig, log=print, overwrite: bool = False) -> Path | None:
     final = log_dir / "model_final.pt"
     save_final(runner.checkpoint, final, "training")
     log(f"wrote {final} (iteration {runner.current_learning_iteration})")
-    if stopped:
-      raise ApricotError(stopped)
-    signum = interrupts.received()
-    if signum is not None:
-      raise Interrupted(signum, f"the last finished iteration, {runner.current_learning_iteration}, is saved in "
-                                f"{final}")
+    end_run(stopped, runner.current_learning_iteration, final)
   return final
