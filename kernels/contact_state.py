@@ -32,7 +32,10 @@ Per world:
 
 The crossing finger's stage, from where it is now (stage_out, 0..3):
   over_top  = dz_F < 0 and the tip's (x, y) is inside the top outline,
-              |x/a1|^(2/e2) + |y/a2|^(2/e2) <= 1 (the boundary counts as inside).
+              |x/a1|^(2/e2) + |y/a2|^(2/e2) <= 1 (the boundary counts as inside);
+              or, once F has been over the top, dz_F < 0 past the mid-plane: rounding the
+              far rim (the tip's centre beyond the outline, not yet below the top) is
+              still over the top, so the way down the far side has no gap at stage 0.
   far_side  = side_F · start_side_F < 0 and dz_F > 0.
   stage_out = 1 if over_top; 2 if far_side and F has been over the top in this episode;
               3 if 2 and desired; else 0. A finger back on its start side is at 0 again, one
@@ -401,7 +404,8 @@ def _contact_state(
   side_f = side_of(p_f[0])
   start_f = start_side[worldid, fing]
   dz_f = a[2] - p_f[2]
-  over_top = dz_f < 0.0 and in_top_outline(p_f[0], p_f[1], a[0], a[1], e[1])
+  rounding = stage[worldid] >= STAGE_OVER_TOP and side_f * start_f < 0.0
+  over_top = dz_f < 0.0 and (in_top_outline(p_f[0], p_f[1], a[0], a[1], e[1]) or rounding)
   far_side = side_f * start_f < 0.0 and dz_f > 0.0
   progress = crossing_progress(stage[worldid], over_top, far_side)
   stage[worldid] = progress

@@ -344,7 +344,8 @@ def contact_state(object_body, tip_sites, tip_radius, crossing_finger, half_exte
   dz_f = out["dz"][:, f]
   outline = top_outline_value(pf[:, 0], pf[:, 1], a[:, 0], a[:, 1], eps[:, 1].astype(np.float64))
   out["outline_F"] = outline
-  over_top = (dz_f < 0) & (outline <= 1.0)
+  rounding = (np.asarray(stage) >= 1) & opposite  # past the mid-plane after having been over the top
+  over_top = (dz_f < 0) & ((outline <= 1.0) | rounding)
   far_side = opposite & (dz_f > 0)
   highest = np.array(stage, dtype=np.int32, copy=True)
   highest[(highest == 0) & over_top] = 1

@@ -247,3 +247,39 @@ def test_down_the_far_side_without_going_over_the_top_is_stage_0(f):
       np.testing.assert_array_equal(rew["success"], want_ok, err_msg=msg(label, "success"))
       if now == 0:
         assert np.all(t["att"] == 0.0), msg(label, "no r_att before crossing over")
+
+
+@pytest.mark.parametrize("f", [3, 2])
+def test_rounding_the_far_rim_after_the_top_is_still_over_the_top(f):
+  """F goes over the top, then past the far rim while its tip's centre is still above the top
+  (beyond the outline): stage 1 now, c_X1 still paid, so the way down the far side has no
+  stage-0 gap; then down the far side, attached. Beyond the near rim above the top (its start
+  side) it is at stage 0, as it is past the far rim without having been over the top."""
+  rng = rng_for(f"rounding{f}")
+  s, tips, s0, g, z0 = _start(rng, f)
+  a = s.a.astype(np.float64)
+  params, P = rw.params_abc(), ref.table_params("abc")
+  y = tips[:, f, 1].copy()
+  script = [  # (label, x, z, stage now, stage reached)
+    ("past the far rim above the top, never over it", -s0 * (g + 0.004), a[:, 2] + 0.004, 0, 0),
+    ("over the top", -s0 * 0.3 * a[:, 0], a[:, 2] + 0.01, 1, 1),
+    ("beyond the near rim above the top", s0 * (g + 0.004), a[:, 2] + 0.004, 0, 1),
+    ("over the top again", -s0 * 0.3 * a[:, 0], a[:, 2] + 0.01, 1, 1),
+    ("rounding the far rim", -s0 * (g + 0.004), a[:, 2] + 0.004, 1, 1),
+    ("down the far side, attached", -s0 * g, z0, 3, 2),
+  ]
+  before = np.zeros(s.nw, np.int32)
+  for label, x, z, now, reached in script:
+    _place(tips, f, x, y, z)
+    outline = ref.top_outline_value(tips[:, f, 0], tips[:, f, 1], a[:, 0], a[:, 1], s.eps[:, 1].astype(np.float64))
+    assert now == 3 or (np.all(outline > 1.0) == (abs(x[0]) > a[0, 0])), msg(label, "outline", outline)
+    d, links, got = s.step(tips, 0.1, EVERYONE, f_links=(0, 0, 1))
+    assert np.all(got["stage_out"] == now) and np.all(got["stage"] == reached), \
+      msg(label, "stage now", got["stage_out"], "reached", got["stage"])
+    r = _reference(s, d, links, before, got)
+    before = got["stage"]
+    rew = launch_reward(params, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, got["stage_out"], got["dplane"],
+                        got["dtop"], got["dx"], got["theta"])
+    t = dict(zip(rw.TERM_NAMES, rew["terms"].T))
+    want_x = {0: 0.0, 1: P["c_X1"], 3: P["c_X1"] + P["c_X2"]}[now]
+    np.testing.assert_allclose(t["X"], want_x, atol=1e-7, err_msg=msg(label, "r_X"))
