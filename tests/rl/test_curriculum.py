@@ -216,5 +216,50 @@ def test_training_with_crossing_starts_in_the_bank_seeds_the_archive(bank_report
   said = []
   out = train(RunConfig(task="primitive_a", num_envs=8, device="cpu", bank=str(tmp_path / "bank.npz"), max_iterations=1,
                         log_dir=str(tmp_path / "run"), overrides=("num_steps_per_env=8",)), log=said.append)
-  assert any("the bank's 3 crossing starts seed the archive" in s for s in said), said
+  assert any("3 crossing starts seed the archive" in s for s in said), said
   assert len(load_checkpoint(out)["curriculum"]["archive"]["qpos"]) >= 3
+
+
+@pytest.mark.slow
+def test_a_plain_bank_is_posed_into_seeds_unless_told_not_to(bank_report, tmp_path):
+  """With a bank of grasps only, train asks pose_crossings for crossing_seeds of its states and seeds
+  the archive with what it returns; 0 seeds, a posing that finds nothing, or a resumed archive ask
+  for none (or start empty) and say so."""
+  import dataclasses as dc
+
+  from apricot.errors import ApricotError
+  from apricot.rl.checkpoint import load_checkpoint
+  from apricot.rl.run import RunConfig
+  from apricot.rl.train import train
+  from apricot.sim.bank import save_bank
+
+  b = bank_report.bank
+  save_bank(tmp_path / "bank.npz", b)
+  asked = []
+
+  def pose(bank, count):
+    asked.append((len(bank), count))
+    rows = np.arange(min(count, 4))
+    side = -np.sign(bank.start_side[rows]).astype(np.float32)
+    return dc.replace(bank.select(rows), stage=np.array([1, 2, 2, 1][:len(rows)], np.int8), start_side=side)
+
+  base = dict(task="primitive_a", num_envs=8, device="cpu", bank=str(tmp_path / "bank.npz"), max_iterations=1,
+              overrides=("num_steps_per_env=8",))
+  said = []
+  out = train(RunConfig(**base, log_dir=str(tmp_path / "a"), crossing_seeds=3), log=said.append, pose_crossings=pose)
+  assert asked == [(len(b), 3)], asked
+  assert any("posed 1 over the top and 2 down the far side" in s for s in said), said
+  assert any("3 crossing starts seed the archive" in s for s in said), said
+  assert len(load_checkpoint(out)["curriculum"]["archive"]["qpos"]) >= 3
+  train(RunConfig(**base, log_dir=str(tmp_path / "b"), crossing_seeds=0), log=said.append, pose_crossings=pose)
+  train(RunConfig(**base, log_dir=str(tmp_path / "c"), curriculum=False), log=said.append, pose_crossings=pose)
+  train(RunConfig(**{**base, "max_iterations": 2}, log_dir=str(tmp_path / "d"), resume=str(out)), log=said.append,
+        pose_crossings=pose)
+  assert len(asked) == 1, asked
+
+  def nothing(bank, count):
+    raise ApricotError("no collision-free crossing pose in the chosen states")
+
+  said.clear()
+  train(RunConfig(**base, log_dir=str(tmp_path / "e")), log=said.append, pose_crossings=nothing)
+  assert any("no collision-free crossing pose" in s and "archive starts empty" in s for s in said), said

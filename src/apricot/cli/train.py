@@ -10,7 +10,8 @@ import os
 import torch
 from torch.distributed.run import main as torchrun
 
-from apricot.cli.args import add_device, add_matmul, add_set, input_file, positive_float, positive_int, seed
+from apricot.cli.args import (add_device, add_matmul, add_set, input_file, non_negative_int, positive_float,
+                              positive_int, seed)
 from apricot.env.overrides import apply_to_dataclass, apply_to_task
 from apricot.errors import ApricotError
 from apricot.rl import interrupts
@@ -20,6 +21,7 @@ from apricot.rl.train import train
 from apricot.rl.validate import validate_distributed_env, validate_student_config, validate_task
 from apricot.sim.worlds import DEFAULT_NUM_ENVS, SimConfig, default_num_envs, resolve_device
 from apricot.tasks import get_task
+from apricot.tools.crossing import seed_starts
 
 
 def share(text: str) -> float:
@@ -59,13 +61,17 @@ def run(args) -> None:
                 matmul=args.matmul)
   log = lambda s: print(s, flush=True)  # noqa: E731
   if args.stage == "student":
-    if args.curriculum == "on" and args.own_share != RunConfig.own_share:
-      raise ApricotError("--own-share is for a teacher's curriculum; a student distils from its bank")
+    if args.curriculum == "on" and (args.own_share != RunConfig.own_share
+                                    or args.crossing_seeds != RunConfig.crossing_seeds):
+      raise ApricotError("--own-share and --crossing-seeds are for a teacher's curriculum; a student distils from "
+                         "its bank")
     train_student(StudentRunConfig(**fields, teacher=args.teacher, config=student_cfg), log=log,
                   overwrite=args.overwrite)
     return
-  train(RunConfig(**fields, curriculum=args.curriculum == "on", own_share=args.own_share), log=log,
-        overwrite=args.overwrite)
+  run_cfg = RunConfig(**fields, curriculum=args.curriculum == "on", own_share=args.own_share,
+                      crossing_seeds=args.crossing_seeds)
+  pose = lambda bank, count: seed_starts(bank, count, get_task(args.task).crossing_finger, args.seed, args.device)  # noqa: E731
+  train(run_cfg, log=log, overwrite=args.overwrite, pose_crossings=pose)
 
 
 def _interrupt_on_sigterm() -> None:
@@ -130,6 +136,10 @@ def register(sub) -> None:
   p.add_argument("--own-share", type=share, default=RunConfig.own_share, metavar="F",
                  help=f"with the curriculum: the share of episodes that start from the task's own bank, in (0, 1] "
                       f"(default {RunConfig.own_share})")
+  p.add_argument("--crossing-seeds", type=non_negative_int, default=RunConfig.crossing_seeds, metavar="N",
+                 help="with the curriculum and a bank without crossing starts: pose N of the bank's states over the "
+                      "top and down the far side to seed the archive (default "
+                      f"{RunConfig.crossing_seeds}; 0: the archive starts empty)")
   add_matmul(p)
   add_device(p)
   p.set_defaults(run=run)

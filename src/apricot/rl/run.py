@@ -46,6 +46,11 @@ class RunConfig:
   """A teacher of a primitive trains with the start-state curriculum (apricot.rl.curriculum)."""
   own_share: float = 0.5
   """With the curriculum: the share of episodes that start from the task's own bank, in (0, 1]."""
+  crossing_seeds: int = 256
+  """With the curriculum and a bank without crossing starts: this many of the bank's states are
+  posed part-way through the crossing (over the top past the mid-plane, down the far side) to
+  seed the archive, so that the far side is in the data from the first iteration; 0: the archive
+  starts empty and holds only what the policy reaches."""
 
   def deadline(self) -> float | None:
     return time.time() + 60 * self.max_minutes if self.max_minutes else None

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, StopTra
                             end_run, obtain_bank, report_holding_reward, resumed_overrides, save_final)
 from apricot.rl.run_folder import RunFolder, claim_run_folder, create_folder
 from apricot.rl.validate import validate_distributed_env, validate_task
+from apricot.sim.bank import Bank
 from apricot.tasks import get_task
 
 
@@ -130,6 +132,23 @@ class ApricotRunner(OnPolicyRunner):
         print("curriculum: the checkpoint holds no curriculum state; starting a fresh archive", flush=True)
 
 
+def _posed_seeds(pose_crossings, bank: Bank, count: int, log) -> Bank | None:
+  """Crossing starts posed from `count` of the bank's states, or None (with a note) where none holds."""
+  t0 = time.time()
+  log(f"curriculum: posing crossing starts from {min(count, len(bank))} of the bank's {len(bank)} states to seed "
+      "the archive ...")
+  try:
+    seeds = pose_crossings(bank, count)
+  except ApricotError as exc:
+    log(f"curriculum: {exc}; the archive starts empty")
+    return None
+  over, far = int((seeds.stage == 1).sum()), int((seeds.stage == 2).sum())
+  log(f"curriculum: posed {over} over the top and {far} down the far side in {time.time() - t0:.0f} s")
+  if not len(seeds):
+    log("curriculum: no posed state held; the archive starts empty")
+  return seeds
+
+
 def curriculum_for(task: TaskSpec, args: RunConfig, log=print) -> CurriculumConfig | None:
   """The run's curriculum settings, or None: switched off, or a task without a crossing finger."""
   if not args.curriculum:
@@ -140,12 +159,15 @@ def curriculum_for(task: TaskSpec, args: RunConfig, log=print) -> CurriculumConf
   return CurriculumConfig(own_share=args.own_share)
 
 
-def train(args: RunConfig, log=print, overwrite: bool = False) -> Path | None:
+def train(args: RunConfig, log=print, overwrite: bool = False,
+          pose_crossings: Callable[[Bank, int], Bank] | None = None) -> Path | None:
   """Train a teacher. Under torchrun every rank runs this with its own worlds (num_envs per
   rank, seed + rank, its own GPU); gradients and normaliser statistics are all-reduced by
   rsl-rl; rank 0 alone logs and writes checkpoints. Every input is checked and the log dir
   created and locked (refused if it holds another run, unless `overwrite`) before anything is
-  simulated. SIGINT/SIGTERM save the last finished iteration, then raise Interrupted."""
+  simulated. SIGINT/SIGTERM save the last finished iteration, then raise Interrupted.
+  `pose_crossings(bank, n)` returns crossing starts posed from n of the bank's states (the
+  seeds of a fresh curriculum, args.crossing_seeds); without it the archive starts empty."""
   validate_distributed_env()
   rank, local_rank, world = distributed_rank()
   if world > 1:
@@ -187,13 +209,15 @@ def train(args: RunConfig, log=print, overwrite: bool = False) -> Path | None:
         raise ApricotError("the bank holds only crossing starts; with the curriculum the task's own bank must hold "
                            "states it starts from (or pass --curriculum off)")
       seeds, bank = bank.select(np.flatnonzero(crossing)), bank.select(np.flatnonzero(~crossing))
+    elif curriculum_cfg is not None and args.crossing_seeds and pose_crossings and "curriculum" not in (resume or {}):
+      seeds = _posed_seeds(pose_crossings, bank, args.crossing_seeds, log)
     else:
       seeds = None
     env = ApricotEnv(env_cfg, bank, archive_capacity=curriculum_cfg.capacity if curriculum_cfg else 0)
     curriculum = Curriculum(env, curriculum_cfg, args.seed) if curriculum_cfg else None
-    if seeds is not None:
+    if seeds is not None and len(seeds):
       added = curriculum.seed(seeds)
-      log(f"curriculum: the bank's {added} crossing starts seed the archive; the task's own bank is its other "
+      log(f"curriculum: {added} crossing starts seed the archive; the task's own bank is its other "
           f"{len(bank)} states")
     if task.reward_kind == "apricot":
       report_holding_reward(task, bank, args.device, args.seed, log)  # at the task's own starts

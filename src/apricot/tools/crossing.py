@@ -23,6 +23,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import multiprocessing
+import os
 from pathlib import Path
 
 import numpy as np
@@ -163,6 +164,17 @@ class _pool:
   def __exit__(self, *exc):
     if self.executor is not None:
       self.executor.shutdown(cancel_futures=True)
+
+
+def seed_starts(bank: Bank, count: int, finger_index: int, seed: int = 0, device: str | None = None,
+                points: int = 8, workers: int | None = None) -> Bank:
+  """Crossing starts to seed a curriculum: `count` random rows of the bank posed over the top past
+  the mid-plane and down the far side (`apricot crossing-starts --min-across 0`, on every core)."""
+  letter = next(k for k, v in FINGER_INDEX.items() if v == finger_index)
+  rows = np.random.default_rng(seed).choice(len(bank), min(count, len(bank)), replace=False)
+  workers = workers or max(1, min(16, len(os.sched_getaffinity(0))))
+  return crossing_starts(bank, sorted(int(r) for r in rows), letter, points, seed=seed, device=device,
+                         workers=workers, min_across=0.0).states
 
 
 def with_crossing_starts(bank: Bank, states: Bank) -> Bank:
