@@ -102,3 +102,61 @@ def test_scene_writes_an_mjcf_with_a_held_grasp_keyframe(tmp_path, bank_file, ba
   plain = tmp_path / "plain.xml"
   assert main(["scene", "--out", str(plain)]) == 0
   assert mujoco.MjModel.from_xml_path(str(plain)).nkey == 0
+
+
+# -- apricot play --video / --viewer: bad input before any rollout -----------------------------
+
+PLAY_BAD = [
+  (["--video", "{tmp}/nowhere/v.gif"], "output folder does not exist"),
+  (["--video", "{tmp}/v.avi"], "--video must end in .gif, .mp4"),
+  (["--video", "{tmp}/v.gif", "--size", "480"], "--size needs WIDTHxHEIGHT"),
+  (["--video", "{tmp}/v.gif", "--size", "0x360"], "width and height must be 32..4096"),
+  (["--video", "{tmp}/v.mp4", "--size", "481x360"], "needs an even width and height"),
+  (["--video", "{tmp}/v.gif", "--worlds", "0,4", "--num-envs", "3"], "needs at least 5 worlds"),
+  (["--video", "{tmp}/v.gif", "--worlds", "2,2"], "distinct non-negative indices"),
+  (["--video", "{tmp}/v.gif", "--camera", "1,2,3,4"], "AZIMUTH,ELEVATION[,DISTANCE]"),
+  (["--video", "{tmp}/v.gif", "--camera", "front"], "the scene has no such camera"),
+  (["--video", "{tmp}/v.gif", "--viewer"], "give one of --usd FILE, --video FILE or --viewer, not --video and --viewer"),
+  ([], "give one of --usd FILE, --video FILE or --viewer"),
+  (["--usd", "{tmp}/r.usd", "--size", "64x48"], "--size and --fps go with --video"),
+  (["--viewer", "--worlds", "0,1"], "--viewer shows one world"),
+  (["--video", "{ckpt}"], "is the input"),
+]
+
+
+@pytest.mark.parametrize("args, message", PLAY_BAD, ids=[f"play-{i}" for i in range(len(PLAY_BAD))])
+def test_play_video_and_viewer_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
+  ckpt = tmp_path / "A.pt"
+  ckpt.write_bytes(b"a checkpoint")
+  before = sorted(tmp_path.iterdir())
+  args = [a.format(tmp=tmp_path, ckpt=ckpt) for a in args]
+  assert main(["play", "--checkpoint", str(ckpt), *args, "--device", "cpu"]) == 2
+  lines = capsys.readouterr().err.strip().splitlines()
+  assert len(lines) == 1 and message in lines[0], lines
+  assert sorted(tmp_path.iterdir()) == before and ckpt.read_bytes() == b"a checkpoint"  # nothing written
+
+
+def test_play_without_a_rendering_backend_or_a_display_says_what_is_missing(tmp_path, capsys, monkeypatch):
+  from apricot.tools import video
+
+  ckpt = tmp_path / "A.pt"
+  ckpt.write_bytes(b"a checkpoint")
+  monkeypatch.delenv("MUJOCO_GL", raising=False)
+  monkeypatch.setattr(video, "_loadable", lambda names: False)
+  video.gl_backend.cache_clear()
+  try:
+    assert main(["play", "--checkpoint", str(ckpt), "--video", str(tmp_path / "v.gif"), "--device", "cpu"]) == 2
+  finally:
+    video.gl_backend.cache_clear()
+  lines = capsys.readouterr().err.strip().splitlines()
+  assert len(lines) == 1 and "no OpenGL library" in lines[0] and "libegl1" in lines[0] and "libosmesa6" in lines[0]
+  monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # the video extra not installed
+  assert main(["play", "--checkpoint", str(ckpt), "--video", str(tmp_path / "v.mp4"), "--device", "cpu"]) == 2
+  lines = capsys.readouterr().err.strip().splitlines()
+  assert len(lines) == 1 and 'pip install -e ".[video]"' in lines[0], lines
+  monkeypatch.delenv("DISPLAY", raising=False)
+  monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+  assert main(["play", "--checkpoint", str(ckpt), "--viewer", "--device", "cpu"]) == 2
+  lines = capsys.readouterr().err.strip().splitlines()
+  assert len(lines) == 1 and "--viewer needs a display" in lines[0], lines
+  assert sorted(tmp_path.iterdir()) == [ckpt]
