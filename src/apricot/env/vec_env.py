@@ -139,7 +139,7 @@ class ApricotEnv:
     """The crossing stage each world carries into its next step (a bank's crossing start sets it)."""
     self.start_row = t(self._reset_src)
     """The start-pool row each world's current episode started from (< own_bank_size: the bank)."""
-    self.side, self.touch = t(self._side), t(self._touch)
+    self.side, self.touch, self.theta = t(self._side), t(self._touch), t(self._theta)
     self.history, self.privileged = t(self._history), t(self._privileged)
     self.final_qpos, self.final_qvel, self.final_ctrl = t(self._final_qpos), t(self._final_qvel), t(self._final_ctrl)
     self.final_contacts, self.final_success = t(self._final_contacts), t(self._final_success)

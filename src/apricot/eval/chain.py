@@ -51,6 +51,8 @@ class ChainRun:
   terminated: np.ndarray  # (k, n)
   cause: np.ndarray  # (k, n) bits
   broken: np.ndarray  # (k, n)
+  highest_stage: np.ndarray  # (k, n): the crossing finger's highest stage over the episode
+  pointing: np.ndarray  # (k, n, 4): mean pointing angles [rad] of T, I, M, R over the episode
   require_success: bool
   """Chains hand a world on only if its primitive succeeded; a single policy only needs to survive."""
 
@@ -63,19 +65,20 @@ class ChainRun:
   @staticmethod
   def concat(runs: list["ChainRun"]) -> "ChainRun":
     first = runs[0]
-    cat = {f.name: np.concatenate([getattr(r, f.name) for r in runs], axis=-1 if f.name in _STAGE_FIELDS else 0)
+    cat = {f.name: np.concatenate([getattr(r, f.name) for r in runs], axis=1 if f.name in _STAGE_FIELDS else 0)
            for f in dataclasses.fields(ChainRun) if f.name not in ("tasks", "require_success")}
     return ChainRun(tasks=first.tasks, require_success=first.require_success, **cat)
 
 
-_STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken")
+_STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken", "highest_stage", "pointing")
 
 
 def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step=None, log=None) -> ChainRun:
   """Run the policies in sequence over the worlds of `bank` (world w = row w); see the module
   docstring. on_step(env, world_ids, ended_now) after every step; True stops the run."""
   n, k = len(bank), len(policies)
-  stage = {f: np.zeros((k, n), dtype=np.int32 if f == "cause" else bool) for f in _STAGE_FIELDS}
+  stage = {f: np.zeros((k, n), dtype=np.int32 if f in ("cause", "highest_stage") else bool) for f in _STAGE_FIELDS}
+  stage["pointing"] = np.full((k, n, 4), np.nan)
   last_qpos, last_contacts = bank.qpos.astype(np.float64).copy(), bank.contacts.astype(np.int32).copy()
   ids, current, stopped = np.arange(n), bank, False
   for i, policy in enumerate(policies):
@@ -92,7 +95,7 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
 
     ep = rollout.first_episode(env, actor.act, hook if on_step is not None else None)
     stage["started"][i, ids] = True
-    for f in ("success", "terminated", "cause", "broken"):
+    for f in ("success", "terminated", "cause", "broken", "highest_stage", "pointing"):
       stage[f][i, ids] = getattr(ep, f)
     last_qpos[ids], last_contacts[ids] = ep.qpos, ep.contacts
     keep = ep.success
@@ -152,9 +155,13 @@ def summarize(run: ChainRun, metric: str, cfg: HalfTurnConfig, policies: list[Po
     causes = {c: int(((run.cause[i] & (1 << b)) != 0)[st].sum()) for b, c in enumerate(CAUSES)}
     causes["broken"] = int(run.broken[i][st].sum())
     causes["not_reached"] = int((st & ~run.terminated[i] & ~run.broken[i] & ~run.success[i]).sum())
+    crossing = get_task(p.task).crossing_finger is not None
     prims.append({"task": p.task, "checkpoint": str(p.path), "policy": p.stage, "started": int(st.sum()),
                   "succeeded": int(run.success[i][st].sum()), "success_rate": _rate(run.success[i][st].sum(), st.sum()),
-                  "terminated": int(run.terminated[i][st].sum()), "causes": causes})
+                  "terminated": int(run.terminated[i][st].sum()), "causes": causes,
+                  "mean_highest_stage": float(run.highest_stage[i][st].mean()) if crossing and st.any() else None,
+                  "pointing_deg": ({f: float(np.degrees(np.nanmean(run.pointing[i][st, j])))
+                                    for j, f in enumerate("TIMR")} if st.any() else None)})
   report = {"tasks": run.tasks, "metric": metric, "worlds": n, "primitives": prims}
   if metric == "chain":
     ok, err = chain_metric(run, cfg)
@@ -198,6 +205,16 @@ def format_report(report: dict) -> str:
   for p in report["primitives"]:
     lines.append(f"{p['task']:<14}{p['policy']:>8}{p['started']:>9}{p['succeeded']:>9}{pct(p['success_rate']):>8}  "
                  + "".join(f"{p['causes'][c]:>13}" for c in FAILURES))
+  for p in report["primitives"]:
+    extra = []
+    if p.get("mean_highest_stage") is not None:
+      extra.append(f"mean highest stage {p['mean_highest_stage']:.2f} (0 not crossed, 1 over the top, 2 far side, "
+                   "3 attached)")
+    if p.get("pointing_deg"):
+      extra.append("mean pointing angles from the object's −z over the episodes: "
+                   + ", ".join(f"{f} {v:.1f}°" for f, v in p["pointing_deg"].items()))
+    if extra:
+      lines.append(f"{p['task']}: " + "; ".join(extra))
   if "chain" in report:
     c = report["chain"]
     fmt = lambda x: "n/a" if x is None else f"{x:.1f}°"  # noqa: E731

@@ -34,6 +34,10 @@ class Episode:
   broken: np.ndarray
   shape_id: np.ndarray
   steps: int
+  highest_stage: np.ndarray
+  """The crossing finger's highest stage now (0..3) over the episode's steps (0 for a baseline)."""
+  pointing: np.ndarray
+  """[n, 4] each finger's pointing angle from the object's −z (rad, T I M R), mean over the episode's steps."""
 
 
 def first_episode(env: ApricotEnv, act, on_step=None) -> Episode:
@@ -44,12 +48,18 @@ def first_episode(env: ApricotEnv, act, on_step=None) -> Episode:
   seen = torch.zeros(n, dtype=torch.bool, device=dev)
   keep = {k: torch.zeros_like(getattr(env, f"final_{k}")) for k in _FINALS}
   flags = {k: torch.zeros(n, dtype=torch.int32, device=dev) for k in ("terminated", "cause", "broken")}
+  highest = torch.zeros(n, dtype=torch.int32, device=dev)
+  theta_sum, counted = torch.zeros(n, 4, device=dev), torch.zeros(n, device=dev)
   obs = env.get_observations()
   step = 0
   with torch.inference_mode():
     for step in range(1, env.max_episode_length + 1):
       obs, _, dones, _ = env.step(act(obs))
       new = dones.bool() & ~seen
+      running = ~seen  # this step belongs to the first episode (the task phase ran before any restart)
+      highest.copy_(torch.where(running, torch.maximum(highest, env.stage.to(torch.int32)), highest))
+      theta_sum += env.theta * running.unsqueeze(1)
+      counted += running
       for k, v in keep.items():
         src = getattr(env, f"final_{k}")
         v.copy_(torch.where(new.view(-1, *([1] * (src.dim() - 1))), src, v))
@@ -67,7 +77,8 @@ def first_episode(env: ApricotEnv, act, on_step=None) -> Episode:
   out.update({k: v.cpu().numpy() for k, v in flags.items()})
   out["success"] = (out["success"] != 0) & (out["broken"] == 0)
   out["terminated"], out["broken"] = out["terminated"] != 0, out["broken"] != 0
-  return Episode(**out, shape_id=env.sim.world_shapes.copy(), steps=step)
+  return Episode(**out, shape_id=env.sim.world_shapes.copy(), steps=step, highest_stage=highest.cpu().numpy(),
+                 pointing=(theta_sum / counted.clamp(min=1).unsqueeze(1)).cpu().numpy())
 
 
 def chain_bank(checkpoint: str | Path, next_task: str, bank: Bank, num_envs: int, device: str | None,
