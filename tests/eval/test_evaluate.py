@@ -218,6 +218,33 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
   assert [p["started"] for p in report["primitives"]] == [8, 4, 2, 1]
 
 
+@pytest.mark.slow
+def test_an_episode_reports_its_highest_stage_and_mean_pointing_angles(ckpts, bank_report):
+  """first_episode's per-world highest stage and mean pointing angles equal those recorded after
+  every step, over the steps of each world's first episode (its ending step included)."""
+  from apricot.env.vec_env import ApricotEnv
+  from apricot.eval import rollout
+  from apricot.rl.policy import Actor
+
+  policy = load_policy(ckpts["A"])
+  bank = bank_report.bank.select(np.arange(6))
+  env = ApricotEnv(policy.env_config(6, "cpu", 3), bank, start_rows=np.arange(6))
+  steps = []
+  ep = rollout.first_episode(env, Actor(policy, env).act, lambda env, new: steps.append(
+    (env.theta.numpy().copy(), env.stage.numpy().copy(), env.dones.numpy().copy())) and False)
+  theta, stage, done = (np.array([s[k] for s in steps]) for k in range(3))
+  first_done = np.where(done.any(axis=0), done.argmax(axis=0), len(steps) - 1)
+  for w in range(6):
+    upto = slice(0, first_done[w] + 1)
+    np.testing.assert_allclose(ep.pointing[w], theta[upto, w].astype(np.float64).mean(axis=0), rtol=1e-5, atol=1e-6)
+    assert ep.highest_stage[w] == stage[upto, w].max(), (w, ep.highest_stage, stage[upto, w])
+  assert np.all((ep.pointing >= 0) & (ep.pointing <= np.pi))
+  report = ev.summarize(ev.run_chain([policy], bank, "cpu", 3), "primitive", ht.HalfTurnConfig(), [policy])
+  p = report["primitives"][0]
+  assert set(p["pointing_deg"]) == set("TIMR") and 0.0 <= p["mean_highest_stage"] <= 3.0
+  assert "mean pointing angles" in ev.format_report(report)
+
+
 # -- the commands end to end -----------------------------------------------------------------
 
 @pytest.mark.slow
