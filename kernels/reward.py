@@ -16,7 +16,10 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
   r_pos  = -||p - p_init||
   r_term = +c_term while alive, -c_term on the terminating step.
 Every term is paid on the stage the finger is in now: a finger that went over the top and came
-back earns c_X1 no more. Table II's coefficients are the defaults (TABLE_II).
+back earns c_X1 no more. The defaults are Table II's coefficients (TABLE_II) with one change,
+DEFAULT_CHANGES: w_det = 10 per metre for rows A-C (Table II prints 0.1: with d^z in metres that
+pays 0.002 per step for a fingertip 2 cm below the top, and no run detached; 0.1 per centimetre
+does). Table II exactly is `--set reward.w_det=0.1`.
 
 Termination (cause bits): 1 object dropped, ||p - p_init|| > drop_distance; 2 the pointing
 angles of the fingers that must hold the object (those of r_dir) sum above theta1; 4 |roll| >
@@ -91,6 +94,9 @@ TABLE_II = {
 }
 """Table II of the paper as printed (angles converted to radians)."""
 
+DEFAULT_CHANGES = {"abc": {"w_det": 10.0}, "d": {}}
+"""The tasks' departures from TABLE_II, the smallest that trains (docs/training.md, runs 24 and 28)."""
+
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
 done; the drop distance."""
@@ -108,6 +114,13 @@ def make_params(**values: float) -> RewardParams:
   for name in PARAM_NAMES:
     setattr(p, name, float(values[name]))
   return p
+
+
+def task_params(primitive: str) -> RewardParams:
+  """A primitive's default reward ('a' .. 'd'): its Table II row with DEFAULT_CHANGES."""
+  key = primitive.lower().removeprefix("primitive_")
+  row = "d" if key == "d" else "abc"
+  return params_for(key, **DEFAULT_CHANGES[row])
 
 
 def params_abc(**overrides: float) -> RewardParams:

@@ -2,14 +2,14 @@
 side; the other three fingers keep the grasp. Starts from the simulated initial-state bank (`apricot states`).
 Reward: docs/design.md §5 with Table II row A-C."""
 
-from apricot.kernels.reward import params_abc, params_to_dict
+from apricot.kernels.reward import params_to_dict, task_params
 from apricot.env.task import TaskSpec
 
 TASK = TaskSpec(
   name="primitive_a",
-  summary="ring finger (R) crosses over the object; Table II row A-C; starts from the grasp bank",
+  summary="ring finger (R) crosses over the object; Table II row A-C (w_det per cm); starts from the grasp bank",
   crossing_finger=3,
-  reward=params_to_dict(params_abc()),
+  reward=params_to_dict(task_params("a")),
   initial_states="sim",
   episode_length=100,
 )

@@ -2,14 +2,14 @@
 side; the other three fingers keep the grasp. Starts from the final states of primitive_c's successful episodes (`apricot states --from-checkpoint`).
 Reward: docs/design.md §5 with Table II row D."""
 
-from apricot.kernels.reward import params_d, params_to_dict
+from apricot.kernels.reward import params_to_dict, task_params
 from apricot.env.task import TaskSpec
 
 TASK = TaskSpec(
   name="primitive_d",
   summary="index finger (I) crosses over the object; Table II row D; starts from primitive_c's final states",
   crossing_finger=1,
-  reward=params_to_dict(params_d()),
+  reward=params_to_dict(task_params("d")),
   initial_states="primitive_c",
   episode_length=100,
 )

@@ -371,7 +371,7 @@ def test_drop_distance_is_strict():
                           (3, "abc", 0.0, 0.0), (1, "d", 1.0, 0.0), (0, "d", 0.0, 1.0), (2, "abc", 1.0, 0.0)])
 def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, face, max_stage):
   """F lifts off its start side, rises above the top, moves in towards the footprint,
-  crosses it, passes the far rim above the top's height, comes down on the far side and
+  crosses it, passes the far rim above the top's height (still over the top), comes down on the far side and
   attaches, loses and regains contact, goes back over the top and back to its start side; the
   object stays put. Every step is paid on the stage F is in now. face = det_to_face: r_det on
   d^z_F (the plane of the top to the tip's surface) or on the distance to the top face;
@@ -408,7 +408,7 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, fa
              for x in (g + 0.001, a1 + 0.001)]  # still outside the outline: |x| > a1
   script += [("over the top", x, hover, theta_moving, without_f, 1)
              for x in (s0 * 0.5 * a1, 0.0 * a1, -s0 * 0.5 * a1)]
-  script.append(("beyond the far rim, above the top", -s0 * (g + 0.004), hover, theta_moving, without_f, 0))
+  script.append(("beyond the far rim, above the top", -s0 * (g + 0.004), hover, theta_moving, without_f, 1))
   script += [("down the far side", -s0 * (g + 0.004), z, theta_moving, without_f, 2) for z in (a3 - 0.003, z0)]
   script.append(("approach", -s0 * (g + 0.002), z0, theta_moving, without_f, 2))
   script.append(("attach", -s0 * g, z0, theta, everyone, 3))

@@ -75,3 +75,9 @@ def test_the_reward_of_holding_still_is_reported_and_a_loss_warned_of(bank_repor
   costly = apply_to_task(get_task("primitive_a"), ["reward.c_term=0.0", "reward.w_dir=1.0"])
   assert report_holding_reward(costly, bank_report.bank, "cpu", 0, said.append) < 0
   assert said[-1].startswith("warning: holding still does not pay")
+  # a loss from r_det alone is the pressure to detach: told apart, no warning
+  said.clear()
+  detach = apply_to_task(get_task("primitive_a"), ["reward.c_term=0.1", "reward.w_det=100.0"])
+  value = report_holding_reward(detach, bank_report.bank, "cpu", 0, said.append)
+  assert value < 0 and len(said) == 1 and "until the crossing finger is lifted to the top" in said[0], said
+  assert said[0].startswith(f"holding still earns {value:+.4f}")

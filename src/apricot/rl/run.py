@@ -161,25 +161,36 @@ def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | N
 
 
 def holding_reward(task: TaskSpec, bank: Bank, device: str | None, seed: int = 0, worlds: int = 64,
-                   steps: int = 5) -> float:
+                   steps: int = 5) -> dict[str, float]:
   """The task's reward per step for holding still (zero actions: the targets stay where the
-  start states put them), averaged over `steps` steps of up to `worlds` of its starts. Where it
-  is not positive, ending an episode pays more than holding the object."""
+  start states put them), averaged over `steps` steps of up to `worlds` of its starts: the
+  total and each weighted term (env.term_names). Where the total is not positive, ending an
+  episode pays more than holding the object."""
   env = ApricotEnv(task.env_config(SimConfig(num_envs=max(1, min(worlds, len(bank))), device=device, seed=seed)),
                    bank)
   zeros = torch.zeros(env.num_envs, env.num_actions, device=env.device)
-  total = torch.zeros((), device=env.device)
+  total, terms = torch.zeros((), device=env.device), torch.zeros(len(env.term_names), device=env.device)
   for _ in range(steps):
     total += env.step(zeros)[1].mean()
-  return float(total) / steps
+    terms += env.terms.mean(dim=0)
+  return {"total": float(total) / steps, **{k: float(v) / steps for k, v in zip(env.term_names, terms)}}
 
 
 def report_holding_reward(task: TaskSpec, bank: Bank, device: str | None, seed: int, log=print) -> float:
-  value = holding_reward(task, bank, device, seed)
-  log(f"holding still earns {value:+.4f} per step under {task.name}'s reward")
-  if value <= 0:
-    log(f"warning: holding still does not pay under {task.name}'s reward ({value:+.4f} per step): ending an episode "
-        "is cheaper than holding the object; check the grasp bank (apricot states) and the reward settings")
+  """Print the reward of holding still; warn where it does not pay. The detach term r_det is
+  told apart: it charges the crossing finger for staying down and ends once the finger is lifted
+  to the top, so a loss from it alone is the pressure to detach, not a reason to end episodes."""
+  r = holding_reward(task, bank, device, seed)
+  value, det = r["total"], r.get("det", 0.0)
+  if det < 0.0:
+    log(f"holding still earns {value:+.4f} per step under {task.name}'s reward: {value - det:+.4f}, and r_det "
+        f"{det:+.4f} until the crossing finger is lifted to the top")
+  else:
+    log(f"holding still earns {value:+.4f} per step under {task.name}'s reward")
+  if value - det <= 0:
+    log(f"warning: holding still does not pay under {task.name}'s reward ({value - det:+.4f} per step besides "
+        "r_det): ending an episode is cheaper than holding the object; check the grasp bank (apricot states) and "
+        "the reward settings")
   return value
 
 

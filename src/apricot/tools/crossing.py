@@ -172,7 +172,8 @@ def seed_starts(bank: Bank, count: int, finger_index: int, seed: int = 0, device
   the mid-plane and down the far side (`apricot crossing-starts --min-across 0`, on every core)."""
   letter = next(k for k, v in FINGER_INDEX.items() if v == finger_index)
   rows = np.random.default_rng(seed).choice(len(bank), min(count, len(bank)), replace=False)
-  workers = workers or max(1, min(16, len(os.sched_getaffinity(0))))
+  # spawned workers pay an import each (seconds): worth it from a few dozen rows on
+  workers = workers or max(1, min(16, len(os.sched_getaffinity(0)), len(rows) // 32))
   return crossing_starts(bank, sorted(int(r) for r in rows), letter, points, seed=seed, device=device,
                          workers=workers, min_across=0.0).states
 
