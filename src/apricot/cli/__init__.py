@@ -6,8 +6,8 @@ from __future__ import annotations
 import signal
 import sys
 
-from apricot.cli import (bench, compare, crossing_starts, curves, evaluate, export, grasp_search, play, reach, scene,
-                         states, tasks, train, tsne)
+from apricot.cli import (bench, compare, crossing_starts, curves, evaluate, export, grasp_search, pipeline, play, reach,
+                         scene, states, tasks, train, tsne)
 from apricot.cli.args import Parser
 from apricot.errors import ApricotError
 
@@ -15,7 +15,7 @@ __all__ = ["build_parser", "main"]
 
 EXIT_USAGE = 2
 COMMANDS = (states, tasks, train, scene, reach, crossing_starts, grasp_search, bench, export, evaluate, compare, tsne,
-            play, curves)
+            play, curves, pipeline)
 """In the order `apricot --help` lists them."""
 
 

@@ -3,24 +3,17 @@ or the half-turn test; `--grid` the robustness grid over the grid shapes."""
 
 from __future__ import annotations
 
-import json
-import math
-
-import numpy as np
-
 from apricot.cli.args import (add_device, input_file, output_path, positive_float, positive_int, refuse_inputs_as_outputs,
                               seed)
 from apricot.errors import ApricotError
-from apricot.eval.chain import ChainRun, check_chain, format_report, run_chain, summarize
-from apricot.eval.grid import grid_csv, grid_figure
+from apricot.eval.chain import check_chain
 from apricot.eval.halfturn import HalfTurnConfig
-from apricot.eval.starts import eval_setup, grasp_states
-from apricot.files import save_figure, save_text
+from apricot.eval.starts import eval_setup
 from apricot.rl.policy import PolicyFile, load_policy
 from apricot.sim.bank import load_bank, validate_bank
-from apricot.sim.shapes import SHAPE_SETS, shape_ids
 from apricot.sim.worlds import DEFAULT_NUM_ENVS, default_num_envs
 from apricot.tasks import get_task, tasks
+from apricot.tools.pipeline import chain_report, grid_report
 
 NUM_ENVS_HELP = f"default {DEFAULT_NUM_ENVS['cuda']} on a GPU, {DEFAULT_NUM_ENVS['cpu']} on the CPU"
 
@@ -78,17 +71,9 @@ def run(args) -> None:
     return _grid(args, policies, metric)
   if args.csv or args.png:
     raise ApricotError("--csv and --png go with --grid")
-  cfg = HalfTurnConfig(yaw_tolerance_deg=args.yaw_tolerance)
   bank, source = eval_setup(args, policies)
-  print(f"apricot eval: {len(bank)} worlds ({source}), {' → '.join(p.task for p in policies)}, "
-        f"metric {metric}", flush=True)
-  chain = run_chain(policies, bank, args.device, args.seed, log=lambda s: print(s, flush=True))
-  report = summarize(chain, metric, cfg, policies)
-  report.update({"source": source, "seed": args.seed})
-  print(format_report(report))
-  if args.json:
-    save_text(args.json, json.dumps(report, indent=1))
-    print(f"wrote {args.json}")
+  chain_report(policies, bank, source, args.device, args.seed, metric, args.yaw_tolerance, args.json,
+               log=lambda s: print(s, flush=True))
 
 
 def _grid(args, policies: list[PolicyFile], metric: str) -> None:
@@ -97,28 +82,8 @@ def _grid(args, policies: list[PolicyFile], metric: str) -> None:
   if args.csv is None or args.png is None:
     raise ApricotError("--grid needs --csv FILE and --png FILE")
   check_chain(policies, False)
-  batch = args.num_envs or default_num_envs(args.device)
-  cfg = HalfTurnConfig(yaw_tolerance_deg=args.yaw_tolerance)
-  log = lambda s: print(s, flush=True)  # noqa: E731
-  log(f"apricot eval --grid: {args.per_shape} initial states for each of the {len(SHAPE_SETS['grid'])} grid shapes ...")
-  bank = grasp_states("grid", args.per_shape, args.device, args.seed, batch, log)
-  runs = []
-  for c, start in enumerate(range(0, len(bank), batch)):
-    rows = np.arange(start, min(start + batch, len(bank)))
-    log(f"batch {c + 1}/{math.ceil(len(bank) / batch)}: worlds {rows[0]}..{rows[-1]}")
-    runs.append(run_chain(policies, bank.select(rows), args.device, args.seed + c, log=log))
-  report = summarize(ChainRun.concat(runs), metric, cfg, policies, shape_ids("grid"))
-  report.update({"source": "grid", "seed": args.seed, "per_shape_requested": args.per_shape})
-  print(format_report(report))
-  what = "chain success" if metric == "chain" else f"{policies[0].task} success"
-  names = " → ".join(f"{p.task} ({p.path.name})" for p in policies)
-  fig = grid_figure(report["per_shape"], f"{what}, {args.per_shape} initial states per shape\n{names}")
-  save_text(args.csv, grid_csv(report["per_shape"]))
-  save_figure(fig, args.png)
-  print(f"wrote {args.csv} and {args.png}")
-  if args.json:
-    save_text(args.json, json.dumps(report, indent=1))
-    print(f"wrote {args.json}")
+  grid_report(policies, args.per_shape, args.num_envs or default_num_envs(args.device), args.device, args.seed, metric,
+              args.yaw_tolerance, args.csv, args.png, args.json, log=lambda s: print(s, flush=True))
 
 
 def add_start_args(p, num_envs_help: str) -> None:

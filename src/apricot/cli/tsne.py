@@ -2,27 +2,15 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from apricot.cli.args import (add_device, input_file, output_path, positive_float, positive_int, refuse_inputs_as_outputs,
                               seed)
-from apricot.files import save_figure
-from apricot.rl.policy import load_policy
-from apricot.tools.tsne import collect_latents, embed, start_bank, tsne_figure
+from apricot.tools.pipeline import tsne_png
 
 
 def run(args) -> None:
   refuse_inputs_as_outputs({"--out": args.out}, {"--checkpoint": args.checkpoint, "--bank": args.bank})
-  policy = load_policy(args.checkpoint)
-  bank = start_bank(policy, args.bank, args.num_envs, args.device, args.seed)
-  print(f"apricot tsne: {args.num_envs} worlds of {policy.task} ({policy.stage}), {args.iterations} steps ...",
-        flush=True)
-  z, sid = collect_latents(policy, bank, args.num_envs, args.iterations, args.device, args.seed)
-  xy = embed(z, args.seed, args.perplexity)
-  what = "z = tanh μ(h)" if policy.stage == "teacher" else "ẑ = φ(o)"
-  fig = tsne_figure(xy, sid, f"t-SNE of {what}: {policy.task} ({policy.path.name}), {len(z)} samples")
-  save_figure(fig, args.out)
-  print(f"wrote {args.out} ({len(z)} latents of {len(np.unique(sid))} shapes)")
+  tsne_png(args.checkpoint, args.bank, args.out, args.num_envs, args.iterations, args.perplexity, args.device,
+           args.seed, log=lambda s: print(s, flush=True))
 
 
 def register(sub) -> None:
