@@ -63,6 +63,23 @@ def save_checkpoint(path: str | Path, ckpt: dict) -> None:
   atomic_write(path, write)
 
 
+INFERENCE_KEYS = {
+  "teacher": ("actor_state_dict",),
+  "student": ("dims", "teacher_config", "teacher_actor_state_dict", "encoder_state_dict"),
+}
+"""What acting needs besides what made the checkpoint: no critic, optimiser, RNG or curriculum."""
+_IDENTITY = ("format", "version", "stage", "task", "iteration", "config", "versions")
+
+
+def inference_weights(ckpt: dict) -> dict:
+  """A policy checkpoint cut to what acting needs (for shipping): its identity, config and the
+  actor's (or student's) weights, still an apricot checkpoint that load_policy reads."""
+  stage = ckpt.get("stage")
+  if stage not in INFERENCE_KEYS:
+    raise ApricotError(f"not a policy checkpoint (stage {stage!r})")
+  return {k: ckpt[k] for k in (*_IDENTITY, *INFERENCE_KEYS[stage]) if k in ckpt}
+
+
 def run_state(stage: str, task: str, iteration: int, meta: dict, env: ApricotEnv) -> dict:
   """The checkpoint fields every runner writes: format, what made it, and the RNG streams."""
   return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "stage": stage, "task": task,
