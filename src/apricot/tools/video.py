@@ -42,10 +42,10 @@ VIDEO_SUFFIXES = (".gif", ".mp4")
 DEFAULT_SIZE = (480, 360)
 """Pixels per world tile (width, height)."""
 SIDE_RANGE = (32, 4096)
-DEFAULT_VIEW = (150.0, -30.0, 0.36)
+DEFAULT_VIEW = (150.0, -20.0, 0.45)
 """Free camera (azimuth, elevation [deg], distance [m]) around the held object: the crossing
 fingers' side and the object's top face in view."""
-LOOK_ABOVE = 0.045
+LOOK_ABOVE = 0.09
 """m above the grasp's object position the camera looks at: the object and the fingertips."""
 STAGE_NAMES = ("not crossed", "over the top", "far side", "attached")
 """stage_out 0..3 (kernels/contact_state.py)."""
