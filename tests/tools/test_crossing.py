@@ -142,3 +142,16 @@ def test_over_the_top_poses_past_the_mid_plane(crossing, bank_report, bank_file,
                          min_across=0.0)
   assert past.posed["over_top"] <= crossing.posed["over_top"] and past.posed["far_side"] == crossing.posed["far_side"]
   assert main(["crossing-starts", "--bank", str(bank_file), "--out", str(tmp_path / "y.npz"), "--min-across", "1"]) == 2
+
+
+@pytest.mark.slow
+def test_the_seeder_poses_crossing_starts_past_the_mid_plane(bank_report):
+  """train's pose_crossings (crossing_seeder): crossing starts only, over the top past the
+  mid-plane or down the far side, from at most `count` rows, each carrying its start side."""
+  from apricot.tools.crossing import crossing_seeder
+
+  b = bank_report.bank
+  seeds = crossing_seeder(3, seed=1, device="cpu")(b, 6)
+  assert len(seeds) and np.all(seeds.stage > 0) and len(seeds) <= 2 * 6
+  assert np.all(np.abs(seeds.start_side[:, 3]) == 1.0)
+  assert set(np.unique(seeds.shape_id)) <= set(np.unique(b.shape_id))

@@ -21,7 +21,7 @@ from apricot.rl.train import train
 from apricot.rl.validate import validate_distributed_env, validate_student_config, validate_task
 from apricot.sim.worlds import DEFAULT_NUM_ENVS, SimConfig, default_num_envs, resolve_device
 from apricot.tasks import get_task
-from apricot.tools.crossing import seed_starts
+from apricot.tools.crossing import crossing_seeder
 
 
 def share(text: str) -> float:
@@ -70,7 +70,7 @@ def run(args) -> None:
     return
   run_cfg = RunConfig(**fields, curriculum=args.curriculum == "on", own_share=args.own_share,
                       crossing_seeds=args.crossing_seeds)
-  pose = lambda bank, count: seed_starts(bank, count, get_task(args.task).crossing_finger, args.seed, args.device)  # noqa: E731
+  pose = crossing_seeder(get_task(args.task).crossing_finger, args.seed, args.device)
   train(run_cfg, log=log, overwrite=args.overwrite, pose_crossings=pose)
 
 

@@ -178,6 +178,11 @@ def seed_starts(bank: Bank, count: int, finger_index: int, seed: int = 0, device
                          workers=workers, min_across=0.0).states
 
 
+def crossing_seeder(finger_index: int, seed: int = 0, device: str | None = None):
+  """`train`'s pose_crossings for a task's crossing finger: (bank, count) -> seed_starts(...)."""
+  return lambda bank, count: seed_starts(bank, count, finger_index, seed, device)
+
+
 def with_crossing_starts(bank: Bank, states: Bank) -> Bank:
   """A training bank: the bank's own states, then the crossing starts."""
   return concat_banks([bank, states], source=f"{bank.source}+crossing")

@@ -42,7 +42,7 @@ from apricot.sim.bank import BankConfig, BankReport, format_report as format_ban
 from apricot.sim.shapes import ALL_SHAPES, SHAPE_SETS, shape_ids
 from apricot.sim.worlds import default_num_envs
 from apricot.tasks import get_task
-from apricot.tools.crossing import seed_starts
+from apricot.tools.crossing import crossing_seeder
 from apricot.tools.tsne import collect_latents, embed, start_bank, tsne_figure
 
 
@@ -455,7 +455,7 @@ def _train_once(ctx: Context, stage: Stage, folder: Path, runs: list, budget: in
            "--max-minutes", f"{left:g}", "--seed", cfg.seed, "--log-dir", run_dir, "--bank", bank]
   if stage.kind == "teacher":
     task = get_task(stage.task)
-    pose = lambda b, count: seed_starts(b, count, task.crossing_finger, cfg.seed, ctx.device)  # noqa: E731
+    pose = crossing_seeder(task.crossing_finger, cfg.seed, ctx.device)
     teacher_cfg = RunConfig(**fields, overrides=cfg.set_teacher, crossing_seeds=cfg.crossing_seeds)
     work = lambda: train(teacher_cfg, log=ctx.log, pose_crossings=pose)  # noqa: E731
     words += [w for kv in cfg.set_teacher for w in ("--set", kv)]
