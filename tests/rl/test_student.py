@@ -19,7 +19,8 @@ from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.rl.models import TeacherActor
 from apricot.rl.student import (StudentRunConfig, StudentConfig, StudentPolicy, TemporalEncoder, build_runner, build_teacher,
-                             load_student, same_start_eval, student_env_config)
+                             load_student, student_env_config)
+from apricot.rl.same_start import same_start_eval
 from apricot.rl.checkpoint import load_checkpoint, save_checkpoint
 from apricot.rl.run import PersistentOverflow, RunConfig
 from apricot.rl.train import train

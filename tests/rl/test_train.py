@@ -15,7 +15,9 @@ from apricot.env.config import EnvConfig
 from apricot.env.vec_env import ApricotEnv
 from apricot.kernels import reward as rw
 from apricot.rl.checkpoint import load_checkpoint
+from apricot.rl.policy import build_actor
 from apricot.rl.run import RunConfig
+from apricot.rl.same_start import same_start_eval
 from apricot.rl.train import ApricotRunner, train
 from apricot.sim.bank import load_bank, save_bank
 from apricot.sim.worlds import SimConfig
@@ -266,3 +268,26 @@ def test_time_budget_stops_after_one_iteration_and_saves(bank_file, tmp_path, ca
   train(RunConfig(task="primitive_c", num_envs=16, device="cpu", max_iterations=2, log_dir=str(tmp_path / "b"),
                   bank=str(bank_file), max_minutes=30.0), log=lambda s: None)
   assert "left; stops after the iteration that passes it" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_the_best_same_start_evaluation_is_kept_and_resumed(bank_file, tmp_path):
+  lines = []
+  args = RunConfig(task="primitive_c", num_envs=16, device="cpu", max_iterations=3, log_dir=str(tmp_path / "a"),
+                   bank=str(bank_file), eval_interval=1, eval_from=0.0, eval_envs=8)
+  final = train(args, log=lines.append)
+  best = load_checkpoint(tmp_path / "a" / "model_best.pt")
+  record = load_checkpoint(final)["best_eval"]
+  assert record["iteration"] == best["iteration"] and 0 <= record["iteration"] <= 2
+  assert any(line.startswith("model_best.pt: iteration") for line in lines), lines
+  # model_best.pt holds the policy that scored the recorded success: judged again from the same starts
+  task = get_task("primitive_c")
+  env_cfg = dataclasses.replace(EnvConfig.from_dict(json.loads(best["config"])["env"], num_envs=8), reward=dict(task.reward),
+                                episode_length=task.episode_length)
+  probe = ApricotEnv(env_cfg, load_bank(bank_file))
+  actor = build_actor(best, probe)
+  again = same_start_eval(env_cfg, load_bank(bank_file), actor)
+  assert again == pytest.approx({k: v for k, v in record.items() if k != "iteration"})
+  resumed = train(dataclasses.replace(args, max_iterations=4, log_dir=str(tmp_path / "b"), resume=str(final),
+                                      eval_from=2.0), log=lambda s: None)  # no evaluation in the resumed run
+  assert load_checkpoint(resumed)["best_eval"] == record

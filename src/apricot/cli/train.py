@@ -65,11 +65,13 @@ def run(args) -> None:
                                     or args.crossing_seeds != RunConfig.crossing_seeds):
       raise ApricotError("--own-share and --crossing-seeds are for a teacher's curriculum; a student distils from "
                          "its bank")
+    if args.eval_interval != RunConfig.eval_interval:
+      raise ApricotError("--eval-interval is for a teacher; a student's evaluations are --set eval_interval=N")
     train_student(StudentRunConfig(**fields, teacher=args.teacher, config=student_cfg), log=log,
                   overwrite=args.overwrite)
     return
   run_cfg = RunConfig(**fields, curriculum=args.curriculum == "on", own_share=args.own_share,
-                      crossing_seeds=args.crossing_seeds)
+                      crossing_seeds=args.crossing_seeds, eval_interval=args.eval_interval)
   pose = crossing_seeder(get_task(args.task).crossing_finger, args.seed, args.device)
   train(run_cfg, log=log, overwrite=args.overwrite, pose_crossings=pose)
 
@@ -140,6 +142,10 @@ def register(sub) -> None:
                  help="with the curriculum and a bank without crossing starts: pose N of the bank's states over the "
                       "top and down the far side to seed the archive (default "
                       f"{RunConfig.crossing_seeds}; 0: the archive starts empty)")
+  p.add_argument("--eval-interval", type=non_negative_int, default=RunConfig.eval_interval, metavar="N",
+                 help="a teacher: every N iterations, once it succeeds in training, evaluate its deterministic policy "
+                      "from the same starts of the task's own bank and keep the best as model_best.pt (default "
+                      f"{RunConfig.eval_interval}; 0: never)")
   add_matmul(p)
   add_device(p)
   p.set_defaults(run=run)

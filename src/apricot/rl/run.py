@@ -51,6 +51,18 @@ class RunConfig:
   posed part-way through the crossing (over the top past the mid-plane, down the far side) to
   seed the archive, so that the far side is in the data from the first iteration; 0: the archive
   starts empty and holds only what the policy reaches."""
+  eval_interval: int = 25
+  """A teacher: iterations between same-start evaluations of its deterministic policy from the
+  task's own bank, once it succeeds in training (eval_from); the best is kept as model_best.pt,
+  since the training figure is of a stochastic policy and, over few worlds, noisy. 0: never."""
+  eval_from: float = 0.05
+  """A teacher is evaluated once its training success from the task's own starts reaches this."""
+
+  eval_envs: int | None = None
+  """Worlds of a teacher's same-start evaluation; None: half the training worlds, 64 to 4,096."""
+
+  def eval_worlds(self) -> int:
+    return self.eval_envs or min(4096, max(64, self.num_envs // 2))
 
   def deadline(self) -> float | None:
     return time.time() + 60 * self.max_minutes if self.max_minutes else None

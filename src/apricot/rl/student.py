@@ -14,10 +14,9 @@ several times (which matters with the few worlds of a CPU run), and checkpoints 
 then fall on the same iteration boundaries as the teacher's.
 
 "Teacher success on the same states": every `eval_interval` iterations the student plays one
-episode in a freshly built env with the training env's config, seed and bank. Construction
-draws every world's start (bank state, friction) at RNG counter 0 and the joint noise follows
-the same counter, so every evaluation — of the student or of the teacher — starts from the same
-states. Each evaluation logs success, the crossing stage at the episode's end and the return.
+episode in a freshly built env with the training env's config, seed and bank
+(apricot.rl.same_start), so every evaluation — of the student or of the teacher — starts from
+the same states. Each evaluation logs success, the crossing stage at the episode's end and the return.
 The frozen, deterministic teacher on those fixed starts gives one set of numbers, so it is
 measured once per run and logged beside every student evaluation.
 """
@@ -49,6 +48,7 @@ from apricot.rl.precision import set_matmul
 from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, budget_line, end_run, obtain_bank,
                             save_final)
 from apricot.rl.run_folder import claim_run_folder
+from apricot.rl.same_start import same_start_eval
 from apricot.rl.validate import validate_student_config
 from apricot.tasks import get_task
 
@@ -200,32 +200,6 @@ def load_student(ckpt: dict, device="cpu") -> StudentPolicy:
   encoder = TemporalEncoder(dims["frame"], dims["history"], teacher.latent_dim, cfg)
   encoder.load_state_dict(ckpt["encoder_state_dict"], strict=True)
   return StudentPolicy(teacher, encoder.to(device), dims["history"], dims["frame"]).eval()
-
-
-# -- same-start evaluation ------------------------------------------------------------------
-
-def same_start_eval(env_cfg: EnvConfig, bank, act) -> dict[str, float]:
-  """One episode per world from the fixed starts of a fresh env (see the module docstring):
-  success rate (a blown-up world counts as a failure), the mean crossing stage at the episode's
-  end (0..3) and the mean undiscounted return. act: TensorDict obs → actions. The stage and the
-  return compare a student with its teacher where neither succeeds yet."""
-  env = ApricotEnv(env_cfg, bank)
-  obs = env.get_observations()
-  finished = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
-  success = torch.zeros_like(finished)
-  final_stage = torch.zeros(env.num_envs, device=env.device)
-  returns, total = torch.zeros_like(final_stage), torch.zeros_like(final_stage)
-  with torch.inference_mode():
-    for _ in range(env.max_episode_length):  # every world times out by then at the latest
-      obs, rewards, dones, _ = env.step(act(obs))
-      new = dones.bool() & ~finished
-      total += torch.where(finished, 0.0, rewards)
-      success |= new & env.success.bool() & ~env.broken.bool()
-      final_stage = torch.where(new, env.stage.float(), final_stage)  # the step's stage is the ended episode's
-      returns = torch.where(new, total, returns)
-      finished |= new
-  return {"success": success.float().mean().item(), "stage": final_stage.mean().item(),
-          "return": returns.mean().item()}
 
 
 # -- the distillation runner ----------------------------------------------------------------

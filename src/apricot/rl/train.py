@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
+from apricot.env.config import EnvConfig
 from apricot.env.overrides import apply_to_task
 from apricot.env.task import TaskSpec
 from apricot.env.vec_env import ApricotEnv
@@ -24,6 +25,7 @@ from apricot.rl.precision import set_matmul
 from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, StopTraining, budget_line, distributed_rank,
                             end_run, obtain_bank, report_holding_reward, resumed_overrides, save_final)
 from apricot.rl.run_folder import RunFolder, claim_run_folder, create_folder
+from apricot.rl.same_start import same_start_eval
 from apricot.rl.validate import validate_distributed_env, validate_task
 from apricot.sim.bank import Bank
 from apricot.tasks import get_task
@@ -35,8 +37,9 @@ class ApricotRunner(OnPolicyRunner):
   budget checked after every iteration."""
 
   def __init__(self, env: ApricotEnv, train_cfg: dict, task: TaskSpec, meta: dict, log_dir: str | None,
-               device: str, deadline: float | None = None, curriculum: Curriculum | None = None):
-    self.task, self.meta, self.deadline, self.curriculum = task, meta, deadline, curriculum
+               device: str, deadline: float | None = None, curriculum: Curriculum | None = None,
+               best: BestCheckpoint | None = None):
+    self.task, self.meta, self.deadline, self.curriculum, self.best = task, meta, deadline, curriculum, best
     self.completed: int | None = None
     """The last iteration whose update finished in this process."""
     self.iteration_split: tuple[float, float] | None = None
@@ -48,9 +51,13 @@ class ApricotRunner(OnPolicyRunner):
     def log_and_check(**kwargs):
       self.completed = kwargs["it"]
       self.iteration_split = (kwargs["collect_time"], kwargs["learn_time"])
+      due = self.best is not None and self.best.due(kwargs["it"]) and self.gpu_global_rank == 0
+      training_success = self.training_success() if due else 0.0  # before the logger clears the extras
       log_iteration(**kwargs)
       self.check_faults()
       self.refresh_curriculum(kwargs["it"])
+      if due and training_success >= self.best.start_at:
+        self.evaluate(kwargs["it"])
       if self.deadline is not None:
         if time.time() > self.deadline:
           raise StopTraining()
@@ -76,6 +83,32 @@ class ApricotRunner(OnPolicyRunner):
           f"{100 * figures['Curriculum/far_side_share']:.0f} % down the far side; {figures['Curriculum/harvested']:.0f} "
           f"new), success from them {100 * figures['Curriculum/start_success_mean']:.0f} %; "
           f"{100 * figures['Curriculum/own_share']:.0f} % of episodes start from the task's own bank", flush=True)
+
+  def training_success(self) -> float:
+    """This iteration's success from the task's own starts in training (the logged Episode/success_rate)."""
+    values = [e["Episode/success_rate"] for e in self.logger.ep_extras if "Episode/success_rate" in e]
+    return float(torch.stack([torch.as_tensor(v).float().reshape(()) for v in values]).mean()) if values else 0.0
+
+  def evaluate(self, it: int) -> None:
+    """A same-start evaluation of the deterministic policy; the best so far is model_best.pt."""
+    policy = self.alg.get_policy()
+    self.alg.eval_mode()
+    try:
+      result = same_start_eval(self.best.env_cfg, self.best.bank, policy)
+    finally:
+      self.alg.train_mode()
+    if self.logger.writer is not None:
+      for key, value in result.items():
+        self.logger.writer.add_scalar(f"Eval/{key}", value, it)
+    improved = result["success"] > self.best.success
+    if improved:
+      self.best.success, self.best.iteration, self.best.result = result["success"], it, result
+      if self.logger.log_dir is not None:
+        self.save(os.path.join(self.logger.log_dir, "model_best.pt"))
+    print(f"evaluation from {self.best.env_cfg.sim.num_envs} of the task's own starts: success "
+          f"{100 * result['success']:.1f} %, mean final stage {result['stage']:.2f}"
+          + (" (best so far: model_best.pt)" if improved else
+             f" (best {100 * self.best.success:.1f} % at iteration {self.best.iteration})"), flush=True)
 
   def _configure_multi_gpu(self) -> None:
     """rsl-rl's torch.distributed set-up (torchrun's RANK / LOCAL_RANK / WORLD_SIZE), with the
@@ -112,6 +145,8 @@ class ApricotRunner(OnPolicyRunner):
             **self.alg.save()}
     if self.curriculum is not None:
       ckpt["curriculum"] = self.curriculum.state_dict()
+    if self.best is not None and self.best.iteration is not None:
+      ckpt["best_eval"] = {**self.best.result, "iteration": self.best.iteration}
     return ckpt
 
   def save(self, path: str, infos: dict | None = None) -> None:
@@ -130,6 +165,38 @@ class ApricotRunner(OnPolicyRunner):
         print(f"curriculum: resumed with {len(self.curriculum.archive['qpos'])} archived starts", flush=True)
       else:
         print("curriculum: the checkpoint holds no curriculum state; starting a fresh archive", flush=True)
+    if self.best is not None and "best_eval" in ckpt:  # a resumed run keeps the better best
+      self.best.result = {k: float(v) for k, v in ckpt["best_eval"].items() if k != "iteration"}
+      self.best.success, self.best.iteration = self.best.result["success"], int(ckpt["best_eval"]["iteration"])
+
+
+@dataclasses.dataclass
+class BestCheckpoint:
+  """The teacher's same-start evaluations (RunConfig.eval_interval) and the best one so far."""
+
+  env_cfg: EnvConfig
+  """The eval worlds: the training env's, under the task's default rules."""
+  bank: Bank
+  """The task's own starts."""
+  interval: int
+  start_at: float
+  """Training success from the task's own starts from which evaluations run."""
+  success: float = -1.0
+  iteration: int | None = None
+  result: dict = dataclasses.field(default_factory=dict)
+  """The best evaluation's figures (success, final stage, return)."""
+
+  def due(self, it: int) -> bool:
+    return (it + 1) % self.interval == 0
+
+  @classmethod
+  def of_run(cls, args: RunConfig, task: TaskSpec, env_cfg: EnvConfig, bank: Bank) -> "BestCheckpoint | None":
+    if not args.eval_interval:
+      return None
+    rules = get_task(task.name)
+    cfg = dataclasses.replace(env_cfg.with_sim(num_envs=args.eval_worlds()), reward=dict(rules.reward),
+                              episode_length=rules.episode_length)
+    return cls(cfg, bank, args.eval_interval, args.eval_from)
 
 
 def _posed_seeds(pose_crossings, bank: Bank, count: int, log) -> Bank | None:
@@ -224,7 +291,8 @@ def train(args: RunConfig, log=print, overwrite: bool = False,
     set_matmul(args.matmul, str(env.device))
     cfg = task.ppo_config()
     meta = {"task": task.name, "train": cfg, "env": env_cfg.to_dict(), "args": dataclasses.asdict(args)}
-    runner = ApricotRunner(env, cfg, task, meta, str(log_dir), str(env.device), args.deadline(), curriculum)
+    best = BestCheckpoint.of_run(args, task, env_cfg, bank)
+    runner = ApricotRunner(env, cfg, task, meta, str(log_dir), str(env.device), args.deadline(), curriculum, best)
     if resume is not None:
       runner.load_checkpoint(resume)
       log(f"resumed {args.resume} at iteration {runner.current_learning_iteration}")
@@ -258,5 +326,9 @@ def train(args: RunConfig, log=print, overwrite: bool = False,
     final = log_dir / "model_final.pt"
     save_final(runner.checkpoint, final, "training")
     log(f"wrote {final} (iteration {runner.current_learning_iteration})")
+    if best is not None and best.iteration is not None:
+      kept = "model_best.pt" if (log_dir / "model_best.pt").exists() else "model_best.pt of the resumed run"
+      log(f"{kept}: iteration {best.iteration}, the best same-start success so far ({100 * best.success:.1f} % from "
+          f"{best.env_cfg.sim.num_envs} of the task's own starts)")
     end_run(stopped, runner.current_learning_iteration, final)
   return final
