@@ -61,3 +61,62 @@ def test_shipped_policies_load_name_their_task_and_act(bank_report):
     actions = _act(policy, bank_report.bank.select(np.arange(4)))
     task = get_task(policy.task)
     assert actions.shape == (4, 13) and torch.isfinite(actions).all() and task.crossing_finger is not None
+
+
+def _one_line_error(capsys) -> str:
+  err = capsys.readouterr().err.strip()
+  assert len(err.splitlines()) == 1, err
+  return err
+
+
+def test_a_missing_or_broken_shipped_policy_is_named_with_the_command_that_retrains_it(monkeypatch, tmp_path, capsys):
+  from apricot.rl import shipped
+
+  monkeypatch.setattr(shipped, "policies_folder", lambda: tmp_path)
+  out = tmp_path / "out" / "a.onnx"
+  out.parent.mkdir()
+  assert main(["eval", "--chain"]) == 2
+  err = _one_line_error(capsys)
+  assert "primitive_a_student.pt" in err and "missing" in err
+  assert "apricot train --task primitive_a --stage student --teacher policies/primitive_a_teacher.pt" in err
+  (tmp_path / "primitive_a_student.pt").write_bytes(b"not a checkpoint")
+  assert main(["export", "--onnx", str(out)]) == 2
+  err = _one_line_error(capsys)
+  assert "cannot be used" in err and "primitive_a_student.pt" in err and "retrain it with" in err
+  assert not out.exists()
+  if SHIPPED:  # a readable policy under the wrong name is refused too
+    (tmp_path / "primitive_a_student.pt").write_bytes((POLICIES / "primitive_a_teacher.pt").read_bytes())
+    assert main(["export", "--onnx", str(out)]) == 2
+    assert "holds the teacher of primitive_a, not the student" in _one_line_error(capsys)
+  assert main(["train", "--task", "primitive_c", "--device", "cpu", "--num-envs", "4", "--log-dir",
+               str(tmp_path / "run")]) == 2
+  assert "the shipped teacher of primitive_a is missing" in _one_line_error(capsys)
+  assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.skipif(not SHIPPED, reason="no policy shipped yet")
+def test_export_defaults_to_a_shipped_student(tmp_path, capsys):
+  from apricot.rl.shipped import shipped_prefix
+
+  students = shipped_prefix("student")
+  assert [p.path.name for p in students] == [f"{p.task}_student.pt" for p in students]
+  assert main(["export", "--onnx", str(tmp_path / "a.onnx")]) == 0
+  assert "the shipped student of primitive_a" in capsys.readouterr().out and (tmp_path / "a.onnx").stat().st_size
+  assert main(["export", "--onnx", str(tmp_path / "b.onnx"), "--task", "primitive_a", "--checkpoint",
+               str(students[0].path)]) == 2
+  assert main(["export", "--policy", str(tmp_path / "c.pt")]) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SHIPPED, reason="no policy shipped yet")
+def test_primitive_b_without_a_bank_starts_where_the_shipped_teacher_leaves_the_grasps(tmp_path, capsys):
+  from apricot.sim.bank import load_bank
+
+  run = tmp_path / "run"
+  assert main(["train", "--task", "primitive_b", "--device", "cpu", "--num-envs", "16", "--max-iterations", "1",
+               "--crossing-seeds", "0", "--set", "num_steps_per_env=4", "--log-dir", str(run)]) == 0
+  out = capsys.readouterr().out
+  assert "primitive_b starts where the shipped primitive_a teacher (policies/) leaves 64 generated grasps" in out
+  bank = load_bank(run / "bank_primitive_b.npz")
+  assert 0 < len(bank) <= 64 and bank.source.startswith("primitive_a@primitive_a_teacher.pt")
+  assert f"{len(bank)} starts for primitive_b, saved as" in out and (run / "model_final.pt").exists()

@@ -10,17 +10,38 @@ from apricot.eval.chain import check_chain
 from apricot.eval.halfturn import HalfTurnConfig
 from apricot.eval.starts import eval_setup
 from apricot.rl.policy import PolicyFile, load_policy
+from apricot.rl.shipped import PRIMITIVES, shipped_chain, shipped_path, shipped_prefix
 from apricot.sim.bank import load_bank, validate_bank
 from apricot.sim.worlds import DEFAULT_NUM_ENVS, default_num_envs
 from apricot.tasks import get_task, tasks
 from apricot.tools.pipeline import chain_report, grid_report
 
 NUM_ENVS_HELP = f"default {DEFAULT_NUM_ENVS['cuda']} on a GPU, {DEFAULT_NUM_ENVS['cpu']} on the CPU"
+SHIPPED_CHAIN_ENVS = 256
+"""Worlds of `apricot eval --chain` alone (a few minutes on a CPU)."""
 
 
-def policies_from_args(args) -> list[PolicyFile]:
+SHIPPED = "shipped"
+"""`--chain` given alone: the shipped students, primitive_a → … → primitive_d (policies/)."""
+
+
+def policies_from_args(args, shipped_default: bool = False) -> list[PolicyFile]:
+  """The --chain or --checkpoint policies; --chain alone (or, with shipped_default, neither
+  given) the shipped students: the whole half turn for --chain, as many as ship otherwise."""
+  if args.chain == SHIPPED:
+    if args.checkpoint:
+      raise ApricotError("give either --chain (alone: the shipped students) or --checkpoint X.pt")
+    policies = shipped_chain("student")
+    print(f"the shipped students: {' → '.join(p.task for p in policies)} (policies/)", flush=True)
+    return policies
+  if shipped_default and not args.chain and not args.checkpoint:
+    policies = shipped_prefix("student")
+    rest = PRIMITIVES[len(policies):]
+    print(f"the shipped students: {' → '.join(p.task for p in policies)} (policies/)"
+          + (f"; {', '.join(rest)} not shipped yet" if rest else ""), flush=True)
+    return policies
   if bool(args.chain) == bool(args.checkpoint):
-    raise ApricotError("give either --chain A.pt,B.pt,... or --checkpoint X.pt")
+    raise ApricotError("give either --chain A.pt,B.pt,... (alone: the shipped students) or --checkpoint X.pt")
   paths = chain_paths(args)
   if any(not p for p in paths):
     raise ApricotError(f"--chain needs comma-separated checkpoint files, got {args.chain!r}")
@@ -29,6 +50,8 @@ def policies_from_args(args) -> list[PolicyFile]:
 
 def chain_paths(args) -> list[str]:
   """The checkpoint files of --chain or --checkpoint, in order."""
+  if args.chain == SHIPPED:
+    return [str(shipped_path(t, "student")) for t in PRIMITIVES]
   if args.chain:
     return [s.strip() for s in args.chain.split(",")]
   return [str(args.checkpoint)] if args.checkpoint else []
@@ -60,6 +83,8 @@ def run(args) -> None:
   refuse_inputs_as_outputs({"--json": args.json, "--csv": args.csv, "--png": args.png},
                            {"--chain/--checkpoint": chain_paths(args), "--bank": args.bank})
   policies = policies_from_args(args)
+  if args.chain == SHIPPED and args.num_envs is None and not args.grid:
+    args.num_envs = SHIPPED_CHAIN_ENVS
   metric = args.metric or ("chain" if args.chain else "primitive")
   if metric == "primitive" and len(policies) > 1:
     raise ApricotError("a --chain is judged by the chain metric; --metric primitive is for one --checkpoint")
@@ -105,7 +130,9 @@ def register(sub) -> None:
                 "simulated further. Chain success: the object yawed 180° ± tolerance from the chain's start, "
                 "the initial grasp (T on one face, I/M/R on the other, all touching, clockwise T, I, M, R) at "
                 "the last step, no termination on the way.")
-  p.add_argument("--chain", default=None, help="comma-separated checkpoints run in sequence in the same worlds")
+  p.add_argument("--chain", nargs="?", const=SHIPPED, default=None,
+                 help="comma-separated checkpoints run in sequence in the same worlds; alone: the shipped students "
+                      f"A → B → C → D ({SHIPPED_CHAIN_ENVS} worlds unless --num-envs)")
   p.add_argument("--checkpoint", default=None, help="one policy checkpoint (a primitive or a baseline)")
   p.add_argument("--metric", choices=("primitive", "chain"), default=None,
                  help="primitive: the policy's own success; chain: the half-turn test (default for --chain)")

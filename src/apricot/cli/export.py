@@ -6,6 +6,7 @@ from __future__ import annotations
 from apricot.cli.args import input_file, output_path, refuse_inputs_as_outputs
 from apricot.errors import ApricotError
 from apricot.rl.checkpoint import inference_weights, load_checkpoint, save_checkpoint
+from apricot.rl.shipped import PRIMITIVES, shipped_policy
 from apricot.tools.onnx_export import export_onnx
 
 
@@ -13,6 +14,14 @@ def run(args) -> None:
   if (args.onnx is None) == (args.policy is None):
     raise ApricotError("give one of --onnx OUT.onnx (a student as ONNX) or --policy OUT.pt (inference weights)")
   out = args.onnx or args.policy
+  if args.checkpoint is None:
+    if args.policy is not None:
+      raise ApricotError("--policy cuts a training checkpoint: give --checkpoint CKPT (the shipped policies are cut "
+                         "already)")
+    args.checkpoint = shipped_policy(args.task or PRIMITIVES[0], "student").path
+    print(f"the shipped student of {args.task or PRIMITIVES[0]}: {args.checkpoint}", flush=True)
+  elif args.task is not None:
+    raise ApricotError("--task picks a shipped student; with --checkpoint the checkpoint names its task")
   refuse_inputs_as_outputs({"--onnx/--policy": out}, {"--checkpoint": args.checkpoint})
   if args.policy is not None:
     ckpt = load_checkpoint(args.checkpoint)
@@ -26,8 +35,10 @@ def run(args) -> None:
 
 def register(sub) -> None:
   p = sub.add_parser("export", help="write a student as ONNX, or a policy's inference weights")
-  p.add_argument("--checkpoint", type=input_file("checkpoint"), required=True,
-                 help="a policy checkpoint (a student for --onnx)")
+  p.add_argument("--checkpoint", type=input_file("checkpoint"), default=None,
+                 help="a policy checkpoint (a student for --onnx); without it --onnx exports a shipped student")
+  p.add_argument("--task", choices=PRIMITIVES, default=None,
+                 help="without --checkpoint: the primitive whose shipped student --onnx exports (default primitive_a)")
   p.add_argument("--onnx", type=output_path, default=None, help="the .onnx file to write (a student)")
   p.add_argument("--policy", type=output_path, default=None,
                  help="the .pt file to write: the checkpoint without critic, optimiser, RNG or curriculum")

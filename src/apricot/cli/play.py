@@ -7,7 +7,7 @@ import numpy as np
 
 from apricot.cli.args import (add_device, input_file, output_path, positive_float, positive_int,
                               refuse_inputs_as_outputs, seed)
-from apricot.cli.evaluate import chain_paths, check_bank, policies_from_args
+from apricot.cli.evaluate import SHIPPED, chain_paths, check_bank, policies_from_args
 from apricot.errors import ApricotError
 from apricot.eval.starts import eval_setup
 from apricot.sim.shapes import ALL_SHAPES
@@ -58,7 +58,7 @@ def run(args) -> None:
     video.gl_backend()  # names what to install before the rollout
   if args.viewer:
     viewer.check_display()
-  policies = policies_from_args(args)
+  policies = policies_from_args(args, shipped_default=True)
   check_bank(args.bank)
   bank, source = eval_setup(args, policies)
   if max(worlds) >= len(bank):
@@ -91,8 +91,10 @@ def run(args) -> None:
 def register(sub) -> None:
   p = sub.add_parser("play", help="record a rollout (one policy or a chain) of chosen worlds to USD or video, "
                                   "or play one world live")
-  p.add_argument("--checkpoint", default=None, help="one policy checkpoint")
-  p.add_argument("--chain", default=None, help="comma-separated checkpoints played in sequence")
+  p.add_argument("--checkpoint", default=None, help="one policy checkpoint (neither this nor --chain: the shipped "
+                                                    "students, as many primitives as ship)")
+  p.add_argument("--chain", nargs="?", const=SHIPPED, default=None,
+                 help="comma-separated checkpoints played in sequence; alone: the shipped students A → B → C → D")
   p.add_argument("--usd", type=output_path, default=None, help="the stage to write (.usd, .usda or .usdc)")
   p.add_argument("--video", type=output_path, default=None,
                  help="the video to write (.gif, or .mp4 with the video extra), the worlds tiled in each frame")

@@ -21,6 +21,8 @@ from apricot.rl.train import train
 from apricot.rl.validate import validate_distributed_env, validate_student_config, validate_task
 from apricot.sim.worlds import DEFAULT_NUM_ENVS, SimConfig, default_num_envs, resolve_device
 from apricot.tasks import get_task
+from apricot.eval.rollout import shipped_chain_starts
+from apricot.rl.shipped import shipped_chain
 from apricot.tools.crossing import crossing_seeder
 
 
@@ -73,7 +75,11 @@ def run(args) -> None:
   run_cfg = RunConfig(**fields, curriculum=args.curriculum == "on", own_share=args.own_share,
                       crossing_seeds=args.crossing_seeds, eval_interval=args.eval_interval)
   pose = crossing_seeder(get_task(args.task).crossing_finger, args.seed, args.device)
-  train(run_cfg, log=log, overwrite=args.overwrite, pose_crossings=pose)
+  starts = None
+  if args.bank is None and get_task(args.task).initial_states != "sim":
+    shipped_chain("teacher", through=get_task(args.task).initial_states)  # a missing policy: one line, before any work
+    starts = lambda: shipped_chain_starts(args.task, num_envs, args.device, args.seed, log)  # noqa: E731
+  train(run_cfg, log=log, overwrite=args.overwrite, pose_crossings=pose, make_starts=starts)
 
 
 def _interrupt_on_sigterm() -> None:
@@ -113,7 +119,8 @@ def register(sub) -> None:
                  help="continue from this checkpoint (a teacher keeps the checkpoint's --set changes; --set given "
                       "now is applied on top)")
   p.add_argument("--bank", type=input_file("bank file"), default=None,
-                 help="initial-state bank (.npz); primitive_a generates one if omitted")
+                 help="initial-state bank (.npz); if omitted, primitive_a generates grasps and B–D chain them through "
+                      "the shipped teachers of the primitives before (policies/)")
   p.add_argument("--overwrite", action="store_true",
                  help="train into a --log-dir that holds another run, deleting its checkpoints and event files "
                       "(without it such a folder is refused)")

@@ -12,7 +12,8 @@ import torch
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.rl.policy import Actor, load_policy
-from apricot.sim.bank import Bank
+from apricot.rl.shipped import PRIMITIVES, shipped_chain
+from apricot.sim.bank import Bank, BankConfig, generate_bank
 from apricot.tasks import get_task
 
 
@@ -100,3 +101,21 @@ def finals_to_bank(finals: Episode, source: str) -> Bank:
   ok = finals.success.astype(bool)
   return Bank(qpos=finals.qpos[ok], qvel=finals.qvel[ok], ctrl=finals.ctrl[ok], shape_id=finals.shape_id[ok],
               friction=finals.friction[ok], contacts=finals.contacts[ok].astype(np.int8), source=source)
+
+
+def shipped_chain_starts(task: str, num_envs: int, device: str | None, seed: int = 0, log=print) -> Bank:
+  """The starts of primitive B, C or D without a bank file: held grasps (as many as the run has
+  worlds, 64 to 8,192) rolled out through the shipped teachers of the primitives before it;
+  each one's successful final states start the next."""
+  before = PRIMITIVES[:PRIMITIVES.index(task)]
+  teachers = shipped_chain("teacher", through=before[-1])
+  worlds = max(64, min(num_envs, 8192))
+  log(f"no --bank given: {task} starts where the shipped {' → '.join(before)} teacher{'s' * (len(before) > 1)} "
+      f"(policies/) leave{'s' * (len(before) == 1)} {worlds} generated grasps")
+  bank = generate_bank(BankConfig(num_envs=worlds, device=device, seed=seed)).bank
+  for policy, nxt in zip(teachers, PRIMITIVES[1:]):
+    bank, finals = chain_bank(policy.path, nxt, bank, len(bank), device, seed)
+    log(f"  {policy.task}: {int(finals.success.sum())} of {len(finals.success)} succeeded")
+    if not len(bank):
+      raise ApricotError(f"no episode of the shipped {policy.task} teacher succeeded; pass --bank FILE")
+  return bank

@@ -27,7 +27,7 @@ from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, StopTra
 from apricot.rl.run_folder import RunFolder, claim_run_folder, create_folder
 from apricot.rl.same_start import same_start_eval
 from apricot.rl.validate import validate_distributed_env, validate_task
-from apricot.sim.bank import Bank
+from apricot.sim.bank import Bank, save_bank
 from apricot.tasks import get_task
 
 
@@ -227,14 +227,17 @@ def curriculum_for(task: TaskSpec, args: RunConfig, log=print) -> CurriculumConf
 
 
 def train(args: RunConfig, log=print, overwrite: bool = False,
-          pose_crossings: Callable[[Bank, int], Bank] | None = None) -> Path | None:
+          pose_crossings: Callable[[Bank, int], Bank] | None = None,
+          make_starts: Callable[[], Bank] | None = None) -> Path | None:
   """Train a teacher. Under torchrun every rank runs this with its own worlds (num_envs per
   rank, seed + rank, its own GPU); gradients and normaliser statistics are all-reduced by
   rsl-rl; rank 0 alone logs and writes checkpoints. Every input is checked and the log dir
   created and locked (refused if it holds another run, unless `overwrite`) before anything is
   simulated. SIGINT/SIGTERM save the last finished iteration, then raise Interrupted.
   `pose_crossings(bank, n)` returns crossing starts posed from n of the bank's states (the
-  seeds of a fresh curriculum, args.crossing_seeds); without it the archive starts empty."""
+  seeds of a fresh curriculum, args.crossing_seeds); without it the archive starts empty.
+  `make_starts()` makes the task's starts when no bank file is given (B–D: chained from the
+  shipped policies); they are saved in the log dir as bank_TASK.npz."""
   validate_distributed_env()
   rank, local_rank, world = distributed_rank()
   if world > 1:
@@ -266,7 +269,13 @@ def train(args: RunConfig, log=print, overwrite: bool = False,
   else:
     folder = RunFolder(create_folder(log_dir), None)
   with folder, interrupts.catching():
-    if bank is None:
+    if bank is None and make_starts is not None and task.initial_states != "sim":
+      bank = make_starts()
+      if rank == 0:
+        save_bank(log_dir / f"bank_{task.name}.npz", bank)
+        log(f"{len(bank)} starts for {task.name}, saved as {log_dir / f'bank_{task.name}.npz'} (pass it as --bank "
+            "to train from them again)")
+    elif bank is None:
       bank = obtain_bank(task, None, args.num_envs, args.device, args.seed, log)
     env_cfg = task.env_config(args.sim_config())
     curriculum_cfg = curriculum_for(task, args, log)
