@@ -14,7 +14,7 @@ from apricot.rl.shipped import PRIMITIVES, shipped_chain, shipped_path, shipped_
 from apricot.sim.bank import load_bank, validate_bank
 from apricot.sim.worlds import DEFAULT_NUM_ENVS, default_num_envs
 from apricot.tasks import get_task, tasks
-from apricot.tools.pipeline import chain_report, grid_report
+from apricot.tools.commands import chain_report, grid_report
 
 NUM_ENVS_HELP = f"default {DEFAULT_NUM_ENVS['cuda']} on a GPU, {DEFAULT_NUM_ENVS['cpu']} on the CPU"
 SHIPPED_CHAIN_ENVS = 256

@@ -6,7 +6,7 @@ from __future__ import annotations
 from apricot.cli.args import add_device, input_file, output_path, positive_int, refuse_inputs_as_outputs, seed
 from apricot.errors import ApricotError
 from apricot.sim.shapes import SHAPE_SETS
-from apricot.tools.pipeline import chained_bank, grasp_bank
+from apricot.tools.commands import chained_bank, grasp_bank
 
 
 def run(args) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from apricot.cli.args import (add_device, input_file, output_path, positive_float, positive_int, refuse_inputs_as_outputs,
                               seed)
-from apricot.tools.pipeline import tsne_png
+from apricot.tools.commands import tsne_png
 
 
 def run(args) -> None:
