@@ -2,7 +2,7 @@
 # The acceptance runs of one primitive on one GPU, in phases that each fit a 10-minute slot:
 #   bank     TASK's own starts: grasps (primitive_a) or the bank chained from FROM (a teacher checkpoint)
 #   teacher  `apricot train --task TASK` (the default command) for MINUTES, resuming the run's latest checkpoint
-#   eval     `apricot eval` of the latest teacher from EVAL_ENVS plain-bank starts
+#   eval     `apricot eval` of the latest teacher (model_best.pt where training kept one) from EVAL_ENVS plain-bank starts
 # Usage: benchmarks/acceptance.sh PHASE OUT [RUN] [MINUTES]
 # Environment: TASK (primitive_a), DEVICE (cuda), NUM_ENVS (32768), BANK_ENVS (8192), EVAL_ENVS (4096),
 # FROM (bank phase of B-D: the previous primitive's teacher), GRASPS (bank phase of B-D: its grasp bank).
@@ -31,9 +31,11 @@ case $phase in
       --max-minutes "$minutes" --log-dir "$dir" --bank "$bank" "${resume[@]}" 2>&1 | tee -a "$out/teacher_$task.log"
     ln -sfn "$(basename "$dir")" "$run/teacher_$task"
     cp "$dir/model_final.pt" "$out/${task}_$(basename "$dir").pt"
+    [ -f "$dir/model_best.pt" ] && cp "$dir/model_best.pt" "$out/${task}_$(basename "$dir")_best.pt"
     tar czf "$out/${task}_$(basename "$dir")_events.tgz" -C "$dir" $(cd "$dir" && ls events.out.tfevents.*) ;;
   eval)
-    apricot eval --checkpoint "$run/teacher_$task/model_final.pt" --device "$device" --num-envs "${EVAL_ENVS:-4096}" \
+    ckpt="$run/teacher_$task/model_best.pt"; [ -f "$ckpt" ] || ckpt="$run/teacher_$task/model_final.pt"
+    apricot eval --checkpoint "$ckpt" --device "$device" --num-envs "${EVAL_ENVS:-4096}" \
       --bank "$bank" --json "$out/eval_$task.json" 2>&1 | tee -a "$out/eval_$task.log" ;;
   *) echo "unknown phase '$phase' (bank, teacher, eval)" >&2; exit 2 ;;
 esac
