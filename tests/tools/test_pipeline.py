@@ -135,6 +135,8 @@ def test_the_whole_flow_to_the_tsne_with_chained_banks_faked(stopped, tmp_path, 
     path = Path(args.log_dir) / "model_final.pt"
     path.parent.mkdir(parents=True)
     save_checkpoint(path, _retasked(args.resume or teacher_a, args.task, at))
+    if args.task == "primitive_b":  # a teacher whose training kept a best checkpoint
+      save_checkpoint(path.parent / "model_best.pt", _retasked(teacher_a, args.task, at))
     return path
 
   def fake_chained_bank(checkpoint, task, bank, out_path, num_envs, device, seed, log=print):
@@ -186,6 +188,10 @@ def test_the_whole_flow_to_the_tsne_with_chained_banks_faked(stopped, tmp_path, 
     assert ck["stage"] == "student" and ck["task"] == f"primitive_{x}"
     assert "--stage student --teacher" in student["commands"][0]
   assert _marker(out, "bank_c")["success"] == 1.0
+  b = _marker(out, "teacher_b")  # judged, chained and distilled from its best checkpoint
+  assert b["outputs"]["checkpoint"] == "teacher_b/run_1/model_best.pt" and "model_best.pt of iteration 0" in b["notes"]
+  assert load_bank(out / "bank_c" / "bank.npz").source.endswith("@model_best.pt")
+  assert _marker(out, "teacher_c")["outputs"]["checkpoint"] == "teacher_c/run_1/model_final.pt"
 
   chain = _marker(out, "chain_eval")
   assert set(chain["success"]) == {"teachers", "students"}

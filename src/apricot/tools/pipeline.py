@@ -303,21 +303,23 @@ def _training(ctx: Context, stage: Stage) -> dict:
     _train_once(ctx, stage, folder, runs, budget, latest, at, cap, left)
   bank = ctx.output(f"bank_{stage.name[-1]}", "bank")
   t0 = time.time()
-  policy = load_policy(latest)
+  chosen = _best(folder, runs) or latest
+  policy = load_policy(chosen)
   worlds = bank_worlds(str(bank), cfg.eval_envs, cfg.seed, ctx.log)
   json_path = folder / "eval.json"
   report = chain_report([policy], worlds, "bank", ctx.device, cfg.seed, "primitive", YAW_TOLERANCE, json_path, ctx.log)
   meta = checkpoint_meta(policy.ckpt)
   steps = meta["train" if stage.kind == "teacher" else "student"]["num_steps_per_env"]
-  iterations = int(policy.ckpt["iteration"]) + 1
+  iterations = int(load_checkpoint(latest)["iteration"]) + 1
   rounds = len({r["round"] for r in runs})
+  picked = f", {chosen.name} of iteration {policy.ckpt['iteration']}" if chosen != latest else ""
   return {"iterations": iterations, "samples": iterations * int(meta["args"]["num_envs"]) * int(steps),
           "wall_seconds": sum(r["seconds"] for r in runs) + time.time() - t0,
           "success": report["primitives"][0]["success_rate"],
-          "notes": f"{len(runs)} run{'s' * (len(runs) > 1)}" + (f", {rounds} budgets" if rounds > 1 else ""),
-          "outputs": {"checkpoint": ctx.rel(latest), "eval": ctx.rel(json_path)},
+          "notes": f"{len(runs)} run{'s' * (len(runs) > 1)}" + (f", {rounds} budgets" if rounds > 1 else "") + picked,
+          "outputs": {"checkpoint": ctx.rel(chosen), "eval": ctx.rel(json_path)},
           "commands": [r["command"] for r in runs] + [
-            ctx.command("apricot", "eval", "--checkpoint", latest, "--bank", bank, "--num-envs", cfg.eval_envs,
+            ctx.command("apricot", "eval", "--checkpoint", chosen, "--bank", bank, "--num-envs", cfg.eval_envs,
                         "--seed", cfg.seed, "--json", json_path)]}
 
 
@@ -325,6 +327,16 @@ def _latest(folder: Path, runs: list[dict]) -> Path | None:
   """The final checkpoint of the last run that wrote one."""
   for r in reversed(runs):
     path = folder / r["dir"] / "model_final.pt"
+    if path.is_file():
+      return path
+  return None
+
+
+def _best(folder: Path, runs: list[dict]) -> Path | None:
+  """The teacher's model_best.pt of the last run that wrote one (a resumed run writes one only
+  where it beats the best before it), or None."""
+  for r in reversed(runs):
+    path = folder / r["dir"] / "model_best.pt"
     if path.is_file():
       return path
   return None
