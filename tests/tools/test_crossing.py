@@ -38,6 +38,12 @@ def test_crossing_stage_matches_the_reference(test_seed):
   got = np.array([crossing_stage(tips[i], start[i], a[i], e2[i]) for i in range(n)])
   np.testing.assert_array_equal(got, want, err_msg=f"APRICOT_TEST_SEED={test_seed}")
   assert {0, 1, 2} <= set(got.tolist())
+  # once over the top, a tip above the top past the mid-plane is still over the top (the far rim)
+  rounding = (tips[:, 2] > a[:, 2]) & (ref.side(tips[:, 0]) * start < 0)
+  want = np.where(over | rounding, 1, np.where(far, 2, 0))
+  got = np.array([crossing_stage(tips[i], start[i], a[i], e2[i], been_over=True) for i in range(n)])
+  np.testing.assert_array_equal(got, want, err_msg=f"APRICOT_TEST_SEED={test_seed}")
+  assert (rounding & ~over).any()
 
 
 @pytest.mark.slow

@@ -60,13 +60,16 @@ class CrossingReport:
   """per stage (1, 2): settled states kept with that stage."""
 
 
-def crossing_stage(tip: np.ndarray, start_side: float, a: np.ndarray, e2: float) -> int:
-  """The env's crossing progress of a tip (object frame): 1 above the top inside the outline,
-  2 below the top on the side opposite to start_side, else 0 (kernels/contact_state.py)."""
+def crossing_stage(tip: np.ndarray, start_side: float, a: np.ndarray, e2: float, been_over: bool = False) -> int:
+  """The env's crossing progress of a tip (object frame; kernels/contact_state.py): 1 above the
+  top inside the outline or, once the finger has been over the top (been_over), above the top
+  past the mid-plane (rounding the far rim); 2 below the top on the side opposite to start_side;
+  else 0."""
   dz = a[2] - tip[2]
-  if dz < 0 and abs(tip[0]) <= float(outline_x_edge(tip[1], a[0], a[1], e2)):
+  past = (1.0 if tip[0] >= 0 else -1.0) * start_side < 0
+  if dz < 0 and (abs(tip[0]) <= float(outline_x_edge(tip[1], a[0], a[1], e2)) or (been_over and past)):
     return 1
-  if tip[0] * start_side < 0 and dz > 0:
+  if past and dz > 0:
     return 2
   return 0
 
@@ -246,7 +249,7 @@ def _settle(bank: Bank, qpos, ctrl, src, side, fi: int, steps: int, seed: int, d
   stage = np.zeros(n, dtype=np.int64)
   for w in np.nonzero(finite)[0]:
     tip = obj_mat[w].T @ (tips[w, sim.tip_sites[fi]] - obj_pos[w])
-    stage[w] = crossing_stage(tip, side[w], params[w, :3], params[w, 4])
+    stage[w] = crossing_stage(tip, side[w], params[w, :3], params[w, 4], been_over=True)  # the env starts it at stage ≥ 1
   settled = dict(qpos=q, qvel=sim.qvel.cpu().numpy(), ctrl=sim.ctrl.cpu().numpy(),
                  contacts=sim.contacts.cpu().numpy(), friction=sim.world_friction)
   return stage, held, settled
