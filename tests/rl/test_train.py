@@ -288,6 +288,9 @@ def test_the_best_same_start_evaluation_is_kept_and_resumed(bank_file, tmp_path)
   actor = build_actor(best, probe)
   again = same_start_eval(env_cfg, load_bank(bank_file), actor)
   assert again == pytest.approx({k: v for k, v in record.items() if k != "iteration"})
+  # the resumed run goes on evaluating and keeps the best so far unless its own evaluation beats it
   resumed = train(dataclasses.replace(args, max_iterations=4, log_dir=str(tmp_path / "b"), resume=str(final),
-                                      eval_from=2.0), log=lambda s: None)  # no evaluation in the resumed run
-  assert load_checkpoint(resumed)["best_eval"] == record
+                                      eval_from=2.0), log=lambda s: None)
+  after = load_checkpoint(resumed)["best_eval"]
+  assert after == record or (after["iteration"] == 3 and after["success"] > record["success"])
+  assert (tmp_path / "b" / "model_best.pt").exists() == (after != record)

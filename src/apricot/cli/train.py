@@ -150,7 +150,7 @@ def register(sub) -> None:
                       "top and down the far side to seed the archive (default "
                       f"{RunConfig.crossing_seeds}; 0: the archive starts empty)")
   p.add_argument("--eval-interval", type=non_negative_int, default=RunConfig.eval_interval, metavar="N",
-                 help="a teacher: every N iterations, once it succeeds in training, evaluate its deterministic policy "
+                 help="a teacher: every N iterations, from its first success in training on, evaluate its deterministic policy "
                       "from the same starts of the task's own bank and keep the best as model_best.pt (default "
                       f"{RunConfig.eval_interval}; 0: never)")
   add_matmul(p)

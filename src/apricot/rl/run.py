@@ -56,7 +56,8 @@ class RunConfig:
   task's own bank, once it succeeds in training (eval_from); the best is kept as model_best.pt,
   since the training figure is of a stochastic policy and, over few worlds, noisy. 0: never."""
   eval_from: float = 0.05
-  """A teacher is evaluated once its training success from the task's own starts reaches this."""
+  """A teacher is evaluated from the first iteration whose training success from the task's own
+  starts reaches this on (the training figure comes and goes while the policy learns)."""
 
   eval_envs: int | None = None
   """Worlds of a teacher's same-start evaluation; None: half the training worlds, 64 to 4,096."""

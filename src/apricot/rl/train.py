@@ -51,12 +51,13 @@ class ApricotRunner(OnPolicyRunner):
     def log_and_check(**kwargs):
       self.completed = kwargs["it"]
       self.iteration_split = (kwargs["collect_time"], kwargs["learn_time"])
-      due = self.best is not None and self.best.due(kwargs["it"]) and self.gpu_global_rank == 0
-      training_success = self.training_success() if due else 0.0  # before the logger clears the extras
+      judge = self.best is not None and self.gpu_global_rank == 0
+      if judge and not self.best.started:  # read before the logger clears the extras
+        self.best.started = self.training_success() >= self.best.start_at
       log_iteration(**kwargs)
       self.check_faults()
       self.refresh_curriculum(kwargs["it"])
-      if due and training_success >= self.best.start_at:
+      if judge and self.best.started and self.best.due(kwargs["it"]):
         self.evaluate(kwargs["it"])
       if self.deadline is not None:
         if time.time() > self.deadline:
@@ -168,6 +169,7 @@ class ApricotRunner(OnPolicyRunner):
     if self.best is not None and "best_eval" in ckpt:  # a resumed run keeps the better best
       self.best.result = {k: float(v) for k, v in ckpt["best_eval"].items() if k != "iteration"}
       self.best.success, self.best.iteration = self.best.result["success"], int(ckpt["best_eval"]["iteration"])
+      self.best.started = True
 
 
 @dataclasses.dataclass
@@ -180,7 +182,8 @@ class BestCheckpoint:
   """The task's own starts."""
   interval: int
   start_at: float
-  """Training success from the task's own starts from which evaluations run."""
+  """Evaluations run once the training success from the task's own starts has reached this."""
+  started: bool = False
   success: float = -1.0
   iteration: int | None = None
   result: dict = dataclasses.field(default_factory=dict)
