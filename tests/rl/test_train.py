@@ -224,7 +224,6 @@ def test_chain_refuses_the_wrong_order(teacher, tmp_path, bank_file):
   (["--task", "primitive_z"], "unknown task 'primitive_z'; valid tasks: baseline_a, baseline_b, primitive_a"),
   (["--task", "primitive_a", "--num-envs", "0"], "positive integer"),
   (["--task", "primitive_a", "--max-iterations", "-1"], "positive integer"),
-  (["--task", "primitive_b", "--num-envs", "4"], "primitive_b starts from primitive_a"),
   (["--task", "primitive_a", "--num-envs", "4", "--bank", "/nonexistent/bank.npz"], "bank file not found"),
   (["--task", "primitive_a", "--set", "algorithm.lerning_rate=1e-3"], "unknown key 'lerning_rate' in algorithm"),
   (["--task", "primitive_a", "--set", "reward.c_term=high"], "expected a float (now 0.1), got 'high'"),
