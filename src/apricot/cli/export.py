@@ -18,8 +18,9 @@ def run(args) -> None:
     if args.policy is not None:
       raise ApricotError("--policy cuts a training checkpoint: give --checkpoint CKPT (the shipped policies are cut "
                          "already)")
-    args.checkpoint = shipped_policy(args.task or PRIMITIVES[0], "student").path
-    print(f"the shipped student of {args.task or PRIMITIVES[0]}: {args.checkpoint}", flush=True)
+    task = args.task or PRIMITIVES[0]
+    args.checkpoint = shipped_policy(task, "student").path
+    print(f"the shipped student of {task}: {args.checkpoint}", flush=True)
   elif args.task is not None:
     raise ApricotError("--task picks a shipped student; with --checkpoint the checkpoint names its task")
   refuse_inputs_as_outputs({"--onnx/--policy": out}, {"--checkpoint": args.checkpoint})

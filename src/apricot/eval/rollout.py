@@ -12,6 +12,7 @@ import torch
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.rl.policy import Actor, load_policy
+from apricot.rl.run import generated_bank_worlds
 from apricot.rl.shipped import PRIMITIVES, shipped_chain
 from apricot.sim.bank import Bank, BankConfig, generate_bank
 from apricot.tasks import get_task
@@ -109,7 +110,7 @@ def shipped_chain_starts(task: str, num_envs: int, device: str | None, seed: int
   each one's successful final states start the next."""
   before = PRIMITIVES[:PRIMITIVES.index(task)]
   teachers = shipped_chain("teacher", through=before[-1])
-  worlds = max(64, min(num_envs, 8192))
+  worlds = generated_bank_worlds(num_envs)
   log(f"no --bank given: {task} starts where the shipped {' → '.join(before)} teacher{'s' * (len(before) > 1)} "
       f"(policies/) leave{'s' * (len(before) == 1)} {worlds} generated grasps")
   bank = generate_bank(BankConfig(num_envs=worlds, device=device, seed=seed)).bank

@@ -151,6 +151,11 @@ def budget_line(deadline: float) -> str:
   return f"time budget: {left // 60}:{left % 60:02d} left; stops after the iteration that passes it"
 
 
+def generated_bank_worlds(num_envs: int) -> int:
+  """Grasps generated for a run without a bank file: as many as its worlds, 64 to 8,192."""
+  return max(64, min(num_envs, 8192))
+
+
 def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | None, seed: int, log=print) -> Bank:
   """The task's initial states: a given bank file, or (for tasks that start from the grasp)
   a bank generated now."""
@@ -166,7 +171,7 @@ def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | N
     raise ApricotError(f"{task.name} starts from {task.initial_states}'s final states: make them with "
                        f"`apricot states --from-checkpoint {task.initial_states.upper()}.pt --task {task.name} "
                        f"--out FILE` and pass --bank FILE")
-  worlds = max(64, min(num_envs, 8192))
+  worlds = generated_bank_worlds(num_envs)
   log(f"no --bank given: generating {worlds} grasps for {task.name} ...")
   report = generate_bank(BankConfig(num_envs=worlds, device=device, seed=seed))
   log(format_report(report))

@@ -103,7 +103,7 @@ class ApricotRunner(OnPolicyRunner):
         self.logger.writer.add_scalar(f"Eval/{key}", value, it)
     improved = result["success"] > self.best.success
     if improved:
-      self.best.success, self.best.iteration, self.best.result = result["success"], it, result
+      self.best.iteration, self.best.result = it, result
       if self.logger.log_dir is not None:
         self.save(os.path.join(self.logger.log_dir, "model_best.pt"))
     print(f"evaluation from {self.best.env_cfg.sim.num_envs} of the task's own starts: success "
@@ -168,7 +168,7 @@ class ApricotRunner(OnPolicyRunner):
         print("curriculum: the checkpoint holds no curriculum state; starting a fresh archive", flush=True)
     if self.best is not None and "best_eval" in ckpt:  # a resumed run keeps the better best
       self.best.result = {k: float(v) for k, v in ckpt["best_eval"].items() if k != "iteration"}
-      self.best.success, self.best.iteration = self.best.result["success"], int(ckpt["best_eval"]["iteration"])
+      self.best.iteration = int(ckpt["best_eval"]["iteration"])
       self.best.started = True
 
 
@@ -184,10 +184,14 @@ class BestCheckpoint:
   start_at: float
   """Evaluations run once the training success from the task's own starts has reached this."""
   started: bool = False
-  success: float = -1.0
   iteration: int | None = None
   result: dict = dataclasses.field(default_factory=dict)
   """The best evaluation's figures (success, final stage, return)."""
+
+  @property
+  def success(self) -> float:
+    """The best success so far; −1 before any evaluation, so that the first one is kept."""
+    return self.result.get("success", -1.0)
 
   def due(self, it: int) -> bool:
     return (it + 1) % self.interval == 0
@@ -272,7 +276,7 @@ def train(args: RunConfig, log=print, overwrite: bool = False,
   else:
     folder = RunFolder(create_folder(log_dir), None)
   with folder, interrupts.catching():
-    if bank is None and make_starts is not None and task.initial_states != "sim":
+    if bank is None and make_starts is not None:
       bank = make_starts()
       if rank == 0:
         save_bank(log_dir / f"bank_{task.name}.npz", bank)

@@ -292,7 +292,7 @@ def _training(ctx: Context, stage: Stage) -> dict:
   budget = max((r["round"] for r in runs), default=1) + (ctx.more == stage.name)
   while True:
     this = [r for r in runs if r["round"] == budget]
-    latest = _latest(folder, runs)
+    latest = _last_written(folder, runs, "model_final.pt")
     at = int(load_checkpoint(latest)["iteration"]) + 1 if latest else 0
     cap = (this[0]["from_iteration"] if this else at) + (cfg.max_iterations or NO_ITERATION_CAP)
     left = cfg.minutes_per_stage - (sum(r["seconds"] for r in this) / 60 if latest else 0.0)
@@ -303,7 +303,8 @@ def _training(ctx: Context, stage: Stage) -> dict:
     _train_once(ctx, stage, folder, runs, budget, latest, at, cap, left)
   bank = ctx.output(f"bank_{stage.name[-1]}", "bank")
   t0 = time.time()
-  chosen = _best(folder, runs) or latest
+  # a resumed run writes a model_best.pt only where it beats the best before it
+  chosen = _last_written(folder, runs, "model_best.pt") or latest
   policy = load_policy(chosen)
   worlds = bank_worlds(str(bank), cfg.eval_envs, cfg.seed, ctx.log)
   json_path = folder / "eval.json"
@@ -323,20 +324,10 @@ def _training(ctx: Context, stage: Stage) -> dict:
                         "--seed", cfg.seed, "--json", json_path)]}
 
 
-def _latest(folder: Path, runs: list[dict]) -> Path | None:
-  """The final checkpoint of the last run that wrote one."""
+def _last_written(folder: Path, runs: list[dict], name: str) -> Path | None:
+  """The checkpoint file `name` of the last run that wrote one, or None."""
   for r in reversed(runs):
-    path = folder / r["dir"] / "model_final.pt"
-    if path.is_file():
-      return path
-  return None
-
-
-def _best(folder: Path, runs: list[dict]) -> Path | None:
-  """The teacher's model_best.pt of the last run that wrote one (a resumed run writes one only
-  where it beats the best before it), or None."""
-  for r in reversed(runs):
-    path = folder / r["dir"] / "model_best.pt"
+    path = folder / r["dir"] / name
     if path.is_file():
       return path
   return None
