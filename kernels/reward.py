@@ -22,7 +22,10 @@ pays 0.002 per step for a fingertip 2 cm below the top, and no run detached; 0.1
 does). Table II exactly is `--set reward.w_det=0.1`.
 
 Termination (cause bits): 1 object dropped, ||p - p_init|| > drop_distance; 2 the pointing
-angles of the fingers that must hold the object (those of r_dir) sum above theta1; 4 |roll| >
+angles of the fingers that must hold the object sum above theta1 (those of r_dir, except that
+theta_F joins the sum only from stage angle_term_stage on: 2 by default, as in r_dir; 3, once F
+is attached, for a finger such as the thumb that comes down the far side pointing sideways
+before it turns onto the surface); 4 |roll| >
 theta2 (pitch only costs reward, as in the paper). All comparisons are strict: a value exactly
 at its threshold is still alive. success = (s == 3) and not terminated.
 
@@ -69,6 +72,9 @@ class RewardParams:
   det_max_stage: float
   """r_det is paid while the stage s <= det_max_stage: 1 (default) until the crossover is done,
   the paper's "until the finger crosses over the object"; 0: before the crossover only."""
+  angle_term_stage: float
+  """theta_F counts towards the theta1 termination from this stage on: 2 (default), once F spans
+  below the upper surface, as in r_dir; 3, once it is attached."""
   w_att: float
   w_dir: float
   w_rot: float
@@ -79,7 +85,7 @@ class RewardParams:
 
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
-  "w_det", "det_to_face", "det_max_stage", "w_att", "w_dir", "w_rot", "w_pos",
+  "w_det", "det_to_face", "det_max_stage", "angle_term_stage", "w_att", "w_dir", "w_rot", "w_pos",
   "drop_distance",
 )
 
@@ -97,9 +103,9 @@ TABLE_II = {
 DEFAULT_CHANGES = {"abc": {"w_det": 10.0}, "d": {}}
 """The tasks' departures from TABLE_II, the smallest that trains (docs/training.md, runs 24 and 28)."""
 
-READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "drop_distance": DEFAULT_DROP_DISTANCE}
+READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
-done; the drop distance."""
+done; theta_F in the theta1 termination as in r_dir; the drop distance."""
 
 
 def make_params(**values: float) -> RewardParams:
@@ -116,11 +122,15 @@ def make_params(**values: float) -> RewardParams:
   return p
 
 
-def task_params(primitive: str) -> RewardParams:
-  """A primitive's default reward ('a' .. 'd'): its Table II row with DEFAULT_CHANGES."""
+def task_params(primitive: str, **readings: float) -> RewardParams:
+  """A primitive's default reward ('a' .. 'd'): its Table II row with DEFAULT_CHANGES, and the
+  task's own `readings` of what the paper leaves open (READINGS' fields)."""
   key = primitive.lower().removeprefix("primitive_")
   row = "d" if key == "d" else "abc"
-  return params_for(key, **DEFAULT_CHANGES[row])
+  unknown = sorted(set(readings) - set(READINGS))
+  if unknown:
+    raise TypeError(f"task_params: {unknown} are not readings; readings are {', '.join(READINGS)}")
+  return params_for(key, **DEFAULT_CHANGES[row], **readings)
 
 
 def params_abc(**overrides: float) -> RewardParams:
@@ -209,9 +219,12 @@ def _reward(
     r_att = r_att + params.c_att
 
   theta_sum = float(0.0)
+  theta_held = float(0.0)
   for f in range(4):
     if f != fing or s >= 2:
       theta_sum = theta_sum + theta[worldid, f]
+    if f != fing or float(s) >= params.angle_term_stage:
+      theta_held = theta_held + theta[worldid, f]
   r_dir = -theta_sum
 
   obj_pos = xpos[worldid, object_body]
@@ -223,7 +236,7 @@ def _reward(
   c = int(0)
   if disp > params.drop_distance:
     c = c | CAUSE_DROPPED
-  if theta_sum > params.theta1:
+  if theta_held > params.theta1:
     c = c | CAUSE_FINGER_ANGLE
   if wp.abs(rp[0]) > params.theta2:
     c = c | CAUSE_ROLL

@@ -24,6 +24,7 @@ TABLE_II = {
 DROP_DISTANCE = 0.04
 DET_TO_FACE = 0.0  # our default: r_det on d^z_F, the upper surface's plane to the tip's surface
 DET_MAX_STAGE = 1.0  # our default: r_det until the crossover is done (stages 0 and 1)
+ANGLE_TERM_STAGE = 2.0  # our default: theta_F in the finger-angle termination from stage 2, as in r_dir
 
 
 def table_params(row: str) -> dict[str, float]:
@@ -31,7 +32,7 @@ def table_params(row: str) -> dict[str, float]:
   det_max_stage."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
-              w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, w_att=w_att, w_dir=w_dir,
+              w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, angle_term_stage=ANGLE_TERM_STAGE, w_att=w_att, w_dir=w_dir,
               w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
 
 
@@ -387,11 +388,13 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   # the fingers that must hold the object: all but F until F spans below the upper surface
   theta_sum = np.where(s >= 2, theta.sum(axis=1), theta[:, others].sum(axis=1))
   r_dir = -theta_sum
+  # the termination's sum: theta_F joins it from stage angle_term_stage on
+  theta_held = np.where(s >= P["angle_term_stage"], theta.sum(axis=1), theta[:, others].sum(axis=1))
   roll, pitch = roll_pitch(obj_mat, init_mat)
   r_rot = -(np.abs(roll) + np.abs(pitch))
   disp = np.linalg.norm(obj_pos - init_pos, axis=1)
   r_pos = -disp
-  cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_sum > P["theta1"]).astype(np.int32) * 2
+  cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_held > P["theta1"]).astype(np.int32) * 2
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)
   terminated = (cause != 0).astype(np.int32)
   r_term = np.where(terminated == 1, -P["c_term"], P["c_term"])
@@ -400,4 +403,4 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   assert terms.shape == (nw, 7)
   return dict(reward=terms.sum(axis=1), terms=terms, terminated=terminated, cause=cause,
               success=((s == 3) & (terminated == 0)).astype(np.int32), roll=roll, pitch=pitch, disp=disp,
-              theta_sum=theta_sum)
+              theta_sum=theta_sum, theta_held=theta_held)

@@ -30,11 +30,14 @@ def test_task_overrides_change_a_copy_only():
 
 
 PRIMITIVES = ("primitive_a", "primitive_b", "primitive_c", "primitive_d")
+TASK_READINGS = {("primitive_b", "angle_term_stage"): 3.0}
+"""The tasks whose reading of a field differs from READINGS' default."""
 
 
 @pytest.mark.parametrize("field, default, value, task_name", [
   ("det_to_face", 0.0, 1, "primitive_a"),  # 1: r_det on the distance to the top face
   ("det_max_stage", 1.0, 0, "primitive_c"),  # 0: r_det before the crossover only
+  ("angle_term_stage", 2.0, 3, "primitive_d"),  # 3: theta_F in the finger-angle termination once attached
 ])
 def test_reward_options_are_task_settings(field, default, value, task_name):
   """Every primitive's reward carries the option at its default; `--set reward.F=V` (int or
@@ -42,7 +45,8 @@ def test_reward_options_are_task_settings(field, default, value, task_name):
   from apricot.kernels import reward as rw
 
   for name in PRIMITIVES:
-    assert get_task(name).reward[field] == default == rw.READINGS[field], name
+    own = TASK_READINGS.get((name, field), default)
+    assert get_task(name).reward[field] == own and rw.READINGS[field] == default, name
   task = get_task(task_name)
   for text in (f"reward.{field}={value}", f"reward.{field}={value}.0"):
     new = apply_to_task(task, [text])
@@ -107,7 +111,7 @@ def test_reward_configs_without_the_readings_load_with_their_defaults(task_name)
 
   task = get_task(task_name)
   readings = tuple(rw.READINGS)
-  assert set(readings) == {"det_to_face", "det_max_stage", "drop_distance"}, readings
+  assert set(readings) == {"det_to_face", "det_max_stage", "angle_term_stage", "drop_distance"}, readings
   for k in range(1, len(readings) + 1):
     for lacking in itertools.combinations(readings, k):
       old = {key: v for key, v in task.reward.items() if key not in lacking}

@@ -78,7 +78,8 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
   import re
 
   assert rw.READINGS == {"det_to_face": ref.DET_TO_FACE, "det_max_stage": ref.DET_MAX_STAGE,
-                         "drop_distance": ref.DROP_DISTANCE}, msg(rw.READINGS)
+                         "angle_term_stage": ref.ANGLE_TERM_STAGE, "drop_distance": ref.DROP_DISTANCE}, \
+    msg(rw.READINGS)
   for row, make in (("abc", rw.params_abc), ("d", rw.params_d)):
     full = rw.params_to_dict(make())
     assert set(rw.TABLE_II[row]) == set(rw.PARAM_NAMES) - set(rw.READINGS), msg(row, sorted(rw.TABLE_II[row]))
@@ -86,7 +87,7 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
       for lacking in itertools.combinations(rw.READINGS, k):
         cfg = {key: v for key, v in full.items() if key not in lacking}
         assert rw.params_to_dict(rw.make_params(**cfg)) == full, msg(row, "lacking", lacking)
-    other = dict(det_to_face=0.25, det_max_stage=0.0, drop_distance=0.03)  # given ones win over the defaults
+    other = dict(det_to_face=0.25, det_max_stage=0.0, angle_term_stage=3.0, drop_distance=0.03)  # given ones win over the defaults
     assert rw.params_to_dict(rw.make_params(**{**rw.TABLE_II[row], **other})) == {**full, **other}, msg(row)
   fields = re.escape("fields are " + ", ".join(rw.PARAM_NAMES))
   full = rw.params_to_dict(rw.params_abc())
@@ -129,7 +130,8 @@ def test_reward_matches_reference_on_random_worlds():
   rows = [("abc", rw.params_abc(), ref.table_params("abc")), ("d", rw.params_d(), ref.table_params("d"))]
   custom = dict(c_X1=rng.uniform(0, 1), c_X2=rng.uniform(0, 1), c_att=rng.uniform(0, 2), c_term=rng.uniform(0, 1),
                 theta1=rng.uniform(1.4, 2.4), theta2=rng.uniform(0.15, 0.3), w_det=rng.uniform(0, 3),
-                det_to_face=rng.uniform(0, 1), det_max_stage=float(rng.integers(0, 2)), w_att=rng.uniform(0, 3),
+                det_to_face=rng.uniform(0, 1), det_max_stage=float(rng.integers(0, 2)),
+                angle_term_stage=float(rng.integers(2, 4)), w_att=rng.uniform(0, 3),
                 w_dir=rng.uniform(0, 1), w_rot=rng.uniform(0, 1), w_pos=rng.uniform(0, 1),
                 drop_distance=rng.uniform(0.02, 0.045))
   rows.append(("custom", rw.params_abc(**custom), custom))
@@ -146,7 +148,7 @@ def test_reward_matches_reference_on_random_worlds():
       want = reference_reward(ref_params, f, *inputs)
       tag = f"params {name}, crossing finger {f}"
       np.testing.assert_allclose(got["reward"], got["terms"].sum(axis=1), atol=1e-6, err_msg=msg(tag, "reward != sum"))
-      clear = ((np.abs(want["theta_sum"] - ref_params["theta1"]) > 1e-5)
+      clear = ((np.abs(want["theta_held"] - ref_params["theta1"]) > 1e-5)
                & (np.abs(np.abs(want["roll"]) - ref_params["theta2"]) > 1e-5)
                & (np.abs(want["disp"] - ref_params["drop_distance"]) > 1e-6))
       ambiguous += int((~clear).sum())
@@ -199,17 +201,19 @@ def test_det_max_stage_sets_the_stages_that_pay_r_det(det_max_stage):
             msg(tag, "r_det with dplane == 0")
 
 
-def test_r_dir_counts_theta_F_from_stage_2():
-  """r_dir and the finger-angle termination sum the three fingers other than F at s < 2 and
-  all four at s >= 2, on random worlds at every stage; some crossing fingers point straight
-  down (theta_F = 0), some are curled into the palm, pointing up (and end the episode at once
-  from stage 2 on, but not before)."""
-  rng = rng_for("r_dir_stages")
+@pytest.mark.parametrize("angle_term_stage", [2.0, 3.0])
+def test_r_dir_counts_theta_F_from_stage_2(angle_term_stage):
+  """r_dir sums the three fingers other than F at s < 2 and all four at s >= 2; the
+  finger-angle termination likewise, with theta_F from stage angle_term_stage on; on random
+  worlds at every stage, some crossing fingers pointing straight down (theta_F = 0), some
+  curled into the palm, pointing up (they end the episode at once from that stage on, but not
+  before)."""
+  rng = rng_for(f"r_dir_stages{angle_term_stage}")
   nw = 400
   d32 = lambda v: np.asarray(v, np.float32).astype(np.float64)
   for row in ("abc", "d"):
-    params = ROWS[row]()
-    P = ref.table_params(row)
+    params = ROWS[row](angle_term_stage=angle_term_stage)
+    P = {**ref.table_params(row), "angle_term_stage": angle_term_stage}
     t1 = P["theta1"]
     for f in range(4):
       inputs = list(random_reward_inputs(rng, nw))
@@ -227,20 +231,22 @@ def test_r_dir_counts_theta_F_from_stage_2():
       th = d32(theta)
       all_sum, others_sum = th.sum(axis=1), th.sum(axis=1) - th[:, f]
       expect_sum = np.where(stage >= 2, all_sum, others_sum)
+      expect_held = np.where(stage >= angle_term_stage, all_sum, others_sum)
       np.testing.assert_allclose(want["theta_sum"], expect_sum, atol=1e-12, err_msg=msg(tag, "reference sum"))
+      np.testing.assert_allclose(want["theta_held"], expect_held, atol=1e-12, err_msg=msg(tag, "reference held sum"))
       np.testing.assert_allclose(got["terms"][:, 3], -P["w_dir"] * expect_sum, atol=3e-6, err_msg=msg(tag, "r_dir"))
       np.testing.assert_allclose(got["terms"][:, 3], want["terms"][:, 3], atol=3e-6,
                                  err_msg=msg(tag, "r_dir vs the reference"))
       bit, bit_want = ((c & 2) > 0 for c in (got["cause"], want["cause"]))
       clear = (np.abs(all_sum - t1) > 1e-5) & (np.abs(others_sum - t1) > 1e-5)
       assert np.sum(~clear) < 0.01 * nw, msg(tag, "worlds at theta1", np.sum(~clear))
-      np.testing.assert_array_equal(bit[clear], (expect_sum > t1)[clear], err_msg=msg(tag, "finger-angle cause"))
+      np.testing.assert_array_equal(bit[clear], (expect_held > t1)[clear], err_msg=msg(tag, "finger-angle cause"))
       np.testing.assert_array_equal(bit[clear], bit_want[clear], err_msg=msg(tag, "cause vs the reference"))
       for s in range(4):
         at = stage == s
         by_f = at & clear & (all_sum > t1) & (others_sum <= t1)  # theta_F alone takes the sum across theta1
         assert np.sum(by_f) >= 3 and np.sum(at & clear & (others_sum > t1)) >= 3, msg(tag, f"stage {s} coverage")
-        assert np.all(bit[by_f] == (s >= 2)), msg(tag, f"theta_F in the termination at stage {s}")
+        assert np.all(bit[by_f] == (s >= angle_term_stage)), msg(tag, f"theta_F in the termination at stage {s}")
         down = at & (th[:, f] == 0.0)
         moved = at & (th[:, f] > 0.0)
         assert down.sum() >= 3 and moved.sum() >= 3, msg(tag, f"stage {s} coverage of theta_F")
