@@ -16,10 +16,12 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
   r_pos  = -||p - p_init||
   r_term = +c_term while alive, -c_term on the terminating step.
 Every term is paid on the stage the finger is in now: a finger that went over the top and came
-back earns c_X1 no more. The defaults are Table II's coefficients (TABLE_II) with one change,
-DEFAULT_CHANGES: w_det = 10 per metre for rows A-C (Table II prints 0.1: with d^z in metres that
-pays 0.002 per step for a fingertip 2 cm below the top, and no run detached; 0.1 per centimetre
-does). Table II exactly is `--set reward.w_det=0.1`.
+back earns c_X1 no more. The defaults are Table II's coefficients (TABLE_II) with the smallest
+departures that train, DEFAULT_CHANGES: w_det = 10 per metre for rows A-C (Table II prints 0.1:
+with d^z in metres that pays 0.002 per step for a fingertip 2 cm below the top, and no run
+detached; 0.1 per centimetre does); for primitive_b also w_att = 10 (the thumb hovered 2 cm off
+the far side under 0.1, never attaching) and angle_term_stage = 3 (below). Table II exactly is
+`--set reward.w_det=0.1` (and `reward.w_att=0.1 reward.angle_term_stage=2` for primitive_b).
 
 Termination (cause bits): 1 object dropped, ||p - p_init|| > drop_distance; 2 the pointing
 angles of the fingers that must hold the object sum above theta1 (those of r_dir, except that
@@ -100,8 +102,14 @@ TABLE_II = {
 }
 """Table II of the paper as printed (angles converted to radians)."""
 
-DEFAULT_CHANGES = {"abc": {"w_det": 10.0}, "d": {}}
-"""The tasks' departures from TABLE_II, the smallest that trains (docs/training.md, runs 24 and 28)."""
+DEFAULT_CHANGES = {
+  "a": {"w_det": 10.0},
+  "b": {"w_det": 10.0, "w_att": 10.0, "angle_term_stage": 3.0},
+  "c": {"w_det": 10.0},
+  "d": {},
+}
+"""Each primitive's departures from its TABLE_II row and READINGS, the smallest that trains
+(docs/training.md, runs 24 and 28; primitive_b: runs B6 and B7)."""
 
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
@@ -122,15 +130,10 @@ def make_params(**values: float) -> RewardParams:
   return p
 
 
-def task_params(primitive: str, **readings: float) -> RewardParams:
-  """A primitive's default reward ('a' .. 'd'): its Table II row with DEFAULT_CHANGES, and the
-  task's own `readings` of what the paper leaves open (READINGS' fields)."""
+def task_params(primitive: str) -> RewardParams:
+  """A primitive's default reward ('a' .. 'd'): its Table II row with DEFAULT_CHANGES."""
   key = primitive.lower().removeprefix("primitive_")
-  row = "d" if key == "d" else "abc"
-  unknown = sorted(set(readings) - set(READINGS))
-  if unknown:
-    raise TypeError(f"task_params: {unknown} are not readings; readings are {', '.join(READINGS)}")
-  return params_for(key, **DEFAULT_CHANGES[row], **readings)
+  return params_for(key, **DEFAULT_CHANGES[key])
 
 
 def params_abc(**overrides: float) -> RewardParams:

@@ -1,17 +1,17 @@
 """primitive_b: the thumb (T) detaches, crosses over the object and attaches on the other
 side; the other three fingers keep the grasp. Starts from the final states of primitive_a's successful episodes (`apricot states --from-checkpoint`).
-Reward: docs/design.md §5 with Table II row A-C; the thumb's pointing angle joins the finger-angle
-termination once it is attached (angle_term_stage = 3): it comes down the far side pointing sideways,
-and primitive_a leaves the holding fingers only about 50 degrees of theta1 (docs/training.md, run B6)."""
+Reward: docs/design.md §5 with Table II row A-C and primitive_b's DEFAULT_CHANGES: w_att = 10, and the
+thumb's pointing angle joins the finger-angle termination once it is attached (angle_term_stage = 3),
+since it comes down the far side pointing sideways (docs/training.md, runs B6, B7)."""
 
 from apricot.kernels.reward import params_to_dict, task_params
 from apricot.env.task import TaskSpec
 
 TASK = TaskSpec(
   name="primitive_b",
-  summary="thumb (T) crosses over the object; Table II row A-C (w_det per cm); starts from primitive_a's final states",
+  summary="thumb (T) crosses over the object; Table II row A-C (w_det per cm, w_att = 10, the thumb in Θ1 once attached); starts from primitive_a's final states",
   crossing_finger=0,
-  reward=params_to_dict(task_params("b", angle_term_stage=3.0)),
+  reward=params_to_dict(task_params("b")),
   initial_states="primitive_a",
   episode_length=100,
 )

@@ -31,7 +31,7 @@ def test_task_overrides_change_a_copy_only():
 
 PRIMITIVES = ("primitive_a", "primitive_b", "primitive_c", "primitive_d")
 TASK_READINGS = {("primitive_b", "angle_term_stage"): 3.0}
-"""The tasks whose reading of a field differs from READINGS' default."""
+"""The tasks whose reading of a field differs from READINGS' default (reward.DEFAULT_CHANGES)."""
 
 
 @pytest.mark.parametrize("field, default, value, task_name", [
