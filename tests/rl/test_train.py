@@ -38,10 +38,13 @@ def test_registry_lists_every_primitive():
   assert get_task("primitive_a").crossing_finger == 3 and get_task("primitive_b").crossing_finger == 0
   assert get_task("primitive_d").reward["w_det"] == pytest.approx(2.0)  # row D as printed
   from apricot.kernels.reward import TABLE_II, READINGS
+  own = {"primitive_b": {"w_att": 10.0, "angle_term_stage": 3.0}}  # the thumb's departures besides w_det
   for name in ("primitive_a", "primitive_b", "primitive_c"):  # rows A-C: Table II but w_det per centimetre
     r = get_task(name).reward
     assert r["w_det"] == pytest.approx(10.0)
-    assert all(r[k] == pytest.approx(v) for k, v in {**READINGS, **TABLE_II["abc"]}.items() if k != "w_det"), r
+    changed = {"w_det", *own.get(name, {})}
+    assert all(r[k] == pytest.approx(v) for k, v in {**READINGS, **TABLE_II["abc"]}.items() if k not in changed), r
+    assert all(r[k] == v for k, v in own.get(name, {}).items()), r
   out = subprocess.run([sys.executable, "-m", "apricot.cli", "tasks"], capture_output=True, text=True)
   assert out.returncode == 0 and len(out.stdout.strip().splitlines()) == len(tasks())
 
