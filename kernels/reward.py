@@ -111,7 +111,8 @@ DEFAULT_CHANGES = {
 """Each primitive's departures from its TABLE_II row and READINGS, the smallest that trains
 (docs/training.md, runs 24 and 28; primitive_b: runs B6 and B7)."""
 
-READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "drop_distance": DEFAULT_DROP_DISTANCE}
+READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0,
+            "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
 done; theta_F in the theta1 termination as in r_dir; the drop distance."""
 

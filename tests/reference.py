@@ -28,12 +28,12 @@ ANGLE_TERM_STAGE = 2.0  # our default: theta_F in the finger-angle termination f
 
 
 def table_params(row: str) -> dict[str, float]:
-  """Table II as a dict with angles in radians, the default drop distance, det_to_face and
-  det_max_stage."""
+  """Table II as a dict with angles in radians, the default drop distance, det_to_face,
+  det_max_stage and angle_term_stage."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
-              w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, angle_term_stage=ANGLE_TERM_STAGE, w_att=w_att, w_dir=w_dir,
-              w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
+              w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, angle_term_stage=ANGLE_TERM_STAGE,
+              w_att=w_att, w_dir=w_dir, w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
 
 
 # ----------------------------------------------------------------------------- rotations

@@ -87,7 +87,8 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
       for lacking in itertools.combinations(rw.READINGS, k):
         cfg = {key: v for key, v in full.items() if key not in lacking}
         assert rw.params_to_dict(rw.make_params(**cfg)) == full, msg(row, "lacking", lacking)
-    other = dict(det_to_face=0.25, det_max_stage=0.0, angle_term_stage=3.0, drop_distance=0.03)  # given ones win over the defaults
+    # given ones win over the defaults
+    other = dict(det_to_face=0.25, det_max_stage=0.0, angle_term_stage=3.0, drop_distance=0.03)
     assert rw.params_to_dict(rw.make_params(**{**rw.TABLE_II[row], **other})) == {**full, **other}, msg(row)
   fields = re.escape("fields are " + ", ".join(rw.PARAM_NAMES))
   full = rw.params_to_dict(rw.params_abc())
