@@ -81,3 +81,26 @@ def test_the_reward_of_holding_still_is_reported_and_a_loss_warned_of(bank_repor
   value = report_holding_reward(detach, bank_report.bank, "cpu", 0, said.append)
   assert value < 0 and len(said) == 1 and "until the crossing finger is lifted to the top" in said[0], said
   assert said[0].startswith(f"holding still earns {value:+.4f}")
+
+
+def test_holding_still_for_an_episode_counts_the_starts_that_end_early(bank_report):
+  import dataclasses
+
+  from apricot.env.overrides import apply_to_task
+  from apricot.rl.run import holding_episode, report_holding_episode
+  from apricot.sim.worlds import Sim, SimConfig
+  from apricot.tasks import get_task
+
+  task = apply_to_task(get_task("primitive_a"), ["episode_length=20"])
+  bank = bank_report.bank
+  held = holding_episode(task, bank, "cpu", 0)
+  assert held["worlds"] == len(bank) and held["steps"] == 20
+  assert held["ended"] <= len(bank) // 4, held  # grasps hold
+  # the object thrown downwards at 6 m/s: every world drops it within a few steps
+  qvel = bank.qvel.copy()
+  qvel[:, Sim(SimConfig(num_envs=1, device="cpu")).object_dof + 2] = -6.0
+  said = []
+  thrown = report_holding_episode(task, dataclasses.replace(bank, qvel=qvel), "cpu", 0, said.append)
+  assert thrown["ended"] == thrown["dropped"] == len(bank) and thrown["median_step"] <= 5, thrown
+  assert said[0].startswith(f"holding still for an episode (20 steps): {len(bank)} of {len(bank)} starts end early")
+  assert said[1].startswith("warning: most of primitive_a's starts cannot be held still (dropped ends them)")

@@ -212,6 +212,47 @@ def report_holding_reward(task: TaskSpec, bank: Bank, device: str | None, seed: 
   return value
 
 
+HOLD_CAUSES = ("dropped", "finger_angle", "roll")
+"""The env's termination cause bits 1, 2, 4 (kernels/reward.py), by name."""
+
+
+def holding_episode(task: TaskSpec, bank: Bank, device: str | None, seed: int = 0, worlds: int = 64) -> dict:
+  """One episode of zero actions from up to `worlds` of the task's starts: the worlds that end
+  early, per cause (a world may have several), and the median step at which they end. Starts
+  the policy cannot simply hold (a chained bank whose last finger barely presses, or presses the
+  object's end) show here, before training spends iterations finding out."""
+  env = ApricotEnv(task.env_config(SimConfig(num_envs=max(1, min(worlds, len(bank))), device=device, seed=seed)),
+                   bank)
+  zeros = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+  open_ = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
+  cause = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
+  step = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
+  for t in range(env.cfg.episode_length):
+    env.step(zeros)
+    ended = open_ & (env.terminated != 0)
+    cause[ended], step[ended] = env.cause[ended].long(), t + 1
+    open_ &= env.dones == 0
+  early = cause != 0
+  return {"worlds": env.num_envs, "steps": env.cfg.episode_length, "ended": int(early.sum()),
+          **{name: int(((cause & (1 << i)) != 0).sum()) for i, name in enumerate(HOLD_CAUSES)},
+          "median_step": float(step[early].float().median()) if bool(early.any()) else None}
+
+
+def report_holding_episode(task: TaskSpec, bank: Bank, device: str | None, seed: int, log=print) -> dict:
+  """Print how many starts a zero-action episode keeps; warn where most end early."""
+  h = holding_episode(task, bank, device, seed)
+  line = f"holding still for an episode ({h['steps']} steps): {h['ended']} of {h['worlds']} starts end early"
+  if h["ended"]:
+    causes = ", ".join(f"{name.replace('_', ' ')} {h[name]}" for name in HOLD_CAUSES if h[name])
+    line += f" ({causes}; median step {h['median_step']:g})"
+  log(line)
+  if 2 * h["ended"] > h["worlds"]:
+    top = max(HOLD_CAUSES, key=lambda name: h[name]).replace("_", " ")
+    log(f"warning: most of {task.name}'s starts cannot be held still ({top} ends them): its policy has to steady "
+        "the object before the finger crosses, and the episodes of early training will end that way")
+  return h
+
+
 def bank_origin(bank: Bank) -> str:
   """What a bank's states are: 'sim' (grasps, possibly with crossing starts or a policy's steps
   from them) or the primitive whose final states they are ('primitive_a@A.pt:iteration7')."""

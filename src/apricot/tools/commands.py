@@ -17,7 +17,7 @@ from apricot.eval.starts import grasp_states
 from apricot.files import save_figure, save_text
 from apricot.rl.checkpoint import load_checkpoint
 from apricot.rl.policy import PolicyFile, load_policy
-from apricot.rl.run import obtain_bank, report_holding_reward
+from apricot.rl.run import obtain_bank, report_holding_episode, report_holding_reward
 from apricot.sim.bank import BankConfig, BankReport, format_report as format_bank_report, generate_bank, save_bank
 from apricot.sim.shapes import ALL_SHAPES, SHAPE_SETS, shape_ids
 from apricot.tasks import get_task
@@ -40,6 +40,7 @@ def grasp_bank(out, num_envs: int, device, seed: int, shape_set: str = "train", 
   save_bank(out, report.bank)
   log(f"wrote {len(report.bank)} states to {out} in {report.seconds:.1f} s")
   report_holding_reward(get_task(GRASP_TASK), report.bank, device, seed, log)
+  report_holding_episode(get_task(GRASP_TASK), report.bank, device, seed, log)
   return report
 
 
@@ -71,6 +72,7 @@ def chained_bank(checkpoint, task: str, bank, out, num_envs: int, device, seed: 
   save_bank(out, chained)
   log(f"wrote {len(chained)} states for {task} to {out}")
   report_holding_reward(get_task(task), chained, device, seed, log)
+  report_holding_episode(get_task(task), chained, device, seed, log)
   return chained, finals
 
 
