@@ -9,6 +9,7 @@ import time
 
 import torch
 
+from apricot.env.stats import CAUSES
 from apricot.env.task import TaskSpec
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError, Interrupted
@@ -178,15 +179,20 @@ def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | N
   return report.bank
 
 
+def _holding_env(task: TaskSpec, bank: Bank, device: str | None, seed: int, worlds: int):
+  """An env on up to `worlds` of the bank's starts, and the zero actions that hold its targets."""
+  env = ApricotEnv(task.env_config(SimConfig(num_envs=max(1, min(worlds, len(bank))), device=device, seed=seed)),
+                   bank)
+  return env, torch.zeros(env.num_envs, env.num_actions, device=env.device)
+
+
 def holding_reward(task: TaskSpec, bank: Bank, device: str | None, seed: int = 0, worlds: int = 64,
                    steps: int = 5) -> dict[str, float]:
   """The task's reward per step for holding still (zero actions: the targets stay where the
   start states put them), averaged over `steps` steps of up to `worlds` of its starts: the
   total and each weighted term (env.term_names). Where the total is not positive, ending an
   episode pays more than holding the object."""
-  env = ApricotEnv(task.env_config(SimConfig(num_envs=max(1, min(worlds, len(bank))), device=device, seed=seed)),
-                   bank)
-  zeros = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+  env, zeros = _holding_env(task, bank, device, seed, worlds)
   total, terms = torch.zeros((), device=env.device), torch.zeros(len(env.term_names), device=env.device)
   for _ in range(steps):
     total += env.step(zeros)[1].mean()
@@ -212,18 +218,12 @@ def report_holding_reward(task: TaskSpec, bank: Bank, device: str | None, seed: 
   return value
 
 
-HOLD_CAUSES = ("dropped", "finger_angle", "roll")
-"""The env's termination cause bits 1, 2, 4 (kernels/reward.py), by name."""
-
-
 def holding_episode(task: TaskSpec, bank: Bank, device: str | None, seed: int = 0, worlds: int = 64) -> dict:
   """One episode of zero actions from up to `worlds` of the task's starts: the worlds that end
   early, per cause (a world may have several), and the median step at which they end. Starts
   the policy cannot simply hold (a chained bank whose last finger barely presses, or presses the
   object's end) show here, before training spends iterations finding out."""
-  env = ApricotEnv(task.env_config(SimConfig(num_envs=max(1, min(worlds, len(bank))), device=device, seed=seed)),
-                   bank)
-  zeros = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+  env, zeros = _holding_env(task, bank, device, seed, worlds)
   open_ = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
   cause = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
   step = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
@@ -234,7 +234,7 @@ def holding_episode(task: TaskSpec, bank: Bank, device: str | None, seed: int = 
     open_ &= env.dones == 0
   early = cause != 0
   return {"worlds": env.num_envs, "steps": env.cfg.episode_length, "ended": int(early.sum()),
-          **{name: int(((cause & (1 << i)) != 0).sum()) for i, name in enumerate(HOLD_CAUSES)},
+          **{name: int(((cause & (1 << i)) != 0).sum()) for i, name in enumerate(CAUSES)},
           "median_step": float(step[early].float().median()) if bool(early.any()) else None}
 
 
@@ -243,11 +243,11 @@ def report_holding_episode(task: TaskSpec, bank: Bank, device: str | None, seed:
   h = holding_episode(task, bank, device, seed)
   line = f"holding still for an episode ({h['steps']} steps): {h['ended']} of {h['worlds']} starts end early"
   if h["ended"]:
-    causes = ", ".join(f"{name.replace('_', ' ')} {h[name]}" for name in HOLD_CAUSES if h[name])
+    causes = ", ".join(f"{name.replace('_', ' ')} {h[name]}" for name in CAUSES if h[name])
     line += f" ({causes}; median step {h['median_step']:g})"
   log(line)
   if 2 * h["ended"] > h["worlds"]:
-    top = max(HOLD_CAUSES, key=lambda name: h[name]).replace("_", " ")
+    top = max(CAUSES, key=lambda name: h[name]).replace("_", " ")
     log(f"warning: most of {task.name}'s starts cannot be held still ({top} ends them): its policy has to steady "
         "the object before the finger crosses, and the episodes of early training will end that way")
   return h
