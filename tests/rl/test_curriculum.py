@@ -29,17 +29,18 @@ def fake_env(n: int = 8, capacity: int = 16):
                         ctrl=torch.full((n, 3), 2.0), contacts=torch.zeros(n, 12, dtype=torch.int32)),
     dones=torch.zeros(n, dtype=torch.int32), terminated=torch.zeros(n, dtype=torch.int32),
     touch=torch.ones(n, 4, dtype=torch.int32), side=torch.ones(n, 4), start_side=-torch.ones(n, 4),
-    stage=torch.zeros(n, dtype=torch.int32),
+    stage=torch.zeros(n, dtype=torch.int32), order_ok=torch.ones(n, dtype=torch.int32),
     episode_stats=SimpleNamespace(row_episodes=torch.zeros(10 + capacity), row_successes=torch.zeros(10 + capacity)),
     set_archive=lambda *args, share: set_calls.append((args, share)))
   return env, set_calls
 
 
 def test_harvest_keeps_only_held_crossing_states_of_the_right_stage_and_side():
-  env, calls = fake_env()
+  env, calls = fake_env(9)
   cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, own_share=0.4))
   assert env.step_hooks == [cur.harvest]
-  env.stage[:] = torch.tensor([1, 1, 2, 2, 2, 2, 0, 2], dtype=torch.int32)
+  env.stage[:] = torch.tensor([1, 1, 2, 2, 2, 2, 0, 2, 2], dtype=torch.int32)
+  env.order_ok[8] = 0  # down the far side past a neighbour (out of clockwise order): a dead end
   env.side[1, R] = -1.0  # world 1: over the top, but still on its start side (not past the mid-plane)
   env.dones[3] = 1  # ended this step: its state is already the next episode's start
   env.terminated[4] = 1

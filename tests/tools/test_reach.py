@@ -83,3 +83,34 @@ def test_reach_bad_input(bank_report, bank_file, capsys):
   assert "finger R, 3^4 poses" in out and len(out.strip().splitlines()) == 3, out
   assert main(["reach", "--bank", str(bank_file) + ".missing"]) == 2
   assert "bank file not found" in capsys.readouterr().err
+
+
+def test_grid_poses_know_whether_the_tips_stay_in_clockwise_order(bank_report):
+  """Each gridded pose's order_ok is the reference's sorted-angle order test of the four tips,
+  recomputed here by forward kinematics with the finger at that pose. From a grasp the middle
+  finger has poses in order (over the top) and out of it (on the thumb's face, where it would sit
+  between T and I): the reach counts only collision-free far-side poses in order."""
+  import mujoco
+
+  from apricot.tools.reach import finger_grid, shape_model
+
+  bank = bank_report.bank
+  row = 0
+  shape = int(bank.shape_id[row])
+  m = shape_model(shape)
+  grid = finger_grid(m, bank.qpos[row], shape, "mf", 5, 1e-3)
+  d = mujoco.MjData(m)
+  obj = m.body("object").id
+  flags = []
+  for g in grid.found:
+    d.qpos[:] = bank.qpos[row]
+    d.qpos[grid.joint_adr] = g.q
+    mujoco.mj_kinematics(m, d)
+    rot = d.xmat[obj].reshape(3, 3)
+    tips = np.array([rot.T @ (d.site_xpos[m.site(f"{f}tip").id] - d.xpos[obj]) for f in ("th", "ff", "mf", "rf")])
+    assert g.order_ok == bool(ref.order_ok(tips)), (g, tips)
+    flags.append(g.order_ok)
+  assert True in flags and False in flags, "the grid should hold poses in and out of order"
+  counts = finger_reach(bank, [row], "M", points=5)[0]
+  assert counts.far_side_in_order == sum(g.free and g.order_ok for g in grid.found if g.kind == "far_side")
+  assert counts.far_side_in_order <= counts.far_side_free

@@ -3,19 +3,20 @@
 From bank states, the crossing finger's four joints are set to a collision-free pose of
 apricot.reach's grid (the tip over the top face, at random, or below the top beside the far
 long face, among the ones pointing most downward, since from stage 2 on θ_F counts towards the
-finger-angle termination) and its targets to hold that pose; the other fingers keep the state's
-targets. The worlds are then simulated under constant targets and kept where the object is
-still held (it moved and tilted less than the hold criteria allow, and each of the other three
+finger-angle termination, and that keep the four tips clockwise T, I, M, R, without which no
+attach completes the primitive) and its targets to hold that pose; the other fingers keep the
+state's targets. The worlds are then simulated under constant targets and kept where the object
+is still held (it moved and tilted less than the hold criteria allow, and each of the other three
 fingers that touched it before still does) and the tip is still over the top or down the far
-side. Each kept state carries the finger's start side and its stage (1 or 2), so that an env
-starts those worlds mid-crossing: a training bank with them shows the policy the far side and
-the attach from the first iteration, which a policy that has to find them from the grasp alone
-has not (docs/training.md). Evaluate on a plain bank: success from mid-crossing starts is not
-the task's success.
+side (there, still in that order). Each kept state carries the finger's start side and its stage
+(1 or 2), so that an env starts those worlds mid-crossing: a training bank with them shows the
+policy the far side and the attach from the first iteration, which a policy that has to find them
+from the grasp alone has not (docs/training.md). Evaluate on a plain bank: success from mid-
+crossing starts is not the task's success.
 
-The states to pose from are the bank's grasps, or (policy_states) where a trained policy has
-the hand a few steps into its episodes: a policy's holding fingers point more nearly down than
-the grasp's, which leaves the crossing finger more of the finger-angle budget Θ1 down the far side.
+The states to pose from are the bank's grasps, or (policy_states) where a trained policy has the
+hand a few steps into its episodes: a policy's holding fingers point more nearly down than the
+grasp's, which leaves the crossing finger more of the finger-angle budget Θ1 down the far side.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import torch
 
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
+from apricot.eval.halfturn import clockwise_order
 from apricot.rl.checkpoint import env_config_of, load_checkpoint
 from apricot.rl.policy import build_actor
 from apricot.sim.bank import Bank, concat_banks
@@ -131,7 +133,8 @@ def _pose_row(job):
   base_ctrl = ctrl_from_qpos(m, qpos)
   out = []
   for kind in KINDS:
-    free = [g for g in grid.found if g.kind == kind and g.free]
+    # down the far side only poses in the desired state's order: from the others no attach counts
+    free = [g for g in grid.found if g.kind == kind and g.free and (g.order_ok or kind == "over_top")]
     if not free:
       continue
     if kind == "far_side":  # θ_F counts from stage 2 on: the most downward-pointing poses survive Θ1
@@ -248,8 +251,10 @@ def _settle(bank: Bank, qpos, ctrl, src, side, fi: int, steps: int, seed: int, d
   params = shape_params(bank.shape_id[src])
   stage = np.zeros(n, dtype=np.int64)
   for w in np.nonzero(finite)[0]:
-    tip = obj_mat[w].T @ (tips[w, sim.tip_sites[fi]] - obj_pos[w])
-    stage[w] = crossing_stage(tip, side[w], params[w, :3], params[w, 4], been_over=True)  # the env starts it at stage ≥ 1
+    local = (tips[w, sim.tip_sites] - obj_pos[w]) @ obj_mat[w]  # the four tips in the object frame
+    stage[w] = crossing_stage(local[fi], side[w], params[w, :3], params[w, 4], been_over=True)  # the env starts it at ≥ 1
+    if stage[w] == 2 and not clockwise_order(local):  # settled out of the desired state's order
+      stage[w] = 0
   settled = dict(qpos=q, qvel=sim.qvel.cpu().numpy(), ctrl=sim.ctrl.cpu().numpy(),
                  contacts=sim.contacts.cpu().numpy(), friction=sim.world_friction)
   return stage, held, settled

@@ -3,11 +3,12 @@
 A kinematic check on the CPU (MuJoCo, no dynamics): a grid over the finger's joint ranges from
 each chosen bank state, the rest of the hand and the object left where the state has them. It
 counts the poses with the tip over the top face (at least a tip radius above it, inside the
-outline) and down the far side (opposite the finger's start side, below the top,
-beside the long face rather than around an end), the ones among
-them in which no link of the finger penetrates the object, and how close to the object the tip
-gets down the far side. It tells a crossing the policy has not found from one the hand cannot
-make from these grasps without moving the others.
+outline) and down the far side (opposite the finger's start side, below the top, beside the long
+face rather than around an end), the ones among them in which no link of the finger penetrates
+the object, and of those down the far side the ones that keep the four tips clockwise T, I, M, R
+(the desired contact-state's order); and how close to the object the tip gets down the far side.
+It tells a crossing the policy has not found from one the hand cannot make from these grasps
+without moving the others.
 """
 
 from __future__ import annotations
@@ -19,9 +20,10 @@ import itertools
 import mujoco
 import numpy as np
 
-from apricot.sim.bank import Bank
 from apricot.errors import ApricotError
-from apricot.sim.scene import FINGER_LINKS, OBJECT_BODY, OBJECT_GEOM, build_spec
+from apricot.eval.halfturn import clockwise_order
+from apricot.sim.bank import Bank
+from apricot.sim.scene import FINGER_LINKS, FINGERS, OBJECT_BODY, OBJECT_GEOM, TIP_SITES, build_spec
 from apricot.sim.shapes import shape_params
 
 CROSSING_FINGERS = {"T": "th", "I": "ff", "M": "mf", "R": "rf"}
@@ -41,6 +43,9 @@ class RowReach:
   over_top_free: int
   far_side: int
   far_side_free: int
+  far_side_in_order: int
+  """collision-free far-side poses with the four tips clockwise T, I, M, R (as the desired
+  contact-state needs): only these can end the primitive."""
   far_gap_min: float
   """m: the smallest gap between the tip sphere and the object's far outline over the
   collision-free far-side poses (nan when there are none)."""
@@ -95,6 +100,9 @@ class GridPose:
   across: float
   """how far across the top the tip is: -x·start_side / x_edge at its width, −1 at the near rim,
   0 at the mid-plane, +1 at the far rim (nan down the far side)."""
+  order_ok: bool
+  """Seen from above, the four tips (the others where the state has them) sit clockwise T, I, M,
+  R: a far-side pose out of this order can never become the desired contact-state."""
 
 
 @dataclasses.dataclass
@@ -127,6 +135,8 @@ def finger_grid(m, qpos: np.ndarray, shape: int, prefix: str, points: int, penet
   mujoco.mj_kinematics(m, d)
   rot, pos = d.xmat[obj].reshape(3, 3).copy(), d.xpos[obj].copy()
   start = start_side or (1.0 if (rot.T @ (d.site_xpos[site] - pos))[0] >= 0 else -1.0)
+  tips = np.array([rot.T @ (d.site_xpos[m.site(s).id] - pos) for s in TIP_SITES])
+  finger = FINGERS.index(prefix)
   found, poses = [], 0
   for q in itertools.product(*grids):  # kinematics leaves qpos as it is: only the finger's joints change
     d.qpos[adr] = q
@@ -145,16 +155,19 @@ def finger_grid(m, qpos: np.ndarray, shape: int, prefix: str, points: int, penet
     point = d.site_xmat[site].reshape(3, 3)[:, 2]
     theta = float(np.arctan2(np.linalg.norm(np.cross(point, -rot[:, 2])), point @ -rot[:, 2]))
     across = -tip[0] * start / x_edge if over else float("nan")
-    found.append(GridPose("over_top" if over else "far_side", np.array(q), free, gap, theta, across))
+    tips[finger] = tip
+    found.append(GridPose("over_top" if over else "far_side", np.array(q), free, gap, theta, across,
+                          bool(clockwise_order(tips))))
   return FingerGrid(start_side=start, joint_adr=adr, poses=poses, found=found)
 
 
 def _row_reach(m, bank: Bank, row: int, shape: int, prefix: str, points: int, penetration: float) -> RowReach:
   grid = finger_grid(m, bank.qpos[row], shape, prefix, points, penetration)
-  counts = dict(poses=grid.poses, over_top=0, over_top_free=0, far_side=0, far_side_free=0)
+  counts = dict(poses=grid.poses, over_top=0, over_top_free=0, far_side=0, far_side_free=0, far_side_in_order=0)
   for g in grid.found:
     counts[g.kind] += 1
     counts[f"{g.kind}_free"] += int(g.free)
+    counts["far_side_in_order"] += int(g.kind == "far_side" and g.free and g.order_ok)
   far = [g for g in grid.found if g.kind == "far_side"]
   gaps = [g.gap for g in far if g.free]
   nan = float("nan")
@@ -166,11 +179,13 @@ def _row_reach(m, bank: Bank, row: int, shape: int, prefix: str, points: int, pe
 def format_reach(results: list[RowReach], finger: str, points: int) -> str:
   second = f"{CROSSING_FINGERS[finger].upper()}J{FINGER_JOINTS[CROSSING_FINGERS[finger]][1]}"
   lines = [f"finger {finger}, {points}^4 poses per state (only its joints move); counts: all / without penetrating "
-           "the object",
-           f"row    shape  over the top   down the far side   closest far-side gap [mm]   smallest {second} there [rad]"]
+           "the object (/ of those, with the tips clockwise T, I, M, R)",
+           f"row    shape  over the top   down the far side        closest far-side gap [mm]   smallest {second} "
+           "there [rad]"]
   for r in results:
     gap = "—" if np.isnan(r.far_gap_min) else f"{1000 * r.far_gap_min:.1f}"
     flex = "—" if np.isnan(r.far_flexion_min) else f"{r.far_flexion_min:.2f}"
-    lines.append(f"{r.row:<6d} {r.shape_id:<6d} {r.over_top:>5d} / {r.over_top_free:<5d}  {r.far_side:>6d} / "
-                 f"{r.far_side_free:<8d}  {gap:>12}                {flex:>8}")
+    far = f"{r.far_side:>6d} / {r.far_side_free} / {r.far_side_in_order}"
+    lines.append(f"{r.row:<6d} {r.shape_id:<6d} {r.over_top:>5d} / {r.over_top_free:<5d}  {far:<22}  {gap:>12}"
+                 f"                {flex:>8}")
   return "\n".join(lines)
