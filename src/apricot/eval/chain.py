@@ -18,6 +18,7 @@ import functools
 
 import numpy as np
 
+from apricot.env.stats import CAUSES
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.eval import rollout
@@ -29,8 +30,6 @@ from apricot.sim.shapes import ALL_SHAPES
 from apricot.tasks import get_task
 
 
-CAUSES = ("dropped", "finger_angle", "roll")
-"""env.cause bits 1, 2, 4."""
 FAILURES = (*CAUSES, "broken", "not_reached")
 
 

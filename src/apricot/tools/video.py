@@ -29,8 +29,9 @@ import mujoco
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from apricot.env.stats import CAUSES
 from apricot.errors import ApricotError
-from apricot.eval.chain import CAUSES, model_info, run_chain
+from apricot.eval.chain import model_info, run_chain
 from apricot.files import atomic_write
 from apricot.kernels.contact_state import FINGER_NAMES
 from apricot.sim.grasp import load_grasp
