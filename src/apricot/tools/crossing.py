@@ -11,8 +11,8 @@ fingers that touched it before still does) and the tip is still over the top or 
 side (there, still in that order). Each kept state carries the finger's start side and its stage
 (1 or 2), so that an env starts those worlds mid-crossing: a training bank with them shows the
 policy the far side and the attach from the first iteration, which a policy that has to find them
-from the grasp alone has not (docs/training.md). Evaluate on a plain bank: success from mid-
-crossing starts is not the task's success.
+from the grasp alone has not (docs/training.md). Evaluate on a plain bank: success from
+mid-crossing starts is not the task's success.
 
 The states to pose from are the bank's grasps, or (policy_states) where a trained policy has the
 hand a few steps into its episodes: a policy's holding fingers point more nearly down than the
