@@ -193,3 +193,13 @@ def test_edited_checkpoints_are_one_line_exit_2(tmp_path, capsys, edit, message)
   lines = capsys.readouterr().err.strip().splitlines()
   assert len(lines) == 1 and message in lines[0], lines
   assert sorted(p.name for p in tmp_path.iterdir()) == ["edited.pt"]
+
+
+@pytest.mark.parametrize("condim, torsion", [(5, 0.01), (2, 0.01), (4, -0.01), (4, float("nan"))])
+def test_a_stored_contact_model_outside_mujocos_is_refused(condim, torsion):
+  from apricot.env.config import EnvConfig
+  from apricot.rl.validate import validate_env_config
+  from apricot.sim.scene import SceneConfig
+  scene = SceneConfig(object_condim=condim, object_torsional_friction=torsion)
+  with pytest.raises(ApricotError, match="object_condim|object_torsional_friction"):
+    validate_env_config(EnvConfig(sim=SimConfig(scene=scene)))

@@ -6,6 +6,7 @@ import numpy as np
 import torch
 
 from apricot.sim.grasp import load_grasp, noisy_starts
+from apricot.sim.scene import OBJECT_GEOM, SceneConfig, build_spec
 from apricot.sim.worlds import Sim, SimConfig
 
 
@@ -28,3 +29,13 @@ def test_contacts_use_the_worlds_object_friction():
   assert with_object.sum() >= 4 and set(world[with_object]) == {0, 1, 2, 3}
   np.testing.assert_allclose(mu[with_object, 0], friction[world[with_object]], rtol=1e-6)
   np.testing.assert_allclose(mu[with_object, 1], friction[world[with_object]], rtol=1e-6)
+  # torsional friction (condim 4): the patch of a soft fingertip resists twisting the object
+  assert (d.contact.dim.numpy()[:n][with_object] == SceneConfig.object_condim).all()
+  np.testing.assert_allclose(mu[with_object, 2], SceneConfig.object_torsional_friction, rtol=1e-6)
+
+
+def test_point_contacts_are_a_scene_setting():
+  """object_condim=3 gives point contacts (no torsional row)."""
+  spec = build_spec(SceneConfig(object_condim=3))
+  assert spec.geom(OBJECT_GEOM).condim == 3
+  assert build_spec().geom(OBJECT_GEOM).condim == 4

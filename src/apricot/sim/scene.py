@@ -31,6 +31,13 @@ class SceneConfig:
   """Object centre in the world frame at the grasp (the palm hangs above it)."""
   object_density: float = 500.0
   """kg/m^3 (wood-like): a 27.5 mm deep shape weighs about 0.15 kg."""
+  object_condim: int = 4
+  """MuJoCo contact dimension of the object's contacts: 4 adds torsional friction, which a soft
+  fingertip's contact patch has. With 3 (point contacts) two opposing tips leave the object free
+  to pivot about the line through them, and a three-finger hold rolls (docs/training.md)."""
+  object_torsional_friction: float = 0.01
+  """m: torsional friction coefficient of the object's contacts (Menagerie's Shadow Hand scene
+  uses 0.01 for its object); the sliding coefficient is drawn per world."""
 
 
 def default_hand_xml() -> Path:
@@ -71,7 +78,8 @@ def build_spec(cfg: SceneConfig = SceneConfig(), shapes: tuple[Shape, ...] = ALL
   geom.density = cfg.object_density
   geom.contype = 1
   geom.conaffinity = 2
-  geom.condim = 3
+  geom.condim = cfg.object_condim
+  geom.friction = (1.0, cfg.object_torsional_friction, 0.0001)
   geom.priority = 1  # hand-object contacts take the object's friction (drawn per world), not max() of both
   geom.rgba = (0.85, 0.55, 0.25, 1.0)
   return spec
