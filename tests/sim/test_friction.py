@@ -29,13 +29,28 @@ def test_contacts_use_the_worlds_object_friction():
   assert with_object.sum() >= 4 and set(world[with_object]) == {0, 1, 2, 3}
   np.testing.assert_allclose(mu[with_object, 0], friction[world[with_object]], rtol=1e-6)
   np.testing.assert_allclose(mu[with_object, 1], friction[world[with_object]], rtol=1e-6)
-  # torsional friction (condim 4): the patch of a soft fingertip resists twisting the object
-  assert (d.contact.dim.numpy()[:n][with_object] == SceneConfig.object_condim).all()
-  np.testing.assert_allclose(mu[with_object, 2], SceneConfig.object_torsional_friction, rtol=1e-6)
+  assert (d.contact.dim.numpy()[:n][with_object] == 3).all()  # point contacts by default
 
 
-def test_point_contacts_are_a_scene_setting():
-  """object_condim=3 gives point contacts (no torsional row)."""
-  spec = build_spec(SceneConfig(object_condim=3))
-  assert spec.geom(OBJECT_GEOM).condim == 3
-  assert build_spec().geom(OBJECT_GEOM).condim == 4
+def test_torsional_friction_is_a_scene_setting():
+  """object_condim=4: every hand-object contact gets a torsional row with the scene's coefficient
+  (the sliding one still the world's draw)."""
+  friction = np.array([0.7, 1.3], dtype=np.float32)
+  scene = SceneConfig(object_condim=4, object_torsional_friction=0.02)
+  assert build_spec(scene).geom(OBJECT_GEOM).condim == 4 and build_spec().geom(OBJECT_GEOM).condim == 3
+  sim = Sim(SimConfig(num_envs=2, device="cpu", seed=0, scene=scene), world_shapes=np.array([0, 4]),
+            world_friction=friction)
+  grasp = load_grasp()
+  sim.qpos.copy_(torch.as_tensor(noisy_starts(grasp, sim, sim.world_shapes, np.random.default_rng(0), 0.0, 0.0),
+                                 dtype=torch.float32))
+  sim.ctrl.copy_(torch.as_tensor(np.tile(grasp.ctrl, (2, 1)), dtype=torch.float32))
+  for _ in range(3):
+    sim.step(graph=False)
+  d = sim.data
+  n = min(int(d.nacon.numpy()[0]), d.naconmax)
+  geom, world, mu = d.contact.geom.numpy()[:n], d.contact.worldid.numpy()[:n], d.contact.friction.numpy()[:n]
+  with_object = (geom == sim.object_geom).any(axis=1)
+  assert set(world[with_object]) == {0, 1}
+  assert (d.contact.dim.numpy()[:n][with_object] == 4).all()
+  np.testing.assert_allclose(mu[with_object, 0], friction[world[with_object]], rtol=1e-6)
+  np.testing.assert_allclose(mu[with_object, 2], 0.02, rtol=1e-6)

@@ -31,13 +31,13 @@ class SceneConfig:
   """Object centre in the world frame at the grasp (the palm hangs above it)."""
   object_density: float = 500.0
   """kg/m^3 (wood-like): a 27.5 mm deep shape weighs about 0.15 kg."""
-  object_condim: int = 4
-  """MuJoCo contact dimension of the object's contacts: 4 adds torsional friction, which a soft
-  fingertip's contact patch has. With 3 (point contacts) two opposing tips leave the object free
-  to pivot about the line through them, and a three-finger hold rolls (docs/training.md)."""
+  object_condim: int = 3
+  """MuJoCo contact dimension of the object's contacts: 3 (point contacts, what every shipped
+  policy was trained under) or 4 / 6, which add torsional (and rolling) friction, as a soft
+  fingertip's contact patch has (docs/training.md, run B13)."""
   object_torsional_friction: float = 0.01
-  """m: torsional friction coefficient of the object's contacts (Menagerie's Shadow Hand scene
-  uses 0.01 for its object); the sliding coefficient is drawn per world."""
+  """m: torsional friction coefficient of the object's contacts where object_condim >= 4
+  (Menagerie's Shadow Hand scene uses 0.01 for its object); the sliding one is drawn per world."""
 
 
 def default_hand_xml() -> Path:
