@@ -42,6 +42,7 @@ def default_ppo() -> dict:
       "gamma": 0.99,
       "lam": 0.95,
       "value_loss_coef": 1.0,
+      "use_clipped_value_loss": True,
       "entropy_coef": 0.005,
       "learning_rate": 5e-4,
       "max_grad_norm": 1.0,

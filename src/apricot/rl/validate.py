@@ -142,6 +142,7 @@ def validate_ppo_config(cfg: dict, num_envs: int | None = None, where: str = "th
   number("algorithm.gamma", alg.get("gamma"), 0.0, 1.0, low_open=True)
   number("algorithm.lam", alg.get("lam"), 0.0, 1.0, low_open=True)
   number("algorithm.value_loss_coef", alg.get("value_loss_coef"), 0.0)
+  flag("algorithm.use_clipped_value_loss", alg.get("use_clipped_value_loss", True))
   number("algorithm.entropy_coef", alg.get("entropy_coef"), 0.0)
   number("algorithm.learning_rate", alg.get("learning_rate"), 0.0, 1.0, low_open=True)
   positive("algorithm.max_grad_norm", alg.get("max_grad_norm"))
