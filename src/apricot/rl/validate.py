@@ -222,8 +222,8 @@ def validate_env_config(env: EnvConfig, where: str = "env") -> None:
   for i, v in enumerate(pos):
     number(f"{where}.sim.scene.object_pos[{i}]", v, -1.0, 1.0)
   positive(f"{where}.sim.scene.object_density", scene.object_density)
-  if integer(f"{where}.sim.scene.object_condim", scene.object_condim, 3, 6) == 5:
-    raise ConfigError(f"{where}.sim.scene.object_condim: MuJoCo takes 3, 4 or 6, got 5")
+  condim = f"{where}.sim.scene.object_condim"
+  choice(condim, integer(condim, scene.object_condim, 3, 6), (3, 4, 6))
   number(f"{where}.sim.scene.object_torsional_friction", scene.object_torsional_friction, 0.0, 1.0)
 
 
