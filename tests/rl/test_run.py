@@ -96,6 +96,13 @@ def test_holding_still_for_an_episode_counts_the_starts_that_end_early(bank_repo
   held = holding_episode(task, bank, "cpu", 0)
   assert held["worlds"] == len(bank) and held["steps"] == 20
   assert held["ended"] <= len(bank) // 4, held  # grasps hold
+  assert sorted(held["by_depth"]) == [20.0, 27.5, 35.0]
+  assert sum(n for _, n in held["by_depth"].values()) == len(bank)
+  assert sum(e for e, _ in held["by_depth"].values()) == held["ended"]
+  # the thumb lifted at the grasps: it alone opposes I, M and R, so the object leaves the hand
+  thumbless = holding_episode(apply_to_task(get_task("primitive_b"), ["episode_length=20"]), bank, "cpu", 0,
+                              lifted=True)
+  assert thumbless["ended"] == thumbless["dropped"] == len(bank), thumbless
   # the object thrown downwards at 6 m/s: every world drops it within a few steps
   qvel = bank.qvel.copy()
   qvel[:, Sim(SimConfig(num_envs=1, device="cpu")).object_dof + 2] = -6.0
@@ -103,4 +110,5 @@ def test_holding_still_for_an_episode_counts_the_starts_that_end_early(bank_repo
   thrown = report_holding_episode(task, dataclasses.replace(bank, qvel=qvel), "cpu", 0, said.append)
   assert thrown["ended"] == thrown["dropped"] == len(bank) and thrown["median_step"] <= 5, thrown
   assert said[0].startswith(f"holding still for an episode (20 steps): {len(bank)} of {len(bank)} starts end early")
-  assert said[1].startswith("warning: most of primitive_a's starts cannot be held still (dropped ends them)")
+  assert said[1].startswith(f"  with R lifted (colliding with nothing): {len(bank)} of {len(bank)} end early")
+  assert said[2].startswith("warning: most of primitive_a's starts cannot be held still (dropped ends them)")

@@ -195,6 +195,16 @@ def test_edited_checkpoints_are_one_line_exit_2(tmp_path, capsys, edit, message)
   assert sorted(p.name for p in tmp_path.iterdir()) == ["edited.pt"]
 
 
+@pytest.mark.parametrize("finger", [-1, 4, 1.5, "T"])
+def test_a_stored_lifted_finger_that_is_no_finger_is_refused(finger):
+  from apricot.env.config import EnvConfig
+  from apricot.rl.validate import validate_env_config
+  from apricot.sim.scene import SceneConfig
+  validate_env_config(EnvConfig(sim=SimConfig(scene=SceneConfig(lifted_finger=3))))
+  with pytest.raises(ApricotError, match="lifted_finger"):
+    validate_env_config(EnvConfig(sim=SimConfig(scene=SceneConfig(lifted_finger=finger))))
+
+
 @pytest.mark.parametrize("condim, torsion", [(5, 0.01), (2, 0.01), (4, -0.01), (4, float("nan"))])
 def test_a_stored_contact_model_outside_mujocos_is_refused(condim, torsion):
   from apricot.env.config import EnvConfig

@@ -7,16 +7,20 @@ import dataclasses
 import os
 import time
 
+import numpy as np
 import torch
 
 from apricot.env.stats import CAUSES
 from apricot.env.task import TaskSpec
 from apricot.env.vec_env import ApricotEnv
+from apricot.kernels.contact_state import FINGER_NAMES
 from apricot.errors import ApricotError, Interrupted
 from apricot.rl import interrupts
 from apricot.rl.checkpoint import save_checkpoint
 from apricot.rl.validate import nonfinite_state
 from apricot.sim.bank import Bank, BankConfig, format_report, generate_bank, load_bank, validate_bank
+from apricot.sim.scene import SceneConfig
+from apricot.sim.shapes import ALL_SHAPES
 from apricot.sim.worlds import SimConfig
 
 
@@ -179,10 +183,11 @@ def obtain_bank(task: TaskSpec, path: str | None, num_envs: int, device: str | N
   return report.bank
 
 
-def _holding_env(task: TaskSpec, bank: Bank, device: str | None, seed: int, worlds: int):
+def _holding_env(task: TaskSpec, bank: Bank, device: str | None, seed: int, worlds: int,
+                 scene: SceneConfig = SceneConfig()):
   """An env on up to `worlds` of the bank's starts, and the zero actions that hold its targets."""
-  env = ApricotEnv(task.env_config(SimConfig(num_envs=max(1, min(worlds, len(bank))), device=device, seed=seed)),
-                   bank)
+  sim = SimConfig(num_envs=max(1, min(worlds, len(bank))), device=device, seed=seed, scene=scene)
+  env = ApricotEnv(task.env_config(sim), bank)
   return env, torch.zeros(env.num_envs, env.num_actions, device=env.device)
 
 
@@ -218,12 +223,16 @@ def report_holding_reward(task: TaskSpec, bank: Bank, device: str | None, seed: 
   return value
 
 
-def holding_episode(task: TaskSpec, bank: Bank, device: str | None, seed: int = 0, worlds: int = 64) -> dict:
+def holding_episode(task: TaskSpec, bank: Bank, device: str | None, seed: int = 0, worlds: int = 64,
+                    lifted: bool = False) -> dict:
   """One episode of zero actions from up to `worlds` of the task's starts: the worlds that end
-  early, per cause (a world may have several), and the median step at which they end. Starts
-  the policy cannot simply hold (a chained bank whose last finger barely presses, or presses the
-  object's end) show here, before training spends iterations finding out."""
-  env, zeros = _holding_env(task, bank, device, seed, worlds)
+  early, per cause (a world may have several), and the median step at which they end; per
+  object depth (mm), (ended, worlds). Starts the policy cannot simply hold (a chained bank whose
+  last finger barely presses, or presses the object's end) show here, before training spends
+  iterations finding out. lifted: the crossing finger collides with nothing (SceneConfig.
+  lifted_finger), so what ends early is what the three others cannot hold while it crosses."""
+  scene = SceneConfig(lifted_finger=task.crossing_finger) if lifted else SceneConfig()
+  env, zeros = _holding_env(task, bank, device, seed, worlds, scene)
   open_ = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
   cause = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
   step = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
@@ -233,19 +242,31 @@ def holding_episode(task: TaskSpec, bank: Bank, device: str | None, seed: int = 
     cause[ended], step[ended] = env.cause[ended].long(), t + 1
     open_ &= env.dones == 0
   early = cause != 0
+  depth = np.array([ALL_SHAPES[i].depth for i in env.sim.world_shapes])
+  ended = early.cpu().numpy()
   return {"worlds": env.num_envs, "steps": env.cfg.episode_length, "ended": int(early.sum()),
           **{name: int(((cause & (1 << i)) != 0).sum()) for i, name in enumerate(CAUSES)},
-          "median_step": float(step[early].float().median()) if bool(early.any()) else None}
+          "median_step": float(step[early].float().median()) if bool(early.any()) else None,
+          "by_depth": {round(1000 * d, 1): (int(ended[depth == d].sum()), int((depth == d).sum()))
+                       for d in np.unique(depth)}}
+
+
+def _ended_words(h: dict) -> str:
+  causes = ", ".join(f"{name.replace('_', ' ')} {h[name]}" for name in CAUSES if h[name])
+  depths = ", ".join(f"{d:g} mm {e}/{n}" for d, (e, n) in h["by_depth"].items())
+  return f" ({causes}; median step {h['median_step']:g}; by depth {depths})" if h["ended"] else ""
 
 
 def report_holding_episode(task: TaskSpec, bank: Bank, device: str | None, seed: int, log=print) -> dict:
-  """Print how many starts a zero-action episode keeps; warn where most end early."""
+  """Print how many starts a zero-action episode keeps, and (for a primitive) how many the three
+  other fingers keep with the crossing finger lifted; warn where most end early with all four."""
   h = holding_episode(task, bank, device, seed)
-  line = f"holding still for an episode ({h['steps']} steps): {h['ended']} of {h['worlds']} starts end early"
-  if h["ended"]:
-    causes = ", ".join(f"{name.replace('_', ' ')} {h[name]}" for name in CAUSES if h[name])
-    line += f" ({causes}; median step {h['median_step']:g})"
-  log(line)
+  log(f"holding still for an episode ({h['steps']} steps): {h['ended']} of {h['worlds']} starts end early"
+      + _ended_words(h))
+  if task.crossing_finger is not None:
+    off = holding_episode(task, bank, device, seed, lifted=True)
+    log(f"  with {FINGER_NAMES[task.crossing_finger]} lifted (colliding with nothing): {off['ended']} of "
+        f"{off['worlds']} end early" + _ended_words(off))
   if 2 * h["ended"] > h["worlds"]:
     top = max(CAUSES, key=lambda name: h[name]).replace("_", " ")
     log(f"warning: most of {task.name}'s starts cannot be held still ({top} ends them): its policy has to steady "

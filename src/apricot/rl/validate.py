@@ -225,6 +225,8 @@ def validate_env_config(env: EnvConfig, where: str = "env") -> None:
   condim = f"{where}.sim.scene.object_condim"
   choice(condim, integer(condim, scene.object_condim, 3, 6), (3, 4, 6))
   number(f"{where}.sim.scene.object_torsional_friction", scene.object_torsional_friction, 0.0, 1.0)
+  if scene.lifted_finger is not None:
+    integer(f"{where}.sim.scene.lifted_finger", scene.lifted_finger, 0, 3)
 
 
 # -- the student -------------------------------------------------------------------------------

@@ -38,6 +38,10 @@ class SceneConfig:
   object_torsional_friction: float = 0.01
   """m: torsional friction coefficient of the object's contacts where object_condim >= 4
   (Menagerie's Shadow Hand scene uses 0.01 for its object); the sliding one is drawn per world."""
+  lifted_finger: int | None = None
+  """0..3 = T, I, M, R: that finger's links collide with nothing, as if it were lifted off, so that
+  a zero-action episode shows what the three others hold on their own (`apricot states`' hold
+  check); None (default): every finger collides."""
 
 
 def default_hand_xml() -> Path:
@@ -63,6 +67,10 @@ def load_hand_spec(path: str | Path | None) -> mujoco.MjSpec:
 def build_spec(cfg: SceneConfig = SceneConfig(), shapes: tuple[Shape, ...] = ALL_SHAPES) -> mujoco.MjSpec:
   """Hand + object. The object geom uses mesh 0; each world picks its own mesh later."""
   spec = load_hand_spec(cfg.hand_xml)
+  if cfg.lifted_finger is not None:
+    for link in FINGER_LINKS:
+      geom = spec.geom(f"{FINGERS[cfg.lifted_finger]}{link}")
+      geom.contype, geom.conaffinity = 0, 0
   for i, shape in enumerate(shapes):
     mesh = spec.add_mesh()
     mesh.name = f"shape{i}"
