@@ -136,6 +136,39 @@ def test_a_swapped_finger_order_fails(held):
   assert not _judge(q0, q1, wrong_side)[0]
 
 
+@pytest.mark.parametrize("tilt, shift, passes", [(0, 0, True), (14, 0, True), (16, 0, False), (0, 0.019, True),
+                                                  (0, 0.021, False)])
+def test_a_half_turn_ends_upright_and_where_it_started(held, tilt, shift, passes):
+  """Each primitive bounds roll and drift from its own start only: the chain's test bounds the
+  tilt (15°) and the shift (2 cm) from the chain's start."""
+  q0, tips0 = held
+  q1, tips1 = _after_turn(q0, tips0, 180)
+  q1 = ht.quat_mul(_about_x(tilt), q1)  # about the world x, after the turn
+  p0 = np.array([[0.01, 0.02, -0.03]])
+  ok, _ = ht.half_turn_success(q0[None], q1[None], tips1[None], np.ones((1, 4), bool), ht.HalfTurnConfig(), p0,
+                               p0 + np.array([[0.0, shift * 0.6, shift * 0.8]]))
+  assert bool(ok[0]) is passes
+  assert math.degrees(ht.tilt_between(q0[None], q1[None])[0]) == pytest.approx(tilt, abs=1e-6)
+
+
+def test_tilt_is_how_far_the_vertical_is_turned(test_seed):
+  """Against rotation matrices (MuJoCo's quat2Mat): the angle between the world vertical and
+  R_end R_startᵀ applied to it; a further yaw about the vertical changes nothing."""
+  rng = np.random.default_rng(test_seed)
+  q0, q1 = (q / np.linalg.norm(q, axis=1, keepdims=True) for q in rng.normal(size=(2, 32, 4)))
+  want = []
+  for a, b in zip(q0, q1):
+    ra, rb = np.zeros(9), np.zeros(9)
+    mujoco.mju_quat2Mat(ra, a)
+    mujoco.mju_quat2Mat(rb, b)
+    moved = rb.reshape(3, 3) @ ra.reshape(3, 3).T @ np.array([0.0, 0.0, 1.0])
+    want.append(math.acos(np.clip(moved[2], -1, 1)))
+  assert np.allclose(ht.tilt_between(q0, q1), want, atol=1e-7)
+  yaw = np.stack([np.full(32, math.cos(0.35)), np.zeros(32), np.zeros(32), np.full(32, math.sin(0.35))], 1)
+  assert np.allclose(ht.tilt_between(q0, ht.quat_mul(yaw, q1)), want, atol=1e-7)
+  assert np.allclose(ht.tilt_between(q0, ht.quat_mul(yaw, q0)), 0.0, atol=1e-7)
+
+
 def test_yaw_is_the_twist_about_the_vertical(test_seed):
   rng = np.random.default_rng(test_seed)
   q0 = rng.normal(size=(64, 4))
@@ -212,7 +245,16 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
   assert np.array_equal(np.flatnonzero(run.started[1]), [0, 2, 4, 6])
   assert np.array_equal(run.last_qpos[[1, 3, 5, 7]], seen[0][1].qpos[[1, 3, 5, 7]])  # failed in A, stayed there
   assert np.array_equal(run.last_qpos[0], seen[3][1].qpos[0])
+  oq = ev.model_info()[2]
+  for i, (start, ep) in enumerate(seen):  # each primitive's end, from the chain's start
+    rows = np.flatnonzero(run.started[i])
+    np.testing.assert_allclose(run.shift[i, rows], np.linalg.norm(ep.qpos[:, oq:oq + 3] - bank.qpos[rows, oq:oq + 3],
+                                                                  axis=1), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(run.tilt[i, rows], ht.tilt_between(bank.qpos[rows, oq + 3:oq + 7],
+                                                                  ep.qpos[:, oq + 3:oq + 7]), atol=1e-6)
   report = ev.summarize(run, "chain", ht.HalfTurnConfig(), policies)
+  assert report["primitives"][0]["mean_tilt_deg"] == pytest.approx(
+    math.degrees(run.tilt[0, run.success[0]].mean()))
   assert report["chain"]["survived"] == 1  # world 0; 2 fails in B (2nd of 0, 2, 4, 6), 4 in C (2nd of 0, 4)
   assert report["per_world"]["failed_at"][:5] == [None, "primitive_a", "primitive_b", "primitive_a", "primitive_c"]
   assert [p["started"] for p in report["primitives"]] == [8, 4, 2, 1]

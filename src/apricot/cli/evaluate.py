@@ -128,7 +128,7 @@ def register(sub) -> None:
     description="Run the primitives in sequence in the same worlds, each from the previous one's final states. "
                 "A world that terminates or misses its primitive's contact-state fails the chain and is not "
                 "simulated further. Chain success: the object yawed 180° ± tolerance from the chain's start, "
-                "the initial grasp (T on one face, I/M/R on the other, all touching, clockwise T, I, M, R) at "
+                "at most 15° tilted and 2 cm shifted from it, the initial grasp (T on one face, I/M/R on the other, all touching, clockwise T, I, M, R) at "
                 "the last step, no termination on the way.")
   p.add_argument("--chain", nargs="?", const=SHIPPED, default=None,
                  help="comma-separated checkpoints run in sequence in the same worlds; alone: the shipped students "

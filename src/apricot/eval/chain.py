@@ -22,7 +22,7 @@ from apricot.env.stats import CAUSES
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.eval import rollout
-from apricot.eval.halfturn import HalfTurnConfig, finger_touch, half_turn_success, tips_in_object_frame
+from apricot.eval.halfturn import HalfTurnConfig, finger_touch, half_turn_success, tilt_between, tips_in_object_frame
 from apricot.rl.policy import Actor, PolicyFile
 from apricot.sim.bank import Bank
 from apricot.sim.scene import OBJECT_BODY, TIP_SITES, compile_scene
@@ -52,6 +52,8 @@ class ChainRun:
   broken: np.ndarray  # (k, n)
   highest_stage: np.ndarray  # (k, n): the crossing finger's highest stage over the episode
   pointing: np.ndarray  # (k, n, 4): mean pointing angles [rad] of T, I, M, R over the episode
+  tilt: np.ndarray  # (k, n): the object's tilt [rad] from the chain's start at the end of the episode
+  shift: np.ndarray  # (k, n): the object's distance [m] from where it was at the chain's start, then
   require_success: bool
   """Chains hand a world on only if its primitive succeeded; a single policy only needs to survive."""
 
@@ -69,7 +71,7 @@ class ChainRun:
     return ChainRun(tasks=first.tasks, require_success=first.require_success, **cat)
 
 
-_STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken", "highest_stage", "pointing")
+_STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken", "highest_stage", "pointing", "tilt", "shift")
 
 
 def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step=None, log=None) -> ChainRun:
@@ -78,6 +80,8 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
   n, k = len(bank), len(policies)
   stage = {f: np.zeros((k, n), dtype=np.int32 if f in ("cause", "highest_stage") else bool) for f in _STAGE_FIELDS}
   stage["pointing"] = np.full((k, n, 4), np.nan)
+  stage["tilt"], stage["shift"] = np.full((k, n), np.nan), np.full((k, n), np.nan)
+  oq = model_info()[2]
   last_qpos, last_contacts = bank.qpos.astype(np.float64).copy(), bank.contacts.astype(np.int32).copy()
   ids, current, stopped = np.arange(n), bank, False
   for i, policy in enumerate(policies):
@@ -97,6 +101,9 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
     for f in ("success", "terminated", "cause", "broken", "highest_stage", "pointing"):
       stage[f][i, ids] = getattr(ep, f)
     last_qpos[ids], last_contacts[ids] = ep.qpos, ep.contacts
+    start = bank.qpos[ids].astype(np.float64)
+    stage["tilt"][i, ids] = tilt_between(start[:, oq + 3:oq + 7], ep.qpos[:, oq + 3:oq + 7])
+    stage["shift"][i, ids] = np.linalg.norm(ep.qpos[:, oq:oq + 3] - start[:, oq:oq + 3], axis=1)
     keep = ep.success
     ids = ids[keep]
     current = Bank(qpos=ep.qpos[keep], qvel=ep.qvel[keep], ctrl=ep.ctrl[keep], shape_id=current.shape_id[keep],
@@ -136,7 +143,8 @@ def chain_metric(run: ChainRun, cfg: HalfTurnConfig) -> tuple[np.ndarray, np.nda
   mjm, tips_sites, oq = model_info()
   tips = tips_in_object_frame(mjm, tips_sites, oq, run.last_qpos)
   q0, q1 = run.start_qpos[:, oq + 3:oq + 7], run.last_qpos[:, oq + 3:oq + 7]
-  ok, err = half_turn_success(q0, q1, np.nan_to_num(tips), finger_touch(run.last_contacts), cfg)
+  ok, err = half_turn_success(q0, q1, np.nan_to_num(tips), finger_touch(run.last_contacts), cfg,
+                              run.start_qpos[:, oq:oq + 3], run.last_qpos[:, oq:oq + 3])
   bad = ~np.all(np.isfinite(run.last_qpos), axis=1)
   err = np.where(bad, np.nan, err)
   return ok & run.survived & ~bad, err
@@ -160,7 +168,8 @@ def summarize(run: ChainRun, metric: str, cfg: HalfTurnConfig, policies: list[Po
                   "terminated": int(run.terminated[i][st].sum()), "causes": causes,
                   "mean_highest_stage": float(run.highest_stage[i][st].mean()) if crossing and st.any() else None,
                   "pointing_deg": ({f: float(np.degrees(np.nanmean(run.pointing[i][st, j])))
-                                    for j, f in enumerate("TIMR")} if st.any() else None)})
+                                    for j, f in enumerate("TIMR")} if st.any() else None),
+                  **_drift(run, i, run.success[i] & st)})
   report = {"tasks": run.tasks, "metric": metric, "worlds": n, "primitives": prims}
   if metric == "chain":
     ok, err = chain_metric(run, cfg)
@@ -172,6 +181,7 @@ def summarize(run: ChainRun, metric: str, cfg: HalfTurnConfig, policies: list[Po
     deg = lambda x: float(np.degrees(np.nanmean(x))) if np.isfinite(x).any() else None  # noqa: E731
     report["chain"] = {"successes": int(ok.sum()), "rate": _rate(ok.sum(), n),
                        "target_yaw_deg": cfg.target_yaw_deg, "yaw_tolerance_deg": cfg.yaw_tolerance_deg,
+                       "max_tilt_deg": cfg.max_tilt_deg, "max_shift_mm": 1000 * cfg.max_shift_m,
                        "survived": int(alive.sum()), "mean_final_yaw_error_deg": deg(err),
                        "mean_final_yaw_error_survivors_deg": deg(err[alive])}
     report["per_world"] = {"shape": [ALL_SHAPES[s].name for s in run.shape_id], "success": ok.tolist(),
@@ -184,6 +194,13 @@ def summarize(run: ChainRun, metric: str, cfg: HalfTurnConfig, policies: list[Po
     report["per_world"] = {"shape": [ALL_SHAPES[s].name for s in run.shape_id], "success": judged.tolist()}
   report["per_shape"] = per_shape_table(run.shape_id, judged, shapes)
   return report
+
+
+def _drift(run: ChainRun, i: int, sel: np.ndarray) -> dict:
+  """Mean tilt [deg] and shift [mm] from the chain's start at the end of primitive i, over `sel`."""
+  if not sel.any():
+    return {"mean_tilt_deg": None, "mean_shift_mm": None}
+  return {"mean_tilt_deg": float(np.degrees(run.tilt[i][sel].mean())), "mean_shift_mm": float(1000 * run.shift[i][sel].mean())}
 
 
 def per_shape_table(shape_id: np.ndarray, success: np.ndarray, ids=None) -> list[dict]:
@@ -209,6 +226,9 @@ def format_report(report: dict) -> str:
     if p.get("mean_highest_stage") is not None:
       extra.append(f"mean highest stage {p['mean_highest_stage']:.2f} (0 not crossed, 1 over the top, 2 far side, "
                    "3 attached)")
+    if p.get("mean_tilt_deg") is not None:
+      extra.append(f"its successes end with the object {p['mean_tilt_deg']:.1f}° tilted and "
+                   f"{p['mean_shift_mm']:.1f} mm shifted from the worlds' first start")
     if p.get("pointing_deg"):
       extra.append("mean pointing angles from the object's −z over the episodes: "
                    + ", ".join(f"{f} {v:.1f}°" for f, v in p["pointing_deg"].items()))
@@ -217,8 +237,8 @@ def format_report(report: dict) -> str:
   if "chain" in report:
     c = report["chain"]
     fmt = lambda x: "n/a" if x is None else f"{x:.1f}°"  # noqa: E731
-    lines.append(f"chain success (yaw {c['target_yaw_deg']:g}° ± {c['yaw_tolerance_deg']:g}°, initial grasp, "
-                 f"no termination): {c['successes']}/{report['worlds']} ({pct(c['rate']).strip()}); "
+    lines.append(f"chain success (yaw {c['target_yaw_deg']:g}° ± {c['yaw_tolerance_deg']:g}°, tilt ≤ "
+                 f"{c['max_tilt_deg']:g}°, shift ≤ {c['max_shift_mm']:g} mm, initial grasp, no termination): {c['successes']}/{report['worlds']} ({pct(c['rate']).strip()}); "
                  f"mean final yaw error {fmt(c['mean_final_yaw_error_deg'])} over all worlds, "
                  f"{fmt(c['mean_final_yaw_error_survivors_deg'])} over the {c['survived']} that survived")
   lines.append(f"{'shape':<14}{'trials':>8}{'success':>9}{'rate':>8}")

@@ -1,8 +1,10 @@
 """The half-turn success test of a chain (docs/design.md §8), as pure NumPy over scripted or simulated
 states: the object yawed 180° ± tolerance about the vertical between the chain's start and its
-end, and the initial grasp type holds at the end (all four fingers touch, T on one large face and
-I, M, R on the other, clockwise T, I, M, R seen from above). Termination on the way is the
-caller's to add (apricot.eval.chain does).
+end, no more tilted and no further from where it started than the config allows (each primitive
+bounds roll and drift from its own start only, so over four they can add up), and the initial
+grasp type holds at the end (all four fingers touch, T on one large face and I, M, R on the other,
+clockwise T, I, M, R seen from above). Termination on the way is the caller's to add
+(apricot.eval.chain does).
 """
 
 from __future__ import annotations
@@ -19,6 +21,13 @@ class HalfTurnConfig:
   target_yaw_deg: float = 180.0
   yaw_tolerance_deg: float = 15.0
   """docs/design.md §8: the object yawed 180° ± 15° between the chain's start and its end."""
+  max_tilt_deg: float = 15.0
+  """The object's orientation at the end within this tilt of its orientation at the chain's
+  start, yaw about the vertical aside (tilt_between; Θ2, one primitive's roll bound, over the
+  whole chain)."""
+  max_shift_m: float = 0.02
+  """The object's centre at the end within this distance of where it was at the chain's start
+  (half one primitive's drop distance)."""
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -40,6 +49,17 @@ def yaw_between(q_start: np.ndarray, q_end: np.ndarray) -> np.ndarray:
   return wrap_angle(2.0 * np.arctan2(rel[..., 3], rel[..., 0]))
 
 
+def tilt_between(q_start: np.ndarray, q_end: np.ndarray) -> np.ndarray:
+  """The tilt [rad] of the rotation taking q_start to q_end once its twist about the world
+  vertical (yaw_between) is taken out: the angle through which R_end R_startᵀ moves the
+  vertical. A pure yaw tilts nothing, however tilted the object starts."""
+  conj = np.asarray(q_start, float) * np.array([1.0, -1.0, -1.0, -1.0])
+  rel = quat_mul(np.asarray(q_end, float), conj)
+  rel = rel / np.linalg.norm(rel, axis=-1, keepdims=True)
+  zz = 1.0 - 2.0 * (rel[..., 1] ** 2 + rel[..., 2] ** 2)  # (R_rel)_zz: the vertical's cosine to itself moved
+  return np.arccos(np.clip(zz, -1.0, 1.0))
+
+
 def clockwise_order(tips: np.ndarray) -> np.ndarray:
   """Seen from the object's +z, the tips (…, 4, 3) in the object frame sit clockwise in the
   cyclic order T, I, M, R: the clockwise gaps T→I→M→R→T wind once (the contact-state
@@ -58,13 +78,18 @@ def initial_grasp(tips: np.ndarray, touch: np.ndarray) -> np.ndarray:
   return np.all(touch, axis=-1) & faces & clockwise_order(tips)
 
 
-def half_turn_success(q_start, q_end, tips, touch, cfg: HalfTurnConfig = HalfTurnConfig()):
+def half_turn_success(q_start, q_end, tips, touch, cfg: HalfTurnConfig = HalfTurnConfig(), p_start=None,
+                      p_end=None):
   """(success, yaw error [rad]) per world from the object quaternion at the start and at the
-  end (w, x, y, z), the fingertips in the object frame at the end (n, 4, 3, order T, I, M, R)
-  and per-finger contact at the end (n, 4). Termination on the way is the caller's to add."""
+  end (w, x, y, z), the fingertips in the object frame at the end (n, 4, 3, order T, I, M, R),
+  per-finger contact at the end (n, 4) and the object's centre at the start and the end (n, 3;
+  None: the shift is not judged). Termination on the way is the caller's to add."""
   yaw = yaw_between(q_start, q_end)
   err = np.abs(wrap_angle(yaw - math.radians(cfg.target_yaw_deg)))
   ok = (err <= math.radians(cfg.yaw_tolerance_deg)) & initial_grasp(np.asarray(tips), np.asarray(touch, bool))
+  ok &= tilt_between(q_start, q_end) <= math.radians(cfg.max_tilt_deg)
+  if p_start is not None:
+    ok &= np.linalg.norm(np.asarray(p_end, float) - np.asarray(p_start, float), axis=-1) <= cfg.max_shift_m
   return ok, err
 
 
