@@ -7,7 +7,10 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
   r_det  = -d^z_F at s <= det_max_stage (default 1: until the crossover is done), else 0;
            d^z_F is the distance from the upper surface to the finger, taken from the tip's
            surface (contact_state's dplane). det_to_face = k mixes in the distance from the
-           tip to the top face: -((1 - k) dplane_F + k dtop_F).
+           tip to the top face: -((1 - k) dplane_F + k dtop_F). The det term also charges
+           c_release for every step F touches the object while r_det is paid (0 by default:
+           not in the paper), so that a finger lets go before it lifts instead of dragging the
+           object up with it.
   r_X    = 0 (s = 0), c_X1 (s = 1), c_X1 + c_X2 (s >= 2)       (crossover)
   r_att  = 0 (s < 2), -dx_F (s = 2), -dx_F + c_att (s = 3)      (attach)
   r_dir  = -sum_{f != F} theta_f at s < 2, -sum_f theta_f once F spans below the upper
@@ -77,6 +80,9 @@ class RewardParams:
   angle_term_stage: float
   """theta_F counts towards the theta1 termination from this stage on: 2 (default), once F spans
   below the upper surface, as in r_dir; 3, once it is attached."""
+  c_release: float
+  """paid (as a cost, in the det term) each step the crossing finger touches the object while
+  r_det is paid; 0 (default) never."""
   w_att: float
   w_dir: float
   w_rot: float
@@ -87,7 +93,7 @@ class RewardParams:
 
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
-  "w_det", "det_to_face", "det_max_stage", "angle_term_stage", "w_att", "w_dir", "w_rot", "w_pos",
+  "w_det", "det_to_face", "det_max_stage", "angle_term_stage", "c_release", "w_att", "w_dir", "w_rot", "w_pos",
   "drop_distance",
 )
 
@@ -111,10 +117,11 @@ DEFAULT_CHANGES = {
 """Each primitive's departures from its TABLE_II row and READINGS, the smallest that trains
 (docs/training.md, runs 24 and 28; primitive_b: runs B6 and B7)."""
 
-READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0,
+READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "c_release": 0.0,
             "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
-done; theta_F in the theta1 termination as in r_dir; the drop distance."""
+done; theta_F in the theta1 termination as in r_dir; no cost for touching while detaching; the
+drop distance."""
 
 
 def make_params(**values: float) -> RewardParams:
@@ -193,6 +200,7 @@ def _reward(
   dtop: wp.array2d(dtype=float),
   dx: wp.array2d(dtype=float),
   theta: wp.array2d(dtype=float),
+  touch: wp.array2d(dtype=int),
   # Out:
   reward: wp.array(dtype=float),
   terms: wp.array2d(dtype=float),
@@ -206,9 +214,12 @@ def _reward(
   fing = crossing_finger
 
   r_det = float(0.0)
+  release = float(0.0)
   if float(s) <= params.det_max_stage:
     k = params.det_to_face
     r_det = -((1.0 - k) * dplane[worldid, fing] + k * dtop[worldid, fing])
+    if touch[worldid, fing] != 0:
+      release = params.c_release
 
   r_x = float(0.0)
   if s == 1:
@@ -248,7 +259,7 @@ def _reward(
   if c != 0:
     r_term = -params.c_term
 
-  t_det = params.w_det * r_det
+  t_det = params.w_det * r_det - release
   t_att = params.w_att * r_att
   t_dir = params.w_dir * r_dir
   t_rot = params.w_rot * r_rot
@@ -289,6 +300,7 @@ def reward(
   dtop: wp.array,
   dx: wp.array,
   theta: wp.array,
+  touch: wp.array,
   # Out:
   reward: wp.array,
   terms: wp.array,
@@ -316,6 +328,7 @@ def reward(
       dtop,
       dx,
       theta,
+      touch,
     ],
     outputs=[reward, terms, terminated, cause, success],
     device=device,

@@ -38,6 +38,7 @@ TASK_READINGS = {("primitive_b", "angle_term_stage"): 3.0}
   ("det_to_face", 0.0, 1, "primitive_a"),  # 1: r_det on the distance to the top face
   ("det_max_stage", 1.0, 0, "primitive_c"),  # 0: r_det before the crossover only
   ("angle_term_stage", 2.0, 3, "primitive_d"),  # 3: theta_F in the finger-angle termination once attached
+  ("c_release", 0.0, 1, "primitive_b"),  # 1: a cost for each step the thumb touches while detaching
 ])
 def test_reward_options_are_task_settings(field, default, value, task_name):
   """Every primitive's reward carries the option at its default; `--set reward.F=V` (int or
@@ -111,7 +112,7 @@ def test_reward_configs_without_the_readings_load_with_their_defaults(task_name)
 
   task = get_task(task_name)
   readings = tuple(rw.READINGS)
-  assert set(readings) == {"det_to_face", "det_max_stage", "angle_term_stage", "drop_distance"}, readings
+  assert set(readings) == {"det_to_face", "det_max_stage", "angle_term_stage", "c_release", "drop_distance"}, readings
   for k in range(1, len(readings) + 1):
     for lacking in itertools.combinations(readings, k):
       old = {key: v for key, v in task.reward.items() if key not in lacking}

@@ -150,9 +150,12 @@ def reference_state(data, a, eps, tip_radius, link_contact, start_side, stage, c
                            d["site_xmat"], link_contact, start_side, np.asarray(stage), sdf=sdf)
 
 
-def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dplane, dtop, dx, theta):
-  """One reward launch (pose arrays [w, NBODY, ...]); returns the outputs as NumPy."""
+def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dplane, dtop, dx, theta,
+                  touch=None):
+  """One reward launch (pose arrays [w, NBODY, ...]; touch [w, 4], none by default); returns the
+  outputs as NumPy."""
   nw = len(stage_out)
+  touch = np.zeros((nw, 4), np.int32) if touch is None else np.asarray(touch, np.int32)
   out = dict(reward=wp.zeros(nw, dtype=float, device=DEVICE), terms=wp.zeros((nw, 7), dtype=float, device=DEVICE),
              terminated=wp.zeros(nw, dtype=int, device=DEVICE), cause=wp.zeros(nw, dtype=int, device=DEVICE),
              success=wp.zeros(nw, dtype=int, device=DEVICE))
@@ -161,15 +164,16 @@ def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stag
             xmat=_arr(f32(xmat), wp.mat33), init_pos=_arr(f32(init_pos), wp.vec3),
             init_xmat=_arr(f32(init_xmat), wp.mat33), stage_out=_arr(np.asarray(stage_out, np.int32), int),
             dplane=_arr(f32(dplane), float), dtop=_arr(f32(dtop), float), dx=_arr(f32(dx), float),
-            theta=_arr(f32(theta), float), **out, device=DEVICE)
+            theta=_arr(f32(theta), float), touch=_arr(touch, int), **out, device=DEVICE)
   return {k: v.numpy() for k, v in out.items()}
 
 
-def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dplane, dtop, dx, theta):
+def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dplane, dtop, dx, theta, touch=None):
   """reference.reward on the same inputs, rounded to float32 as the kernel sees them."""
   d = lambda v: np.asarray(v, np.float32).astype(np.float64)
+  touch = np.zeros((len(stage_out), 4), np.int32) if touch is None else np.asarray(touch, np.int32)
   return ref.reward(params, f, d(xpos)[:, OBJECT_BODY], d(xmat)[:, OBJECT_BODY], d(init_pos), d(init_xmat),
-                    stage_out, d(dplane), d(dtop), d(dx), d(theta))
+                    stage_out, d(dplane), d(dtop), d(dx), d(theta), touch)
 
 
 def touching_links(rng, touch):

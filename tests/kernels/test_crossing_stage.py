@@ -120,9 +120,9 @@ def test_back_on_the_start_side_is_stage_0_and_pays_no_crossover(f, row):
     r = _reference(s, d, links, before, got, sdf=True)
     before = got["stage"]
     rew = launch_reward(params, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, got["stage_out"], got["dplane"],
-                        got["dtop"], got["dx"], got["theta"])
+                        got["dtop"], got["dx"], got["theta"], got["touch"])
     want = reference_reward(P, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, r["stage_out"], r["dplane"],
-                            r["dtop"], r["dx"], r["theta"])
+                            r["dtop"], r["dx"], r["theta"], r["touch"])
     np.testing.assert_allclose(rew["terms"], want["terms"], atol=1e-3 * P["w_att"] + 3e-6,
                                err_msg=msg(label, "terms vs the reference chain"))
     t = dict(zip(rw.TERM_NAMES, rew["terms"].T))
@@ -236,9 +236,9 @@ def test_down_the_far_side_without_going_over_the_top_is_stage_0(f):
     before = got["stage"]
     if paid:
       rew = launch_reward(params, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, got["stage_out"], got["dplane"],
-                          got["dtop"], got["dx"], got["theta"])
+                          got["dtop"], got["dx"], got["theta"], got["touch"])
       want = reference_reward(P, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, r["stage_out"], r["dplane"],
-                              r["dtop"], r["dx"], r["theta"])
+                              r["dtop"], r["dx"], r["theta"], r["touch"])
       np.testing.assert_allclose(rew["terms"], want["terms"], atol=1e-3 * P["w_att"] + 3e-6,
                                  err_msg=msg(label, "terms vs the reference chain"))
       t = dict(zip(rw.TERM_NAMES, rew["terms"].T))
@@ -279,7 +279,7 @@ def test_rounding_the_far_rim_after_the_top_is_still_over_the_top(f):
     r = _reference(s, d, links, before, got)
     before = got["stage"]
     rew = launch_reward(params, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, got["stage_out"], got["dplane"],
-                        got["dtop"], got["dx"], got["theta"])
+                        got["dtop"], got["dx"], got["theta"], got["touch"])
     t = dict(zip(rw.TERM_NAMES, rew["terms"].T))
     want_x = {0: 0.0, 1: P["c_X1"], 3: P["c_X1"] + P["c_X2"]}[now]
     np.testing.assert_allclose(t["X"], want_x, atol=1e-7, err_msg=msg(label, "r_X"))

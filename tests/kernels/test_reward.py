@@ -78,7 +78,8 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
   import re
 
   assert rw.READINGS == {"det_to_face": ref.DET_TO_FACE, "det_max_stage": ref.DET_MAX_STAGE,
-                         "angle_term_stage": ref.ANGLE_TERM_STAGE, "drop_distance": ref.DROP_DISTANCE}, \
+                         "angle_term_stage": ref.ANGLE_TERM_STAGE, "c_release": ref.C_RELEASE,
+                         "drop_distance": ref.DROP_DISTANCE}, \
     msg(rw.READINGS)
   for row, make in (("abc", rw.params_abc), ("d", rw.params_d)):
     full = rw.params_to_dict(make())
@@ -88,7 +89,7 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
         cfg = {key: v for key, v in full.items() if key not in lacking}
         assert rw.params_to_dict(rw.make_params(**cfg)) == full, msg(row, "lacking", lacking)
     # given ones win over the defaults
-    other = dict(det_to_face=0.25, det_max_stage=0.0, angle_term_stage=3.0, drop_distance=0.03)
+    other = dict(det_to_face=0.25, det_max_stage=0.0, angle_term_stage=3.0, c_release=0.05, drop_distance=0.03)
     assert rw.params_to_dict(rw.make_params(**{**rw.TABLE_II[row], **other})) == {**full, **other}, msg(row)
   fields = re.escape("fields are " + ", ".join(rw.PARAM_NAMES))
   full = rw.params_to_dict(rw.params_abc())
@@ -106,8 +107,8 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
 
 def random_reward_inputs(rng, nw):
   """Random poses and contact-state outputs at every stage: (xpos, xmat, init_pos, init_mat,
-  stage, dplane, dtop, dx, theta); dplane = max(|dz| - r, 0) of random heights dz and tip radii
-  r (0 in about a third of the worlds), dtop >= |dz|."""
+  stage, dplane, dtop, dx, theta, touch); dplane = max(|dz| - r, 0) of random heights dz and tip
+  radii r (0 in about a third of the worlds), dtop >= |dz|; each finger touches in about half."""
   init_pos = rng.uniform(-0.1, 0.1, (nw, 3))
   init_mat = ref.random_rotations(rng, nw)
   rel = np.stack([ref.rot_z(rng.uniform(-np.pi, np.pi)) @ ref.rot_x(rng.uniform(-0.3, 0.3))
@@ -122,7 +123,8 @@ def random_reward_inputs(rng, nw):
   dtop = np.hypot(dz, rng.uniform(0.0, 0.03, (nw, 4)) * (rng.random((nw, 4)) < 0.7))
   dx = rng.uniform(-0.005, 0.03, (nw, 4))
   theta = rng.uniform(0.0, 0.8, (nw, 4))
-  return xpos, xmat, init_pos, init_mat, stage, dplane, dtop, dx, theta
+  touch = (rng.random((nw, 4)) < 0.5).astype(np.int32)
+  return xpos, xmat, init_pos, init_mat, stage, dplane, dtop, dx, theta, touch
 
 
 def test_reward_matches_reference_on_random_worlds():
@@ -132,7 +134,7 @@ def test_reward_matches_reference_on_random_worlds():
   custom = dict(c_X1=rng.uniform(0, 1), c_X2=rng.uniform(0, 1), c_att=rng.uniform(0, 2), c_term=rng.uniform(0, 1),
                 theta1=rng.uniform(1.4, 2.4), theta2=rng.uniform(0.15, 0.3), w_det=rng.uniform(0, 3),
                 det_to_face=rng.uniform(0, 1), det_max_stage=float(rng.integers(0, 2)),
-                angle_term_stage=float(rng.integers(2, 4)), w_att=rng.uniform(0, 3),
+                angle_term_stage=float(rng.integers(2, 4)), c_release=rng.uniform(0, 0.5), w_att=rng.uniform(0, 3),
                 w_dir=rng.uniform(0, 1), w_rot=rng.uniform(0, 1), w_pos=rng.uniform(0, 1),
                 drop_distance=rng.uniform(0.02, 0.045))
   rows.append(("custom", rw.params_abc(**custom), custom))
@@ -200,6 +202,35 @@ def test_det_max_stage_sets_the_stages_that_pay_r_det(det_max_stage):
           cut = dplane[:, f] == 0.0
           assert np.all(got[cut] == 0.0) and np.sum(cut & (stage <= det_max_stage)) >= 10, \
             msg(tag, "r_det with dplane == 0")
+
+
+def test_c_release_charges_each_step_the_crossing_finger_touches_while_r_det_is_paid():
+  """The det term less c_release exactly where F touches at s <= det_max_stage, and nothing else
+  changed; against the reference on random worlds, for both det_max_stage values."""
+  rng = rng_for("c_release")
+  nw = 400
+  for row in ("abc", "d"):
+    for max_stage in (0.0, 1.0):
+      c = rng.uniform(0.05, 0.5)
+      base = ROWS[row](det_max_stage=max_stage)
+      params = ROWS[row](det_max_stage=max_stage, c_release=c)
+      P = {**ref.table_params(row), "det_max_stage": max_stage, "c_release": c}
+      for f in range(4):
+        inputs = random_reward_inputs(rng, nw)
+        stage, touch = inputs[4], inputs[9]
+        tag = f"row {row}, det_max_stage {max_stage}, c_release {c:.3f}, crossing finger {f}"
+        got = launch_reward(params, f, *inputs)
+        without = launch_reward(base, f, *inputs)
+        want = reference_reward(P, f, *inputs)
+        np.testing.assert_allclose(got["terms"][:, 0], want["terms"][:, 0], atol=3e-6, err_msg=msg(tag, "vs the reference"))
+        charged = (stage <= max_stage) & (touch[:, f] != 0)
+        assert charged.sum() > 0.05 * nw and (~charged).sum() > 0.5 * nw, msg(tag, "cases not covered", charged.sum())
+        diff = got["terms"][:, 0] - without["terms"][:, 0]
+        np.testing.assert_allclose(diff[charged], -c, atol=3e-6, err_msg=msg(tag, "charged worlds"))
+        assert np.all(diff[~charged] == 0.0), msg(tag, "charged where F does not touch or r_det is not paid")
+        np.testing.assert_array_equal(got["terms"][:, 1:], without["terms"][:, 1:], err_msg=msg(tag, "other terms"))
+        for k in ("terminated", "cause", "success"):
+          np.testing.assert_array_equal(got[k], without[k], err_msg=msg(tag, k))
 
 
 @pytest.mark.parametrize("angle_term_stage", [2.0, 3.0])
@@ -434,12 +465,12 @@ def test_crossing_trajectory_gives_the_step_wise_reward(crossing_finger, row, fa
     assert np.all(got["stage_out"] == expect), msg(tag, "stage now", got["stage_out"])
     np.testing.assert_array_equal(got["stage"], reached, err_msg=msg(tag, "stage reached"))
     rew = launch_reward(params, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, got["stage_out"], got["dplane"],
-                        got["dtop"], got["dx"], got["theta"])
+                        got["dtop"], got["dx"], got["theta"], got["touch"])
     rs = reference_state(d, s.a, s.eps, s.tip_radius, links, s.start_side, prev, f)
     np.testing.assert_array_equal(rs["stage_out"], expect, err_msg=msg(tag, "reference stage"))
     prev = got["stage"]
     want = reference_reward(P, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, rs["stage_out"], rs["dplane"],
-                            rs["dtop"], rs["dx"], rs["theta"])
+                            rs["dtop"], rs["dx"], rs["theta"], rs["touch"])
     np.testing.assert_allclose(rew["terms"], want["terms"], atol=1e-3 * max(P["w_att"], 1e-3) + 3e-6,
                                err_msg=msg(tag, "terms vs the reference chain"))
     np.testing.assert_allclose(rew["reward"], rew["terms"].sum(axis=1), atol=1e-6, err_msg=msg(tag, "reward != sum"))

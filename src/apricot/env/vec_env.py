@@ -245,7 +245,7 @@ class ApricotEnv:
       rw.reward(params=self.params, crossing_finger=self.cfg.crossing_finger, object_body=s.object_body,
                 xpos=d.xpos, xmat=d.xmat, init_pos=self._init_pos, init_xmat=self._init_xmat,
                 stage_out=self._stage_out, dplane=self._dplane, dtop=self._dtop, dx=self._dx, theta=self._theta,
-                **outputs, device=s.device)
+                touch=self._touch, **outputs, device=s.device)
 
   def episode(self) -> None:
     """Phase 4: episode clock, broken-world check and reset draws, masked resets from the bank,
