@@ -7,10 +7,11 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
   r_det  = -d^z_F at s <= det_max_stage (default 1: until the crossover is done), else 0;
            d^z_F is the distance from the upper surface to the finger, taken from the tip's
            surface (contact_state's dplane). det_to_face = k mixes in the distance from the
-           tip to the top face: -((1 - k) dplane_F + k dtop_F). The det term also charges
-           c_release for every step F touches the object while r_det is paid (0 by default:
+           tip to the top face: -((1 - k) dplane_F + k dtop_F). The det term also pays
+           c_release for every step F is off the object while r_det is paid (0 by default:
            not in the paper), so that a finger lets go before it lifts instead of dragging the
-           object up with it.
+           object up with it; a bonus, not a cost for touching, which would make ending the
+           episode pay.
   r_X    = 0 (s = 0), c_X1 (s = 1), c_X1 + c_X2 (s >= 2)       (crossover)
   r_att  = 0 (s < 2), -dx_F (s = 2), -dx_F + c_att (s = 3)      (attach)
   r_dir  = -sum_{f != F} theta_f at s < 2, -sum_f theta_f once F spans below the upper
@@ -81,8 +82,8 @@ class RewardParams:
   """theta_F counts towards the theta1 termination from this stage on: 2 (default), once F spans
   below the upper surface, as in r_dir; 3, once it is attached."""
   c_release: float
-  """paid (as a cost, in the det term) each step the crossing finger touches the object while
-  r_det is paid; 0 (default) never."""
+  """paid (in the det term) each step the crossing finger is off the object while r_det is
+  paid; 0 (default) never."""
   w_att: float
   w_dir: float
   w_rot: float
@@ -218,7 +219,7 @@ def _reward(
   if float(s) <= params.det_max_stage:
     k = params.det_to_face
     r_det = -((1.0 - k) * dplane[worldid, fing] + k * dtop[worldid, fing])
-    if touch[worldid, fing] != 0:
+    if touch[worldid, fing] == 0:
       release = params.c_release
 
   r_x = float(0.0)
@@ -259,7 +260,7 @@ def _reward(
   if c != 0:
     r_term = -params.c_term
 
-  t_det = params.w_det * r_det - release
+  t_det = params.w_det * r_det + release
   t_att = params.w_att * r_att
   t_dir = params.w_dir * r_dir
   t_rot = params.w_rot * r_rot

@@ -25,7 +25,7 @@ DROP_DISTANCE = 0.04
 DET_TO_FACE = 0.0  # our default: r_det on d^z_F, the upper surface's plane to the tip's surface
 DET_MAX_STAGE = 1.0  # our default: r_det until the crossover is done (stages 0 and 1)
 ANGLE_TERM_STAGE = 2.0  # our default: theta_F in the finger-angle termination from stage 2, as in r_dir
-C_RELEASE = 0.0  # our default: touching while detaching costs nothing extra
+C_RELEASE = 0.0  # our default: letting go while detaching earns nothing extra
 
 
 def table_params(row: str) -> dict[str, float]:
@@ -384,8 +384,8 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   k = P["det_to_face"]  # 1: the distance to the top face; 0: d^z_F
   paid = s <= P["det_max_stage"]  # until the crossover is done, by default
   r_det = np.where(paid, -(1.0 - k) * dplane[:, f] - k * dtop[:, f], 0.0)
-  # c_release: a cost for each step F still touches the object while r_det is paid
-  release = np.where(paid & (np.asarray(touch)[:, f] != 0), P["c_release"], 0.0)
+  # c_release: a bonus for each step F is off the object while r_det is paid
+  release = np.where(paid & (np.asarray(touch)[:, f] == 0), P["c_release"], 0.0)
   r_x = np.select([s == 0, s == 1], [0.0, P["c_X1"]], P["c_X1"] + P["c_X2"])
   r_att = np.select([s < 2, s == 2], [0.0, -dx[:, f]], -dx[:, f] + P["c_att"])
   others = [g for g in range(4) if g != f]
@@ -402,7 +402,7 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)
   terminated = (cause != 0).astype(np.int32)
   r_term = np.where(terminated == 1, -P["c_term"], P["c_term"])
-  terms = np.stack([P["w_det"] * r_det - release, r_x, P["w_att"] * r_att, P["w_dir"] * r_dir, P["w_rot"] * r_rot,
+  terms = np.stack([P["w_det"] * r_det + release, r_x, P["w_att"] * r_att, P["w_dir"] * r_dir, P["w_rot"] * r_rot,
                     P["w_pos"] * r_pos, r_term], axis=1)
   assert terms.shape == (nw, 7)
   return dict(reward=terms.sum(axis=1), terms=terms, terminated=terminated, cause=cause,

@@ -38,7 +38,7 @@ TASK_READINGS = {("primitive_b", "angle_term_stage"): 3.0}
   ("det_to_face", 0.0, 1, "primitive_a"),  # 1: r_det on the distance to the top face
   ("det_max_stage", 1.0, 0, "primitive_c"),  # 0: r_det before the crossover only
   ("angle_term_stage", 2.0, 3, "primitive_d"),  # 3: theta_F in the finger-angle termination once attached
-  ("c_release", 0.0, 1, "primitive_b"),  # 1: a cost for each step the thumb touches while detaching
+  ("c_release", 0.0, 1, "primitive_b"),  # 1: a bonus for each step the thumb is off the object while detaching
 ])
 def test_reward_options_are_task_settings(field, default, value, task_name):
   """Every primitive's reward carries the option at its default; `--set reward.F=V` (int or

@@ -204,9 +204,9 @@ def test_det_max_stage_sets_the_stages_that_pay_r_det(det_max_stage):
             msg(tag, "r_det with dplane == 0")
 
 
-def test_c_release_charges_each_step_the_crossing_finger_touches_while_r_det_is_paid():
-  """The det term less c_release exactly where F touches at s <= det_max_stage, and nothing else
-  changed; against the reference on random worlds, for both det_max_stage values."""
+def test_c_release_pays_each_step_the_crossing_finger_is_off_the_object_while_r_det_is_paid():
+  """The det term plus c_release exactly where F does not touch at s <= det_max_stage, and
+  nothing else changed; against the reference on random worlds, for both det_max_stage values."""
   rng = rng_for("c_release")
   nw = 400
   for row in ("abc", "d"):
@@ -223,11 +223,11 @@ def test_c_release_charges_each_step_the_crossing_finger_touches_while_r_det_is_
         without = launch_reward(base, f, *inputs)
         want = reference_reward(P, f, *inputs)
         np.testing.assert_allclose(got["terms"][:, 0], want["terms"][:, 0], atol=3e-6, err_msg=msg(tag, "vs the reference"))
-        charged = (stage <= max_stage) & (touch[:, f] != 0)
-        assert charged.sum() > 0.05 * nw and (~charged).sum() > 0.5 * nw, msg(tag, "cases not covered", charged.sum())
+        paid_now = (stage <= max_stage) & (touch[:, f] == 0)
+        assert paid_now.sum() > 0.05 * nw and (~paid_now).sum() > 0.5 * nw, msg(tag, "cases not covered", paid_now.sum())
         diff = got["terms"][:, 0] - without["terms"][:, 0]
-        np.testing.assert_allclose(diff[charged], -c, atol=3e-6, err_msg=msg(tag, "charged worlds"))
-        assert np.all(diff[~charged] == 0.0), msg(tag, "charged where F does not touch or r_det is not paid")
+        np.testing.assert_allclose(diff[paid_now], c, atol=3e-6, err_msg=msg(tag, "paid worlds"))
+        assert np.all(diff[~paid_now] == 0.0), msg(tag, "paid where F touches or r_det is not paid")
         np.testing.assert_array_equal(got["terms"][:, 1:], without["terms"][:, 1:], err_msg=msg(tag, "other terms"))
         for k in ("terminated", "cause", "success"):
           np.testing.assert_array_equal(got[k], without[k], err_msg=msg(tag, k))
