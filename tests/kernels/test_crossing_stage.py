@@ -276,7 +276,7 @@ def test_rounding_the_far_rim_after_the_top_is_still_over_the_top(f):
     d, links, got = s.step(tips, 0.1, EVERYONE, f_links=(0, 0, 1))
     assert np.all(got["stage_out"] == now) and np.all(got["stage"] == reached), \
       msg(label, "stage now", got["stage_out"], "reached", got["stage"])
-    r = _reference(s, d, links, before, got)
+    _reference(s, d, links, before, got)
     before = got["stage"]
     rew = launch_reward(params, f, d["xpos"], d["xmat"], s.init_pos, s.init_xmat, got["stage_out"], got["dplane"],
                         got["dtop"], got["dx"], got["theta"], got["touch"])
