@@ -121,8 +121,8 @@ DEFAULT_CHANGES = {
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "c_release": 0.0,
             "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
-done; theta_F in the theta1 termination as in r_dir; no cost for touching while detaching; the
-drop distance."""
+done; theta_F in the theta1 termination as in r_dir; no bonus for letting go while detaching;
+the drop distance."""
 
 
 def make_params(**values: float) -> RewardParams:

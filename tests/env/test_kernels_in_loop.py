@@ -52,7 +52,8 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_
   rw.reward(params=env.params, crossing_finger=env.cfg.crossing_finger, object_body=s.object_body, xpos=d.xpos,
             xmat=d.xmat, init_pos=wp.array(init_pos, dtype=wp.vec3, device="cpu"),
             init_xmat=wp.array(init_xmat, dtype=wp.mat33, device="cpu"), stage_out=outs["stage_out"],
-            dplane=outs["dplane"], dtop=outs["dtop"], dx=outs["dx"], theta=outs["theta"], touch=outs["touch"], reward=reward, terms=terms,
+            dplane=outs["dplane"], dtop=outs["dtop"], dx=outs["dx"], theta=outs["theta"], touch=outs["touch"],
+            reward=reward, terms=terms,
             terminated=term, cause=cause, success=success, device="cpu")
   np.testing.assert_array_equal(reward.numpy()[keep], env.rewards.numpy()[keep])
   np.testing.assert_array_equal(terms.numpy()[keep], env.terms.numpy()[keep])

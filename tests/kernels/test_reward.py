@@ -222,9 +222,11 @@ def test_c_release_pays_each_step_the_crossing_finger_is_off_the_object_while_r_
         got = launch_reward(params, f, *inputs)
         without = launch_reward(base, f, *inputs)
         want = reference_reward(P, f, *inputs)
-        np.testing.assert_allclose(got["terms"][:, 0], want["terms"][:, 0], atol=3e-6, err_msg=msg(tag, "vs the reference"))
+        np.testing.assert_allclose(got["terms"][:, 0], want["terms"][:, 0], atol=3e-6,
+                                   err_msg=msg(tag, "vs the reference"))
         paid_now = (stage <= max_stage) & (touch[:, f] == 0)
-        assert paid_now.sum() > 0.05 * nw and (~paid_now).sum() > 0.5 * nw, msg(tag, "cases not covered", paid_now.sum())
+        assert paid_now.sum() > 0.05 * nw and (~paid_now).sum() > 0.5 * nw, \
+          msg(tag, "cases not covered", paid_now.sum())
         diff = got["terms"][:, 0] - without["terms"][:, 0]
         np.testing.assert_allclose(diff[paid_now], c, atol=3e-6, err_msg=msg(tag, "paid worlds"))
         assert np.all(diff[~paid_now] == 0.0), msg(tag, "paid where F touches or r_det is not paid")
