@@ -37,7 +37,8 @@ def fake_env(n: int = 8, capacity: int = 16):
 
 def test_harvest_keeps_only_held_crossing_states_of_the_right_stage_and_side():
   env, calls = fake_env(9)
-  cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, own_share=0.4))
+  cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, own_share=0.4,
+                                         intake=1.0))
   assert env.step_hooks == [cur.harvest]
   env.stage[:] = torch.tensor([1, 1, 2, 2, 2, 2, 0, 2, 2], dtype=torch.int32)
   env.order_ok[8] = 0  # down the far side past a neighbour (out of clockwise order): a dead end
@@ -56,7 +57,8 @@ def test_harvest_keeps_only_held_crossing_states_of_the_right_stage_and_side():
   assert figures["Curriculum/archive_size"] == 3 and figures["Curriculum/harvested"] == 3
   (qpos, _, _, _, shape_id, start_side, stage, weight), share = calls[-1]
   assert share == pytest.approx(0.6) and sorted(stage.tolist()) == [1, 2, 2]  # stage = the highest reached
-  assert torch.allclose(weight, torch.full((3,), 0.25))  # untried starts
+  assert torch.allclose(cur.weights(), torch.full((3,), 0.25))  # untried starts
+  assert torch.allclose(weight, torch.ones(3))  # each alone in its shape: it takes all of the shape's draws
   cur.after_iteration()  # nothing new harvested: the slots were emptied
   assert len(cur.archive["qpos"]) == 3
 
@@ -66,7 +68,8 @@ def test_weights_follow_the_recorded_outcomes():
   half, rare, never, always = (float(start_weight(torch.tensor(s), torch.tensor(8.0), 0.02)) for s in (4.0, 1.0, 0.0, 8.0))
   assert half > rare > never and never == pytest.approx(always) and never >= 0.02
   env, calls = fake_env()
-  cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, memory=8.0))
+  cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, memory=8.0,
+                                         intake=1.0))
   env.stage[:3] = torch.tensor([2, 2, 2], dtype=torch.int32)
   cur.harvest(env)
   cur.after_iteration()
@@ -78,14 +81,15 @@ def test_weights_follow_the_recorded_outcomes():
   a = cur.archive
   assert a["episodes"].tolist() == pytest.approx([4.0, 8.0, 0.0])  # 20 episodes fade to the memory of 8
   assert a["successes"].tolist() == pytest.approx([2.0, 0.0, 0.0])
-  w = calls[-1][0][-1]
+  w = cur.weights()
   assert float(w[0]) == pytest.approx(float(w[2]), abs=1e-6) and w[2] > w[1]  # half succeeded ~ untried > never
   assert float(stats.row_episodes.sum()) == 0.0  # the counts were consumed
 
 
 def test_a_full_archive_keeps_the_most_learnable_starts():
   env, _ = fake_env(n=8, capacity=4)
-  cur = Curriculum(env, CurriculumConfig(capacity=4, refresh_every=1, harvest_probability=1.0))
+  cur = Curriculum(env, CurriculumConfig(capacity=4, refresh_every=1, harvest_probability=1.0, intake=1.0,
+                                         far_side_share=1.0))
   env.stage[:4] = 2
   cur.harvest(env)
   cur.after_iteration()
@@ -99,8 +103,43 @@ def test_a_full_archive_keeps_the_most_learnable_starts():
   assert kept == [0.0, 15.0, 20.0, 25.0]  # the 4/8 and 3/8 starts and the two untried ones
 
 
+def test_the_kinds_keep_their_shares_of_the_capacity_and_the_draws():
+  """A policy lying over the top harvests that kind in every world: it neither evicts the few
+  far-side states nor takes their share of the draws, and each refresh takes in at most
+  `intake` of a kind's capacity."""
+  env, calls = fake_env(n=8, capacity=16)
+  cfg = CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, far_side_share=0.25, intake=0.5)
+  assert (cfg.kind_capacity(OVER_TOP), cfg.kind_capacity(FAR_SIDE)) == (12, 4)
+  cur = Curriculum(env, cfg)
+  env.stage[:] = 2
+  env.stage[[0, 3]] = 1  # worlds 0 and 3 (shapes 0 and 0) over the top, the rest down the far side
+  cur.harvest(env)
+  cur.after_iteration()
+  a = cur.archive
+  assert int((a["kind"] == FAR_SIDE).sum()) == 2  # 6 harvested, intake 0.5 of 4
+  assert int((a["kind"] == OVER_TOP).sum()) == 2
+  far_rows = set(a["qpos"][a["kind"] == FAR_SIDE, 0].tolist())
+  env.stage[:] = 1  # now every world lies over the top
+  for _ in range(5):
+    cur.harvest(env)
+    cur.after_iteration()
+  a = cur.archive
+  assert int((a["kind"] == OVER_TOP).sum()) == 12  # filled, 6 at most per refresh
+  assert set(a["qpos"][a["kind"] == FAR_SIDE, 0].tolist()) == far_rows  # the far side kept
+  weight, checked = calls[-1][0][-1], 0
+  for shape in range(3):  # every shape has over-top states now; those with far-side ones give them 1/4
+    mine = a["shape_id"] == shape
+    far = mine & (a["kind"] == FAR_SIDE)
+    assert bool((mine & (a["kind"] == OVER_TOP)).any())
+    if far.any():
+      assert float(weight[far].sum() / weight[mine].sum()) == pytest.approx(0.25)
+      checked += 1
+  assert checked >= 1
+
+
 def test_bad_settings_are_one_error():
-  for bad in (dict(own_share=0.0), dict(own_share=1.5), dict(capacity=0)):
+  for bad in (dict(own_share=0.0), dict(own_share=1.5), dict(capacity=0), dict(far_side_share=-0.1),
+              dict(far_side_share=1.2), dict(intake=0.0), dict(intake=2.0)):
     with pytest.raises(ApricotError):
       CurriculumConfig(**bad)
   env, _ = fake_env(capacity=2)
@@ -110,7 +149,7 @@ def test_bad_settings_are_one_error():
 
 def test_state_round_trips():
   env, calls = fake_env()
-  cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0))
+  cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, intake=1.0))
   env.stage[:5] = 2
   cur.harvest(env)
   cur.after_iteration()

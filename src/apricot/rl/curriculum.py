@@ -6,8 +6,10 @@ object held — the crossing finger over the top past the mid-plane, or down the
 in an archive on the device, and a share of the episodes restarts from them (reverse curriculum,
 Florensa et al. 2017; an archive of visited states, as Go-Explore keeps). Each archived start
 tracks how often the policy succeeds from it, and starts are drawn with weight p(1 − p): the ones
-it succeeds from about half the time (as SGS's balanced sampler does). The rest of the episodes,
-at least `own_share` of them, start from the task's own bank: those are the figures that count.
+it succeeds from about half the time (as SGS's balanced sampler does). The two kinds of state are
+kept and drawn in set shares: a policy that lies over the top harvests that kind by the thousand
+while the far side, where the attach is learnt, stays rare. The rest of the episodes, at least
+`own_share` of them, start from the task's own bank: those are the figures that count.
 
 Harvesting is torch work on the device after each env step (no host round trip in the captured
 step); merging the harvest, re-weighting and handing the archive to the env happen between
@@ -44,12 +46,31 @@ class CurriculumConfig:
   """Episodes an archived start's success estimate remembers (older outcomes fade)."""
   min_weight: float = 0.02
   """Floor of a start's weight p(1 − p), so that solved or hopeless starts are still drawn now and then."""
+  far_side_share: float = 0.5
+  """Of the archive's episodes, the share that starts down the far side (the rest over the top),
+  in every shape whose archive holds both kinds; also the far side's share of the capacity."""
+  intake: float = 0.125
+  """Newly harvested states that join a kind per refresh, at most, as a share of the kind's
+  capacity (a random subset beyond it). At 32,768 worlds one refresh harvests about a third of
+  the capacity; without a bound the archive would turn over before its starts' outcomes are known."""
 
   def __post_init__(self):
     if not 0.0 < self.own_share <= 1.0:
       raise ApricotError(f"the own-bank share must be in (0, 1], got {self.own_share}")
     if self.capacity <= 0 or self.refresh_every <= 0:
       raise ApricotError("the curriculum's capacity and refresh interval must be positive")
+    if not 0.0 <= self.far_side_share <= 1.0:
+      raise ApricotError(f"the far-side share must be in [0, 1], got {self.far_side_share}")
+    if not 0.0 < self.intake <= 1.0:
+      raise ApricotError(f"the curriculum's intake must be in (0, 1], got {self.intake}")
+
+  def kind_share(self, kind: int) -> float:
+    return self.far_side_share if kind == FAR_SIDE else 1.0 - self.far_side_share
+
+  def kind_capacity(self, kind: int) -> int:
+    """Archived states of one kind at most (the two add up to `capacity`)."""
+    far = round(self.capacity * self.far_side_share)
+    return far if kind == FAR_SIDE else self.capacity - far
 
 
 def start_weight(successes: torch.Tensor, episodes: torch.Tensor, floor: float) -> torch.Tensor:
@@ -135,7 +156,7 @@ class Curriculum:
     new = {"qpos": t(bank.qpos), "qvel": t(bank.qvel), "ctrl": t(bank.ctrl), "contacts": t(bank.contacts, torch.int32),
            "start_side": t(bank.start_side), "shape_id": t(bank.shape_id, torch.int64),
            "kind": (t(bank.stage, torch.int64) - 1).clamp(0, 1)}
-    self._merge(new)
+    self._merge(new, bounded_intake=False)
     self._publish()
     return len(rows)
 
@@ -149,27 +170,61 @@ class Curriculum:
     self.slot_valid.zero_()
     return len(new["qpos"])
 
-  def _merge(self, new: dict) -> None:
-    """Append untried states (weight 0.25); beyond capacity keep the highest-weighted ones,
-    ties broken at random."""
+  def _merge(self, new: dict, bounded_intake: bool = True) -> None:
+    """Append untried states (weight 0.25), at most `intake` of a kind's capacity per refresh
+    (a random subset); beyond a kind's capacity keep its highest-weighted states, ties broken
+    at random."""
     count, dev = len(new["qpos"]), self.env.device
     new["episodes"], new["successes"] = torch.zeros(count, device=dev), torch.zeros(count, device=dev)
-    merged = {k: torch.cat([self.archive[k], new[k]]) for k in self.archive}
-    if len(merged["qpos"]) > self.cfg.capacity:
-      score = self.weights(merged) + 1e-4 * torch.rand(len(merged["qpos"]), generator=self.generator, device=dev)
-      keep = torch.topk(score, self.cfg.capacity).indices
-      merged = {k: v[keep] for k, v in merged.items()}
-    self.archive = merged
+    if bounded_intake:
+      keep = []
+      for kind in range(len(KINDS)):
+        rows = torch.nonzero(new["kind"] == kind).squeeze(1)
+        most = max(1, int(self.cfg.intake * self.cfg.kind_capacity(kind)))
+        if len(rows) > most:
+          rows = rows[torch.randperm(len(rows), generator=self.generator, device=dev)[:most]]
+        keep.append(rows)
+      rows = torch.cat(keep)
+      new = {k: v[rows] for k, v in new.items()}
+    self.archive = self._fit({k: torch.cat([self.archive[k], new[k]]) for k in self.archive})
+
+  def _fit(self, archive: dict) -> dict:
+    """The archive within each kind's capacity: the highest-weighted states, ties at random."""
+    keep = []
+    for kind in range(len(KINDS)):
+      rows = torch.nonzero(archive["kind"] == kind).squeeze(1)
+      cap = self.cfg.kind_capacity(kind)
+      if len(rows) > cap:
+        score = self.weights(archive)[rows] + 1e-4 * torch.rand(len(rows), generator=self.generator,
+                                                                device=rows.device)
+        rows = rows[torch.topk(score, cap).indices]
+      keep.append(rows)
+    rows = torch.cat(keep)
+    return {k: v[rows] for k, v in archive.items()}
 
   def weights(self, archive: dict | None = None) -> torch.Tensor:
     a = self.archive if archive is None else archive
     return start_weight(a["successes"], a["episodes"], self.cfg.min_weight)
 
+  def draw_weights(self) -> torch.Tensor:
+    """The weights the env draws by (per world shape): p(1 − p) within each kind, the kinds
+    scaled to their shares of the shape's draws (a kind the shape lacks leaves its share to
+    the other)."""
+    a, w = self.archive, self.weights()
+    if not len(w):
+      return w
+    key = 2 * a["shape_id"] + a["kind"]
+    total = torch.zeros(2 * (int(a["shape_id"].max()) + 1), device=w.device).scatter_add_(0, key, w).view(-1, 2)
+    share = torch.tensor([self.cfg.kind_share(k) for k in range(len(KINDS))], device=w.device)
+    mix = (total > 0).float() * share
+    mix = mix / mix.sum(dim=1, keepdim=True).clamp(min=1e-12)
+    return w / total.view(-1)[key] * mix.view(-1)[key]
+
   def _publish(self) -> None:
     a = self.archive
     stage = (a["kind"] + 1).to(torch.int32)  # the highest stage the state has reached: 1 or 2
     self.env.set_archive(a["qpos"], a["qvel"], a["ctrl"], a["contacts"], a["shape_id"], a["start_side"], stage,
-                         self.weights(), share=1.0 - self.cfg.own_share)
+                         self.draw_weights(), share=1.0 - self.cfg.own_share)
 
   def figures(self, harvested: int = 0) -> dict[str, float]:
     a = self.archive
@@ -198,8 +253,5 @@ class Curriculum:
       ok = False
     if not ok:
       raise ApricotError("the checkpoint's curriculum state is malformed")
-    if size > self.cfg.capacity:
-      keep = torch.topk(self.weights(archive), self.cfg.capacity).indices
-      archive = {k: v[keep] for k, v in archive.items()}
-    self.archive, self.iterations = archive, int(state.get("iterations", 0))
+    self.archive, self.iterations = self._fit(archive), int(state.get("iterations", 0))
     self._publish()
