@@ -46,9 +46,11 @@ class CurriculumConfig:
   """Episodes an archived start's success estimate remembers (older outcomes fade)."""
   min_weight: float = 0.02
   """Floor of a start's weight p(1 − p), so that solved or hopeless starts are still drawn now and then."""
-  far_side_share: float = 0.5
+  far_side_share: float = 0.2
   """Of the archive's episodes, the share that starts down the far side (the rest over the top),
-  in every shape whose archive holds both kinds; also the far side's share of the capacity."""
+  in every shape whose archive holds both kinds; also the far side's share of the capacity.
+  0.2 is what the archive held while the CPU's runs learnt the primitive; at 0.5 the policy
+  learnt the attach from the far side but not to detach from the grasp (docs/training.md)."""
   intake: float = 0.125
   """Newly harvested states that join a kind per refresh, at most, as a share of the kind's
   capacity (a random subset beyond it). At 32,768 worlds one refresh harvests about a third of
