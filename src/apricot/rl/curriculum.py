@@ -25,6 +25,7 @@ import torch
 
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
+from apricot.sim.shapes import ALL_SHAPES
 
 OVER_TOP, FAR_SIDE = 0, 1
 """The two kinds of harvested state: over the top past the mid-plane (stage 1), down the far side (stage 2)."""
@@ -174,35 +175,26 @@ class Curriculum:
 
   def _merge(self, new: dict, bounded_intake: bool = True) -> None:
     """Append untried states (weight 0.25), at most `intake` of a kind's capacity per refresh
-    (a random subset); beyond a kind's capacity keep its highest-weighted states, ties broken
-    at random."""
+    (all untried alike: a random subset); beyond a kind's capacity keep its highest-weighted
+    states."""
     count, dev = len(new["qpos"]), self.env.device
     new["episodes"], new["successes"] = torch.zeros(count, device=dev), torch.zeros(count, device=dev)
     if bounded_intake:
-      keep = []
-      for kind in range(len(KINDS)):
-        rows = torch.nonzero(new["kind"] == kind).squeeze(1)
-        most = max(1, int(self.cfg.intake * self.cfg.kind_capacity(kind)))
-        if len(rows) > most:
-          rows = rows[torch.randperm(len(rows), generator=self.generator, device=dev)[:most]]
-        keep.append(rows)
-      rows = torch.cat(keep)
-      new = {k: v[rows] for k, v in new.items()}
-    self.archive = self._fit({k: torch.cat([self.archive[k], new[k]]) for k in self.archive})
+      new = self._within(new, lambda kind: max(1, int(self.cfg.intake * self.cfg.kind_capacity(kind))))
+    self.archive = self._within({k: torch.cat([self.archive[k], new[k]]) for k in self.archive},
+                                self.cfg.kind_capacity)
 
-  def _fit(self, archive: dict) -> dict:
-    """The archive within each kind's capacity: the highest-weighted states, ties at random."""
-    keep = []
+  def _within(self, states: dict, most) -> dict:
+    """Of each kind, the `most(kind)` highest-weighted states (all when fewer), ties broken at random."""
+    weight, keep = self.weights(states), []
     for kind in range(len(KINDS)):
-      rows = torch.nonzero(archive["kind"] == kind).squeeze(1)
-      cap = self.cfg.kind_capacity(kind)
-      if len(rows) > cap:
-        score = self.weights(archive)[rows] + 1e-4 * torch.rand(len(rows), generator=self.generator,
-                                                                device=rows.device)
-        rows = rows[torch.topk(score, cap).indices]
+      rows = torch.nonzero(states["kind"] == kind).squeeze(1)
+      if len(rows) > most(kind):
+        score = weight[rows] + 1e-4 * torch.rand(len(rows), generator=self.generator, device=rows.device)
+        rows = rows[torch.topk(score, most(kind)).indices]
       keep.append(rows)
     rows = torch.cat(keep)
-    return {k: v[rows] for k, v in archive.items()}
+    return {k: v[rows] for k, v in states.items()}
 
   def weights(self, archive: dict | None = None) -> torch.Tensor:
     a = self.archive if archive is None else archive
@@ -216,7 +208,7 @@ class Curriculum:
     if not len(w):
       return w
     key = 2 * a["shape_id"] + a["kind"]
-    total = torch.zeros(2 * (int(a["shape_id"].max()) + 1), device=w.device).scatter_add_(0, key, w).view(-1, 2)
+    total = torch.zeros(2 * len(ALL_SHAPES), device=w.device).scatter_add_(0, key, w).view(-1, 2)
     share = torch.tensor([self.cfg.kind_share(k) for k in range(len(KINDS))], device=w.device)
     mix = (total > 0).float() * share
     mix = mix / mix.sum(dim=1, keepdim=True).clamp(min=1e-12)
@@ -255,5 +247,6 @@ class Curriculum:
       ok = False
     if not ok:
       raise ApricotError("the checkpoint's curriculum state is malformed")
-    self.archive, self.iterations = self._fit(archive), int(state.get("iterations", 0))
+    self.archive = self._within(archive, self.cfg.kind_capacity)
+    self.iterations = int(state.get("iterations", 0))
     self._publish()
