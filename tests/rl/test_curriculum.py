@@ -26,25 +26,22 @@ def fake_env(n: int = 8, capacity: int = 16):
     cfg=SimpleNamespace(crossing_finger=R),
     sim=SimpleNamespace(mjm=SimpleNamespace(nq=5, nv=4, nu=3), world_shapes=np.arange(n) % 3,
                         qpos=torch.arange(n * 5, dtype=torch.float32).reshape(n, 5), qvel=torch.ones(n, 4),
-                        ctrl=torch.full((n, 3), 2.0), contacts=torch.zeros(n, 12, dtype=torch.int32),
-                        tip_radius=np.full(4, 0.01)),
+                        ctrl=torch.full((n, 3), 2.0), contacts=torch.zeros(n, 12, dtype=torch.int32)),
     dones=torch.zeros(n, dtype=torch.int32), terminated=torch.zeros(n, dtype=torch.int32),
     touch=torch.ones(n, 4, dtype=torch.int32), side=torch.ones(n, 4), start_side=-torch.ones(n, 4),
-    stage=torch.zeros(n, dtype=torch.int32), order_ok=torch.ones(n, dtype=torch.int32), dz=torch.full((n, 4), 0.02),
+    stage=torch.zeros(n, dtype=torch.int32), order_ok=torch.ones(n, dtype=torch.int32),
     episode_stats=SimpleNamespace(row_episodes=torch.zeros(10 + capacity), row_successes=torch.zeros(10 + capacity)),
     set_archive=lambda *args, share: set_calls.append((args, share)))
   return env, set_calls
 
 
 def test_harvest_keeps_only_held_crossing_states_of_the_right_stage_and_side():
-  env, calls = fake_env(10)
+  env, calls = fake_env(9)
   cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, own_share=0.4,
                                          intake=1.0))
   assert env.step_hooks == [cur.harvest]
-  env.stage[:] = torch.tensor([1, 1, 2, 2, 2, 2, 0, 2, 2, 2], dtype=torch.int32)
+  env.stage[:] = torch.tensor([1, 1, 2, 2, 2, 2, 0, 2, 2], dtype=torch.int32)
   env.order_ok[8] = 0  # down the far side past a neighbour (out of clockwise order): a dead end
-  env.dz[9, R] = 0.006  # past the rim but the tip (radius 0.01) not yet below the upper surface
-  env.dz[9, 0] = -0.05  # another finger's height does not matter
   env.side[1, R] = -1.0  # world 1: over the top, but still on its start side (not past the mid-plane)
   env.dones[3] = 1  # ended this step: its state is already the next episode's start
   env.terminated[4] = 1

@@ -92,7 +92,6 @@ class Curriculum:
     self.env, self.cfg = env, cfg
     self.finger = env.cfg.crossing_finger
     self.others = [f for f in range(4) if f != self.finger]
-    self.tip_radius = float(env.sim.tip_radius[self.finger])
     n, dev, m = env.num_envs, env.device, env.sim.mjm
     self.generator = torch.Generator(device=dev).manual_seed(seed + 977)
     z = lambda *s, dtype=torch.float32: torch.zeros(*s, dtype=dtype, device=dev)  # noqa: E731
@@ -111,15 +110,12 @@ class Curriculum:
   def harvest(self, env: ApricotEnv) -> None:
     """Keep this step's crossing states with the object held: not ended this step, not
     terminated, the three other fingers touching; over the top past the mid-plane, or down the
-    far side with the tips clockwise T, I, M, R (out of that order no attach ends the primitive)
-    and the crossing tip wholly below the upper surface, as the attach needs it: a finger that
-    lies over the top harvests rim states by the thousand, from which it goes back over the top.
+    far side with the tips clockwise T, I, M, R (out of that order no attach ends the primitive).
     (Done worlds already hold their next start; their state is not this step's.)"""
     f = self.finger
     held = (env.dones == 0) & (env.terminated == 0) & (env.touch[:, self.others] != 0).all(dim=1)
     past = env.side[:, f] * env.start_side[:, f] < 0
-    down = (env.stage == 2) & (env.order_ok != 0) & (env.dz[:, f] > self.tip_radius)
-    kinds = torch.stack([held & (env.stage == 1) & past, held & down], dim=1)
+    kinds = torch.stack([held & (env.stage == 1) & past, held & (env.stage == 2) & (env.order_ok != 0)], dim=1)
     draw = torch.rand(kinds.shape, generator=self.generator, device=env.device) < self.cfg.harvest_probability
     take = kinds & draw
     sim = env.sim
