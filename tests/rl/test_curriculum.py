@@ -30,6 +30,7 @@ def fake_env(n: int = 8, capacity: int = 16):
     dones=torch.zeros(n, dtype=torch.int32), terminated=torch.zeros(n, dtype=torch.int32),
     touch=torch.ones(n, 4, dtype=torch.int32), side=torch.ones(n, 4), start_side=-torch.ones(n, 4),
     stage=torch.zeros(n, dtype=torch.int32), order_ok=torch.ones(n, dtype=torch.int32),
+    dz=torch.linspace(0.001, 0.008, n).unsqueeze(1).repeat(1, 4),
     episode_stats=SimpleNamespace(row_episodes=torch.zeros(10 + capacity), row_successes=torch.zeros(10 + capacity)),
     set_archive=lambda *args, share: set_calls.append((args, share)))
   return env, set_calls
@@ -137,9 +138,58 @@ def test_the_kinds_keep_their_shares_of_the_capacity_and_the_draws():
   assert checked >= 1
 
 
+def test_seeds_stay_for_the_run_with_their_share_of_the_draws():
+  """Tried and failed, the posed seeds weigh less than any untried harvest; a kind filled with
+  harvest every refresh still keeps them, and they keep `seed_share` of their kind's draws."""
+  env, calls = fake_env(n=8, capacity=16)
+  cfg = CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, far_side_share=0.25, intake=1.0,
+                         seed_share=0.5)
+  cur = Curriculum(env, cfg)
+  n = 3
+  bank = SimpleNamespace(qpos=np.full((n, 5), -1.0, np.float32), qvel=np.ones((n, 4), np.float32),
+                         ctrl=np.zeros((n, 3), np.float32), contacts=np.ones((n, 12), np.int8),
+                         start_side=-np.ones((n, 4), np.float32), shape_id=np.zeros(n, np.int64),
+                         stage=np.array([2, 2, 1], np.int8))
+  assert cur.seed(bank) == 3
+  assert cur.figures()["Curriculum/seeds"] == 3
+  env.episode_stats.row_episodes[10:13] = 8.0  # tried 8 times each, never succeeded
+  env.stage[:] = 2  # every world down the far side, every refresh
+  for _ in range(4):
+    env.sim.qpos += 100.0  # fresh states
+    cur.harvest(env)
+    cur.after_iteration()
+  a = cur.archive
+  far = a["kind"] == FAR_SIDE
+  assert int(far.sum()) == cfg.kind_capacity(FAR_SIDE) == 4
+  assert int((far & a["posed"]).sum()) == 2 and bool((a["qpos"][a["posed"], 0] == -1.0).all())
+  assert float(cur.weights()[a["posed"] & far].max()) < 0.25  # outweighed by the untried harvest, yet kept
+  weight = calls[-1][0][-1]
+  shape0 = (a["shape_id"] == 0) & far
+  assert float(weight[shape0 & a["posed"]].sum() / weight[shape0].sum()) == pytest.approx(0.5)
+  assert bool((a["shape_id"][far & ~a["posed"]] == 0).any())  # the harvest's part of shape 0 is there
+
+
+def test_the_far_sides_intake_takes_the_deepest_states():
+  """A policy rounding the far rim harvests shallow far-side states by the thousand; beyond the
+  intake the deepest join, and the depth goes with the state."""
+  env, _ = fake_env(n=8, capacity=16)
+  cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, far_side_share=0.25,
+                                         intake=0.5))
+  env.stage[:] = 2
+  env.dz[:, R] = torch.tensor([0.004, 0.001, 0.009, 0.0005, 0.002, 0.007, 0.003, 0.0001])
+  env.dz[:, 0] = 1.0  # another finger's depth is not the crossing finger's
+  cur.harvest(env)
+  cur.after_iteration()
+  a = cur.archive
+  assert sorted(a["qpos"][:, 0].tolist()) == [10.0, 25.0]  # worlds 2 and 5: 9 and 7 mm deep
+  assert sorted(a["depth"].tolist()) == pytest.approx([0.007, 0.009])
+  assert cur.figures()["Curriculum/far_side_depth_mm"] == pytest.approx(8.0)
+
+
 def test_bad_settings_are_one_error():
   for bad in (dict(own_share=0.0), dict(own_share=1.5), dict(capacity=0), dict(far_side_share=-0.1),
-              dict(far_side_share=1.2), dict(intake=0.0), dict(intake=2.0)):
+              dict(far_side_share=1.2), dict(intake=0.0), dict(intake=2.0), dict(seed_share=-0.5),
+              dict(seed_share=1.5)):
     with pytest.raises(ApricotError):
       CurriculumConfig(**bad)
   env, _ = fake_env(capacity=2)
@@ -162,6 +212,10 @@ def test_state_round_trips():
   assert len(calls2) == 1 and again.iterations == cur.iterations
   with pytest.raises(ApricotError, match="malformed"):
     again.load_state_dict({"archive": {"qpos": torch.zeros(2, 5)}})
+  older = {**state, "archive": {k: v for k, v in state["archive"].items() if k not in ("depth", "posed")}}
+  again.load_state_dict(older)  # stored before depths and seed marks were kept: no seeds, depths unknown
+  assert len(again.archive["qpos"]) == len(cur.archive["qpos"]) and not bool(again.archive["posed"].any())
+  assert bool(again.archive["depth"].isnan().all())
 
 
 def test_the_env_draws_archived_starts_in_the_share_and_weights_asked_for(bank_report):

@@ -142,6 +142,8 @@ class ApricotEnv:
     self.side, self.touch, self.theta = t(self._side), t(self._touch), t(self._theta)
     self.order_ok = t(self._order_ok)
     """1 where, seen from above, the tips sit clockwise T, I, M, R (the desired contact-state's order)."""
+    self.dz = t(self._dz)
+    """How far each tip's centre is below the object's upper surface (m; > 0 below it)."""
     self.history, self.privileged = t(self._history), t(self._privileged)
     self.final_qpos, self.final_qvel, self.final_ctrl = t(self._final_qpos), t(self._final_qvel), t(self._final_ctrl)
     self.final_contacts, self.final_success = t(self._final_contacts), t(self._final_success)

@@ -8,7 +8,10 @@ Florensa et al. 2017; an archive of visited states, as Go-Explore keeps). Each a
 tracks how often the policy succeeds from it, and starts are drawn with weight p(1 − p): the ones
 it succeeds from about half the time (as SGS's balanced sampler does). The two kinds of state are
 kept and drawn in set shares: a policy that lies over the top harvests that kind by the thousand
-while the far side, where the attach is learnt, stays rare. The rest of the episodes, at least
+while the far side, where the attach is learnt, stays rare. For the same reason the posed seeds
+(`seed`) stay for the whole run with a set share of their kind's draws, and where a refresh
+harvests more far-side states than it takes in it takes the deepest: such a policy rounds the far
+rim by the thousand, and from the rim it goes back over the top. The rest of the episodes, at least
 `own_share` of them, start from the task's own bank: those are the figures that count.
 
 Harvesting is torch work on the device after each env step (no host round trip in the captured
@@ -54,8 +57,14 @@ class CurriculumConfig:
   learnt the attach from the far side but not to detach from the grasp (docs/training.md)."""
   intake: float = 0.125
   """Newly harvested states that join a kind per refresh, at most, as a share of the kind's
-  capacity (a random subset beyond it). At 32,768 worlds one refresh harvests about a third of
-  the capacity; without a bound the archive would turn over before its starts' outcomes are known."""
+  capacity (beyond it a random subset over the top, the deepest down the far side). At 32,768
+  worlds one refresh harvests about a third of the capacity; without a bound the archive would
+  turn over before its starts' outcomes are known."""
+  seed_share: float = 0.5
+  """Of a kind's draws in a shape, the share of the posed seeds (where the shape has both seeds
+  and harvested states of the kind), in [0, 1]. The seeds are never evicted: once tried and
+  failed they weigh less than any untried harvest, and at 32,768 worlds the harvest is what the
+  policy does most, so without a share the far side's seeds lost their place (docs/training.md, run 34)."""
 
   def __post_init__(self):
     if not 0.0 < self.own_share <= 1.0:
@@ -66,9 +75,15 @@ class CurriculumConfig:
       raise ApricotError(f"the far-side share must be in [0, 1], got {self.far_side_share}")
     if not 0.0 < self.intake <= 1.0:
       raise ApricotError(f"the curriculum's intake must be in (0, 1], got {self.intake}")
+    if not 0.0 <= self.seed_share <= 1.0:
+      raise ApricotError(f"the seeds' share must be in [0, 1], got {self.seed_share}")
 
   def kind_share(self, kind: int) -> float:
     return self.far_side_share if kind == FAR_SIDE else 1.0 - self.far_side_share
+
+  def part_share(self, posed: int) -> float:
+    """Of a kind's draws, the posed seeds' (posed = 1) or the harvest's (0)."""
+    return self.seed_share if posed else 1.0 - self.seed_share
 
   def kind_capacity(self, kind: int) -> int:
     """Archived states of one kind at most (the two add up to `capacity`)."""
@@ -96,12 +111,15 @@ class Curriculum:
     self.generator = torch.Generator(device=dev).manual_seed(seed + 977)
     z = lambda *s, dtype=torch.float32: torch.zeros(*s, dtype=dtype, device=dev)  # noqa: E731
     self.slots = {"qpos": z(n, 2, m.nq), "qvel": z(n, 2, m.nv), "ctrl": z(n, 2, m.nu),
-                  "contacts": z(n, 2, env.sim.contacts.shape[1], dtype=torch.int32), "start_side": z(n, 2, 4)}
+                  "contacts": z(n, 2, env.sim.contacts.shape[1], dtype=torch.int32), "start_side": z(n, 2, 4),
+                  "depth": z(n, 2)}
     self.slot_valid = z(n, 2, dtype=torch.bool)
     self.shape_id = torch.as_tensor(env.sim.world_shapes, dtype=torch.int64, device=dev)
     self.archive = {k: v.new_zeros((0, *v.shape[2:])) for k, v in self.slots.items()}
     self.archive.update(shape_id=z(0, dtype=torch.int64), kind=z(0, dtype=torch.int64), episodes=z(0),
-                        successes=z(0))
+                        successes=z(0), posed=z(0, dtype=torch.bool))
+    """`depth`: the crossing tip's centre below the upper surface when harvested (m; NaN for a
+    seed); `posed`: a seed, kept for the run."""
     self.iterations = 0
     env.step_hooks.append(self.harvest)
 
@@ -111,7 +129,8 @@ class Curriculum:
     """Keep this step's crossing states with the object held: not ended this step, not
     terminated, the three other fingers touching; over the top past the mid-plane, or down the
     far side with the tips clockwise T, I, M, R (out of that order no attach ends the primitive).
-    (Done worlds already hold their next start; their state is not this step's.)"""
+    (Done worlds already hold their next start; their state is not this step's.) The tip's depth
+    below the upper surface goes with the state."""
     f = self.finger
     held = (env.dones == 0) & (env.terminated == 0) & (env.touch[:, self.others] != 0).all(dim=1)
     past = env.side[:, f] * env.start_side[:, f] < 0
@@ -119,11 +138,13 @@ class Curriculum:
     draw = torch.rand(kinds.shape, generator=self.generator, device=env.device) < self.cfg.harvest_probability
     take = kinds & draw
     sim = env.sim
+    depth = env.dz[:, f].unsqueeze(1).expand(-1, 2)
     for name, now in (("qpos", sim.qpos), ("qvel", sim.qvel), ("ctrl", sim.ctrl), ("contacts", sim.contacts),
-                      ("start_side", env.start_side)):
+                      ("start_side", env.start_side), ("depth", depth)):
       slot = self.slots[name]
       mask = take.view(*take.shape, *([1] * (slot.dim() - 2)))
-      slot.copy_(torch.where(mask, now.unsqueeze(1).to(slot.dtype), slot))
+      now = now if now.dim() == slot.dim() else now.unsqueeze(1)
+      slot.copy_(torch.where(mask, now.to(slot.dtype), slot))
     self.slot_valid |= take
 
   # -- between iterations -------------------------------------------------------------------
@@ -151,14 +172,16 @@ class Curriculum:
 
   def seed(self, bank) -> int:
     """Start the archive with a bank's states part-way through the crossing (`apricot
-    crossing-starts`: stage 1 over the top, 2 down the far side), as untried starts; handed to
-    the env at once. Returns how many were added."""
+    crossing-starts`: stage 1 over the top, 2 down the far side), as untried starts kept for the
+    whole run (`seed_share`); handed to the env at once. Returns how many were added."""
     rows = np.flatnonzero(np.asarray(bank.stage) > 0)
     dev = self.env.device
     t = lambda a, dtype=torch.float32: torch.as_tensor(np.asarray(a)[rows], dtype=dtype, device=dev)  # noqa: E731
     new = {"qpos": t(bank.qpos), "qvel": t(bank.qvel), "ctrl": t(bank.ctrl), "contacts": t(bank.contacts, torch.int32),
            "start_side": t(bank.start_side), "shape_id": t(bank.shape_id, torch.int64),
            "kind": (t(bank.stage, torch.int64) - 1).clamp(0, 1)}
+    new["depth"] = torch.full((len(rows),), float("nan"), device=dev)
+    new["posed"] = torch.ones(len(rows), dtype=torch.bool, device=dev)
     self._merge(new, bounded_intake=False)
     self._publish()
     return len(rows)
@@ -169,28 +192,33 @@ class Curriculum:
     new = {k: v.reshape(-1, *v.shape[2:])[valid] for k, v in self.slots.items()}
     new["shape_id"] = self.shape_id.repeat_interleave(2)[valid]
     new["kind"] = torch.arange(2, device=self.env.device).repeat(self.env.num_envs)[valid]
+    new["posed"] = torch.zeros(len(new["qpos"]), dtype=torch.bool, device=self.env.device)
     self._merge(new)
     self.slot_valid.zero_()
     return len(new["qpos"])
 
   def _merge(self, new: dict, bounded_intake: bool = True) -> None:
     """Append untried states (weight 0.25), at most `intake` of a kind's capacity per refresh
-    (all untried alike: a random subset); beyond a kind's capacity keep its highest-weighted
-    states."""
+    (all untried alike: a random subset over the top, the deepest down the far side); beyond a
+    kind's capacity keep its seeds and its highest-weighted states."""
     count, dev = len(new["qpos"]), self.env.device
     new["episodes"], new["successes"] = torch.zeros(count, device=dev), torch.zeros(count, device=dev)
     if bounded_intake:
-      new = self._within(new, lambda kind: max(1, int(self.cfg.intake * self.cfg.kind_capacity(kind))))
+      new = self._within(new, lambda kind: max(1, int(self.cfg.intake * self.cfg.kind_capacity(kind))),
+                         by_depth=True)
     self.archive = self._within({k: torch.cat([self.archive[k], new[k]]) for k in self.archive},
                                 self.cfg.kind_capacity)
 
-  def _within(self, states: dict, most) -> dict:
-    """Of each kind, the `most(kind)` highest-weighted states (all when fewer), ties broken at random."""
+  def _within(self, states: dict, most, by_depth: bool = False) -> dict:
+    """Of each kind, `most(kind)` states in all (all when fewer): its seeds, then its highest-weighted
+    states, ties broken at random (with `by_depth` the far side's deepest instead)."""
     weight, keep = self.weights(states), []
     for kind in range(len(KINDS)):
       rows = torch.nonzero(states["kind"] == kind).squeeze(1)
       if len(rows) > most(kind):
-        score = weight[rows] + 1e-4 * torch.rand(len(rows), generator=self.generator, device=rows.device)
+        rank = states["depth"][rows].nan_to_num(nan=0.0) if by_depth and kind == FAR_SIDE else weight[rows]
+        score = rank + 1e-4 * torch.rand(len(rows), generator=self.generator, device=rows.device)
+        score = torch.where(states["posed"][rows], torch.inf, score)
         rows = rows[torch.topk(score, most(kind)).indices]
       keep.append(rows)
     rows = torch.cat(keep)
@@ -201,18 +229,23 @@ class Curriculum:
     return start_weight(a["successes"], a["episodes"], self.cfg.min_weight)
 
   def draw_weights(self) -> torch.Tensor:
-    """The weights the env draws by (per world shape): p(1 − p) within each kind, the kinds
-    scaled to their shares of the shape's draws (a kind the shape lacks leaves its share to
-    the other)."""
+    """The weights the env draws by (per world shape): p(1 − p) within the seeds and within the
+    harvest of each kind, the two parts scaled to their shares of the kind (`seed_share`) and
+    the kinds to theirs of the shape's draws (`far_side_share`); a part or kind the shape lacks
+    leaves its share to the other."""
     a, w = self.archive, self.weights()
     if not len(w):
       return w
-    key = 2 * a["shape_id"] + a["kind"]
-    total = torch.zeros(2 * len(ALL_SHAPES), device=w.device).scatter_add_(0, key, w).view(-1, 2)
+    key = 4 * a["shape_id"] + 2 * a["kind"] + a["posed"].long()  # (shape, kind, posed)
+    total = torch.zeros(4 * len(ALL_SHAPES), device=w.device).scatter_add_(0, key, w).view(-1, 2, 2)
+    part = torch.tensor([self.cfg.part_share(p) for p in (0, 1)], device=w.device)
+    part = (total > 0).float() * part
+    part = part / part.sum(dim=2, keepdim=True).clamp(min=1e-12)
     share = torch.tensor([self.cfg.kind_share(k) for k in range(len(KINDS))], device=w.device)
-    mix = (total > 0).float() * share
+    mix = (total.sum(dim=2) > 0).float() * share
     mix = mix / mix.sum(dim=1, keepdim=True).clamp(min=1e-12)
-    return w / total.view(-1)[key] * mix.view(-1)[key]
+    scale = part * mix.unsqueeze(2)
+    return w / total.view(-1)[key] * scale.view(-1)[key]
 
   def _publish(self) -> None:
     a = self.archive
@@ -225,7 +258,10 @@ class Curriculum:
     size = len(a["qpos"])
     tried = a["episodes"] > 0.5
     p = (a["successes"] / a["episodes"].clamp(min=1e-6))[tried]
+    far = a["depth"][(a["kind"] == FAR_SIDE) & ~a["posed"]]
     return {"Curriculum/archive_size": float(size), "Curriculum/harvested": float(harvested),
+            "Curriculum/seeds": float(a["posed"].sum()),
+            "Curriculum/far_side_depth_mm": 1000.0 * float(far.quantile(0.5)) if len(far) else 0.0,
             **{f"Curriculum/{name}_share": float((a["kind"] == k).float().mean()) if size else 0.0
                for k, name in enumerate(KINDS)},
             "Curriculum/start_success_mean": float(p.mean()) if len(p) else 0.0,
@@ -238,9 +274,14 @@ class Curriculum:
             "archive": {k: v.cpu() for k, v in self.archive.items()}}
 
   def load_state_dict(self, state: dict) -> None:
-    """The archive and its estimates as a checkpoint stored them; handed to the env at once."""
+    """The archive and its estimates as a checkpoint stored them; handed to the env at once (an
+    archive stored without depths or seed marks holds no seeds, depths unknown)."""
     try:
-      archive = {k: state["archive"][k].to(self.env.device) for k in self.archive}
+      stored = dict(state["archive"])
+      size = len(stored["qpos"])
+      stored.setdefault("depth", torch.full((size,), float("nan")))
+      stored.setdefault("posed", torch.zeros(size, dtype=torch.bool))
+      archive = {k: stored[k].to(self.env.device) for k in self.archive}
       size = len(archive["qpos"])
       ok = all(len(v) == size for v in archive.values()) and archive["qpos"].shape[1:] == self.archive["qpos"].shape[1:]
     except (KeyError, TypeError, AttributeError):
