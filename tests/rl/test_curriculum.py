@@ -140,10 +140,11 @@ def test_the_kinds_keep_their_shares_of_the_capacity_and_the_draws():
 
 def test_seeds_stay_for_the_run_with_their_share_of_the_draws():
   """Tried and failed, the posed seeds weigh less than any untried harvest; a kind filled with
-  harvest every refresh still keeps them, and they keep `seed_share` of their kind's draws."""
+  harvest every refresh still keeps them, and down the far side they keep `seed_share` of the
+  draws (over the top they are drawn with the harvest by weight)."""
   env, calls = fake_env(n=8, capacity=16)
   cfg = CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, far_side_share=0.25, intake=1.0,
-                         seed_share=0.5)
+                         seed_share=0.4)
   cur = Curriculum(env, cfg)
   n = 3
   bank = SimpleNamespace(qpos=np.full((n, 5), -1.0, np.float32), qvel=np.ones((n, 4), np.float32),
@@ -165,8 +166,17 @@ def test_seeds_stay_for_the_run_with_their_share_of_the_draws():
   assert float(cur.weights()[a["posed"] & far].max()) < 0.25  # outweighed by the untried harvest, yet kept
   weight = calls[-1][0][-1]
   shape0 = (a["shape_id"] == 0) & far
-  assert float(weight[shape0 & a["posed"]].sum() / weight[shape0].sum()) == pytest.approx(0.5)
+  assert float(weight[shape0 & a["posed"]].sum() / weight[shape0].sum()) == pytest.approx(0.4)
   assert bool((a["shape_id"][far & ~a["posed"]] == 0).any())  # the harvest's part of shape 0 is there
+  env.stage[:] = 1  # now every world lies over the top
+  env.episode_stats.row_episodes[:] = 0.0
+  cur.harvest(env)
+  cur.after_iteration()
+  a, weight = cur.archive, calls[-1][0][-1]
+  over = (a["shape_id"] == 0) & (a["kind"] == OVER_TOP)
+  seed = over & a["posed"]
+  assert int(seed.sum()) == 1 and int(over.sum()) > 1
+  assert torch.allclose(weight[over] / weight[over].sum(), cur.weights()[over] / cur.weights()[over].sum())
 
 
 def test_the_far_sides_intake_takes_the_deepest_states():

@@ -9,9 +9,9 @@ tracks how often the policy succeeds from it, and starts are drawn with weight p
 it succeeds from about half the time (as SGS's balanced sampler does). The two kinds of state are
 kept and drawn in set shares: a policy that lies over the top harvests that kind by the thousand
 while the far side, where the attach is learnt, stays rare. For the same reason the posed seeds
-(`seed`) stay for the whole run with a set share of their kind's draws, and where a refresh
-harvests more far-side states than it takes in it takes the deepest: such a policy rounds the far
-rim by the thousand, and from the rim it goes back over the top. The rest of the episodes, at least
+(`seed`) stay for the whole run, those down the far side with a set share of its draws, and where
+a refresh harvests more far-side states than it takes in it takes the deepest: such a policy
+rounds the far rim by the thousand, and from the rim it goes back over the top. The rest of the episodes, at least
 `own_share` of them, start from the task's own bank: those are the figures that count.
 
 Harvesting is torch work on the device after each env step (no host round trip in the captured
@@ -60,11 +60,13 @@ class CurriculumConfig:
   capacity (beyond it a random subset over the top, the deepest down the far side). At 32,768
   worlds one refresh harvests about a third of the capacity; without a bound the archive would
   turn over before its starts' outcomes are known."""
-  seed_share: float = 0.5
-  """Of a kind's draws in a shape, the share of the posed seeds (where the shape has both seeds
-  and harvested states of the kind), in [0, 1]. The seeds are never evicted: once tried and
-  failed they weigh less than any untried harvest, and at 32,768 worlds the harvest is what the
-  policy does most, so without a share the far side's seeds lost their place (docs/training.md, run 34)."""
+  seed_share: float = 0.25
+  """Of the far side's draws in a shape, the share of its posed seeds (where the shape has both
+  seeds and harvested far-side states), in [0, 1]; the seeds over the top are drawn with that
+  kind's harvest by weight. No seed is evicted: once tried and failed a seed weighs less than any
+  untried harvest, and at 32,768 worlds the harvest is what the policy does most, so the far
+  side's seeds lost their place (docs/training.md, run 34). At half of both kinds' draws the
+  policy learnt to lie over the top first (run 37)."""
 
   def __post_init__(self):
     if not 0.0 < self.own_share <= 1.0:
@@ -82,7 +84,7 @@ class CurriculumConfig:
     return self.far_side_share if kind == FAR_SIDE else 1.0 - self.far_side_share
 
   def part_share(self, posed: int) -> float:
-    """Of a kind's draws, the posed seeds' (posed = 1) or the harvest's (0)."""
+    """Of the far side's draws, the posed seeds' (posed = 1) or the harvest's (0)."""
     return self.seed_share if posed else 1.0 - self.seed_share
 
   def kind_capacity(self, kind: int) -> int:
@@ -173,7 +175,7 @@ class Curriculum:
   def seed(self, bank) -> int:
     """Start the archive with a bank's states part-way through the crossing (`apricot
     crossing-starts`: stage 1 over the top, 2 down the far side), as untried starts kept for the
-    whole run (`seed_share`); handed to the env at once. Returns how many were added."""
+    whole run (down the far side with `seed_share` of its draws); handed to the env at once. Returns how many were added."""
     rows = np.flatnonzero(np.asarray(bank.stage) > 0)
     dev = self.env.device
     t = lambda a, dtype=torch.float32: torch.as_tensor(np.asarray(a)[rows], dtype=dtype, device=dev)  # noqa: E731
@@ -229,14 +231,15 @@ class Curriculum:
     return start_weight(a["successes"], a["episodes"], self.cfg.min_weight)
 
   def draw_weights(self) -> torch.Tensor:
-    """The weights the env draws by (per world shape): p(1 − p) within the seeds and within the
-    harvest of each kind, the two parts scaled to their shares of the kind (`seed_share`) and
-    the kinds to theirs of the shape's draws (`far_side_share`); a part or kind the shape lacks
-    leaves its share to the other."""
+    """The weights the env draws by (per world shape): p(1 − p) within each kind (down the far
+    side within its seeds and within its harvest, the two scaled to their shares, `seed_share`),
+    the kinds scaled to their shares of the shape's draws (`far_side_share`); a part or kind the
+    shape lacks leaves its share to the other."""
     a, w = self.archive, self.weights()
     if not len(w):
       return w
-    key = 4 * a["shape_id"] + 2 * a["kind"] + a["posed"].long()  # (shape, kind, posed)
+    part_of = (a["posed"] & (a["kind"] == FAR_SIDE)).long()  # 1: a far-side seed
+    key = 4 * a["shape_id"] + 2 * a["kind"] + part_of  # (shape, kind, part)
     total = torch.zeros(4 * len(ALL_SHAPES), device=w.device).scatter_add_(0, key, w).view(-1, 2, 2)
     part = torch.tensor([self.cfg.part_share(p) for p in (0, 1)], device=w.device)
     part = (total > 0).float() * part
