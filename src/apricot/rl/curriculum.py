@@ -11,8 +11,9 @@ kept and drawn in set shares: a policy that lies over the top harvests that kind
 while the far side, where the attach is learnt, stays rare. For the same reason the posed seeds
 (`seed`) stay for the whole run, those down the far side with a set share of its draws, and where
 a refresh harvests more far-side states than it takes in it takes the deepest: such a policy
-rounds the far rim by the thousand, and from the rim it goes back over the top. The rest of the episodes, at least
-`own_share` of them, start from the task's own bank: those are the figures that count.
+rounds the far rim by the thousand, and from the rim it goes back over the top. The rest of the
+episodes, at least `own_share` of them, start from the task's own bank: those are the figures
+that count.
 
 Harvesting is torch work on the device after each env step (no host round trip in the captured
 step); merging the harvest, re-weighting and handing the archive to the env happen between
@@ -140,13 +141,11 @@ class Curriculum:
     draw = torch.rand(kinds.shape, generator=self.generator, device=env.device) < self.cfg.harvest_probability
     take = kinds & draw
     sim = env.sim
-    depth = env.dz[:, f].unsqueeze(1).expand(-1, 2)
     for name, now in (("qpos", sim.qpos), ("qvel", sim.qvel), ("ctrl", sim.ctrl), ("contacts", sim.contacts),
-                      ("start_side", env.start_side), ("depth", depth)):
+                      ("start_side", env.start_side), ("depth", env.dz[:, f])):
       slot = self.slots[name]
       mask = take.view(*take.shape, *([1] * (slot.dim() - 2)))
-      now = now if now.dim() == slot.dim() else now.unsqueeze(1)
-      slot.copy_(torch.where(mask, now.to(slot.dtype), slot))
+      slot.copy_(torch.where(mask, now.unsqueeze(1).to(slot.dtype), slot))
     self.slot_valid |= take
 
   # -- between iterations -------------------------------------------------------------------
@@ -175,7 +174,8 @@ class Curriculum:
   def seed(self, bank) -> int:
     """Start the archive with a bank's states part-way through the crossing (`apricot
     crossing-starts`: stage 1 over the top, 2 down the far side), as untried starts kept for the
-    whole run (down the far side with `seed_share` of its draws); handed to the env at once. Returns how many were added."""
+    whole run (down the far side with `seed_share` of its draws); handed to the env at once.
+    Returns how many were added."""
     rows = np.flatnonzero(np.asarray(bank.stage) > 0)
     dev = self.env.device
     t = lambda a, dtype=torch.float32: torch.as_tensor(np.asarray(a)[rows], dtype=dtype, device=dev)  # noqa: E731
