@@ -263,8 +263,16 @@ def test_resume_rejects_other_tasks_and_corrupt_files(teacher, bank_file, tmp_pa
 def test_time_budget_stops_after_one_iteration_and_saves(bank_file, tmp_path, capsys):
   lines = []
   out = train(RunConfig(task="primitive_c", num_envs=16, device="cpu", max_iterations=50, log_dir=str(tmp_path),
-                        bank=str(bank_file), max_minutes=1e-4), log=lines.append)
-  assert load_checkpoint(out)["iteration"] == 0
+                        bank=str(bank_file), max_minutes=1e-4, overrides=("actor.holding_init_std=0.125",)),
+              log=lines.append)
+  ckpt = load_checkpoint(out)
+  assert ckpt["iteration"] == 0
+  crossing = json.loads(ckpt["config"])["train"]["actor"]["crossing_actions"]
+  assert crossing == [3, 4, 5]  # primitive_c crosses the middle finger: A_MFJ4, A_MFJ3, A_MFJ0
+  std = ckpt["actor_state_dict"]["distribution.std_param"]
+  holding = [i for i in range(13) if i not in crossing]
+  assert torch.allclose(std[holding], torch.full((10,), 0.125), atol=0.02)  # one update from the start
+  assert torch.allclose(std[crossing], torch.full((3,), 0.5), atol=0.02)
   assert any("time budget of 0.0001 min spent after iteration 0" in line for line in lines), lines
   assert "time budget:" not in capsys.readouterr().out  # the deadline had passed: no countdown line
   train(RunConfig(task="primitive_c", num_envs=16, device="cpu", max_iterations=2, log_dir=str(tmp_path / "b"),

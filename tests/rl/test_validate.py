@@ -24,9 +24,10 @@ FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthChe
 SET_KEYS = ["algorithm.learning_rate", "algorithm.gamma", "algorithm.lam", "algorithm.clip_param",
             "algorithm.entropy_coef", "algorithm.desired_kl", "algorithm.max_grad_norm", "algorithm.num_mini_batches",
             "algorithm.num_learning_epochs", "algorithm.schedule", "num_steps_per_env", "save_interval",
-            "actor.distribution_cfg.init_std", "actor.distribution_cfg.std_type", "actor.hidden_dims",
-            "actor.activation", "critic.class_name", "obs_groups.actor", "reward.theta1", "reward.c_term",
-            "reward.drop_distance", "episode_length", "action_scale"]
+            "actor.distribution_cfg.init_std", "actor.holding_init_std", "actor.output_init_gain",
+            "actor.distribution_cfg.std_type", "actor.hidden_dims", "actor.activation", "critic.class_name",
+            "obs_groups.actor", "reward.theta1", "reward.c_term", "reward.drop_distance", "episode_length",
+            "action_scale"]
 VALUES = st.one_of(
   st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**12, 10**12), st.booleans(), st.none(),
   st.text(max_size=8), st.lists(st.one_of(st.integers(-5, 600), st.text(max_size=3)), max_size=4),
@@ -48,6 +49,9 @@ def test_random_set_values_pass_or_are_one_apricot_error(key, value):
 
 @pytest.mark.parametrize("setting, message", [
   ("actor.distribution_cfg.init_std=-0.5", "init_std: -0.5 is outside"),
+  ("actor.holding_init_std=0", "actor.holding_init_std: 0 is outside (0, 1000]"),
+  ("actor.output_init_gain=-1", "actor.output_init_gain: -1 is outside [0, 1000]"),
+  ("actor.holding_init_std=fast", "actor.holding_init_std: expected a finite number, got 'fast'"),
   ("algorithm.learning_rate=0", "learning_rate: 0.0 is outside"),
   ("algorithm.learning_rate=nan", "expected a float"),
   ("algorithm.learning_rate=1e400", "expected a finite number"),

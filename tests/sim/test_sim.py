@@ -142,3 +142,30 @@ def test_bad_inputs_raise_clear_errors(tmp_path):
   with pytest.raises(SceneError, match="malformed"):
     build_spec(SceneConfig(hand_xml=str(bad)))
   assert len(shape_ids("train")) == 9 and len(shape_ids("grid")) == 30
+
+
+def test_each_fingers_actuators_move_that_finger_alone(sim):
+  """finger_actuators by name, checked by what they move: raising one finger's targets moves its
+  own tip and leaves the other three where they were (a CPU MuJoCo model, no object contact)."""
+  import mujoco
+
+  from apricot.sim.scene import finger_actuators
+
+  groups = [finger_actuators(sim.mjm, f) for f in range(4)]
+  assert sorted(i for g in groups for i in g) == list(range(sim.mjm.nu))
+  m = mujoco.MjModel.from_xml_string(sim.spec.to_xml())
+  m.geom_contype[:] = 0
+  m.geom_conaffinity[:] = 0
+  for f, ids in enumerate(groups):
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+    d.ctrl[:] = lo + 0.3 * (hi - lo)
+    for _ in range(400):
+      mujoco.mj_step(m, d)
+    before = d.site_xpos[sim.tip_sites].copy()
+    d.ctrl[ids] = lo[ids] + 0.7 * (hi[ids] - lo[ids])
+    for _ in range(400):
+      mujoco.mj_step(m, d)
+    moved = np.linalg.norm(d.site_xpos[sim.tip_sites] - before, axis=1)
+    assert moved[f] > 5e-3 and np.all(np.delete(moved, f) < 1e-4), (f, moved)

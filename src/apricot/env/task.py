@@ -12,9 +12,13 @@ from apricot.env.config import EnvConfig
 from apricot.sim.worlds import SimConfig
 
 
-def default_ppo() -> dict:
+def default_ppo(holding_init_std: float | None = None, output_init_gain: float | None = None) -> dict:
   """rsl-rl-lib runner config of the teacher (docs/design.md §6): μ = MLP[256, 64] → z (8, tanh),
-  π and critic = MLP[512, 256, 128, 64] on {z, o_{t−2:t}}, ELU."""
+  π and critic = MLP[512, 256, 128, 64] on {z, o_{t−2:t}}, ELU. holding_init_std: the initial
+  action std of the fingers that hold the object (None: init_std for every actuator), so that
+  exploring the crossing finger does not shake the grasp loose. output_init_gain: the gain of
+  the actor's orthogonally initialised output layer, bias zero (None: rsl-rl's initialisation),
+  so that a small gain starts the policy near zero actions, which hold the start's grasp."""
   return {
     "num_steps_per_env": 24,
     "check_for_nan": False,  # the env already resets broken worlds and zeroes their rewards
@@ -27,6 +31,8 @@ def default_ppo() -> dict:
       "encoder_dims": [256, 64],
       "latent_dim": 8,
       "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5, "std_type": "scalar"},
+      "holding_init_std": holding_init_std,
+      "output_init_gain": output_init_gain,
     },
     "critic": {
       "class_name": "MLPModel",

@@ -1,7 +1,9 @@
 """Teacher policy for rsl-rl-lib, plugged in as "apricot.rl.models:TeacherActor" (docs/design.md §6).
 
 μ: MLP[256, 64] ELU on the privileged h_t → z_t (size 8, tanh).
-π: MLP[512, 256, 128, 64] ELU on {z_t, o_{t−2:t}} → Gaussian over Δq.
+π: MLP[512, 256, 128, 64] ELU on {z_t, o_{t−2:t}} → Gaussian over Δq; with holding_init_std the
+fingers that hold the object start with a smaller std than the crossing finger's; with
+output_init_gain the mean starts near zero actions (orthogonal output layer of that gain).
 h and o have their own running normalisers, so the student can reuse π and o's normaliser
 as they are and only replace μ.
 """
@@ -9,6 +11,7 @@ as they are and only replace μ.
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 from rsl_rl.models import MLPModel
@@ -22,7 +25,9 @@ class TeacherActor(MLPModel):
   def __init__(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str, output_dim: int,
                hidden_dims=(512, 256, 128, 64), activation: str = "elu", obs_normalization: bool = True,
                distribution_cfg: dict | None = None, encoder_dims=(256, 64), latent_dim: int = 8,
-               proprio_group: str = "policy", privileged_group: str = "privileged") -> None:
+               proprio_group: str = "policy", privileged_group: str = "privileged",
+               holding_init_std: float | None = None, crossing_actions: list[int] | None = None,
+               output_init_gain: float | None = None) -> None:
     if set(obs_groups[obs_set]) != {proprio_group, privileged_group}:
       raise ValueError(f"TeacherActor needs obs groups {proprio_group!r} and {privileged_group!r}, "
                        f"got {obs_groups[obs_set]}")
@@ -36,6 +41,27 @@ class TeacherActor(MLPModel):
     self.privileged_normalizer = (EmpiricalNormalization(self.privileged_dim) if obs_normalization
                                   else torch.nn.Identity())
     self.encoder = MLP(self.privileged_dim, latent_dim, list(encoder_dims), activation)
+    if holding_init_std is not None:
+      self._init_holding_std(float(holding_init_std), crossing_actions, output_dim)
+    if output_init_gain is not None:
+      last = [m for m in self.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+      torch.nn.init.orthogonal_(last.weight, gain=float(output_init_gain))
+      torch.nn.init.zeros_(last.bias)
+
+  def _init_holding_std(self, std: float, crossing_actions: list[int] | None, output_dim: int) -> None:
+    """Every action outside crossing_actions starts at `std` (the crossing finger's keep init_std)."""
+    if not crossing_actions or not all(0 <= int(i) < output_dim for i in crossing_actions):
+      raise ValueError(f"holding_init_std needs the crossing finger's action indices in [0, {output_dim}), "
+                       f"got {crossing_actions!r}")
+    if not isinstance(self.distribution, GaussianDistribution):
+      raise ValueError("holding_init_std needs the GaussianDistribution (a state-independent std)")
+    holding = torch.ones(output_dim, dtype=torch.bool)
+    holding[torch.as_tensor([int(i) for i in crossing_actions])] = False
+    with torch.no_grad():
+      if self.distribution.std_type == "scalar":
+        self.distribution.std_param[holding] = std
+      else:
+        self.distribution.log_std_param[holding] = math.log(std)
 
   def _get_latent_dim(self) -> int:
     return self.latent_dim + self.proprio_dim

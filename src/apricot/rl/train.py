@@ -28,6 +28,7 @@ from apricot.rl.run_folder import RunFolder, claim_run_folder, create_folder
 from apricot.rl.same_start import same_start_eval
 from apricot.rl.validate import validate_distributed_env, validate_task
 from apricot.sim.bank import Bank, save_bank
+from apricot.sim.scene import finger_actuators
 from apricot.tasks import get_task
 
 
@@ -306,6 +307,8 @@ def train(args: RunConfig, log=print, overwrite: bool = False,
       report_holding_reward(task, bank, args.device, args.seed, log)  # at the task's own starts
     set_matmul(args.matmul, str(env.device))
     cfg = task.ppo_config()
+    if cfg["actor"].get("holding_init_std") is not None:
+      cfg["actor"]["crossing_actions"] = finger_actuators(env.sim.mjm, task.crossing_finger)
     meta = {"task": task.name, "train": cfg, "env": env_cfg.to_dict(), "args": dataclasses.asdict(args)}
     best = BestCheckpoint.of_run(args, task, env_cfg, bank)
     runner = ApricotRunner(env, cfg, task, meta, str(log_dir), str(env.device), args.deadline(), curriculum, best)

@@ -126,6 +126,12 @@ def validate_ppo_config(cfg: dict, num_envs: int | None = None, where: str = "th
     number("actor.distribution_cfg.init_std", dist["init_std"], 0.0, 1e3, low_open=True)
   if "std_type" in dist:
     choice("actor.distribution_cfg.std_type", dist["std_type"], STD_TYPES)
+  if actor.get("output_init_gain") is not None:
+    number("actor.output_init_gain", actor["output_init_gain"], 0.0, 1e3)
+  if actor.get("holding_init_std") is not None:
+    number("actor.holding_init_std", actor["holding_init_std"], 0.0, 1e3, low_open=True)
+    if dist.get("class_name") != "GaussianDistribution":
+      raise ConfigError("actor.holding_init_std: needs actor.distribution_cfg.class_name GaussianDistribution")
   critic = section("critic", cfg.get("critic"))
   choice("critic.class_name", critic.get("class_name"), CRITIC_CLASSES)
   dims("critic.hidden_dims", critic.get("hidden_dims"))

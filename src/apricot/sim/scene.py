@@ -23,6 +23,15 @@ FINGER_LINKS = ("proximal", "middle", "distal")
 TIP_SITES = tuple(f"{f}tip" for f in FINGERS)
 
 
+def finger_actuators(model: mujoco.MjModel, finger: int) -> list[int]:
+  """Indices of the actuators that move finger 0..3 (T, I, M, R): those named A_<FINGER>J…."""
+  prefix = f"A_{FINGERS[finger].upper()}J"
+  ids = [i for i in range(model.nu) if (model.actuator(i).name or "").startswith(prefix)]
+  if not ids:
+    raise ApricotError(f"the hand model has no actuator named {prefix}…")
+  return ids
+
+
 @dataclasses.dataclass(frozen=True)
 class SceneConfig:
   hand_xml: str | None = None
