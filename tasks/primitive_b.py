@@ -2,10 +2,12 @@
 side; the other three fingers keep the grasp. Starts from the final states of primitive_a's successful episodes (`apricot states --from-checkpoint`).
 Reward: docs/design.md §5 with Table II row A-C and primitive_b's DEFAULT_CHANGES: w_att = 10, and the
 thumb's pointing angle joins the finger-angle termination once it is attached (angle_term_stage = 3),
-since it comes down the far side pointing sideways (docs/training.md, runs B6, B7)."""
+since it comes down the far side pointing sideways (docs/training.md, runs B6, B7).
+PPO: the holding fingers start with action std 0.1 (the thumb 0.5) and the policy's mean near zero
+actions, which hold the start (run B27: rsl-rl's initial mean ended 127 of 128 episodes)."""
 
 from apricot.kernels.reward import params_to_dict, task_params
-from apricot.env.task import TaskSpec
+from apricot.env.task import TaskSpec, default_ppo
 
 TASK = TaskSpec(
   name="primitive_b",
@@ -14,4 +16,5 @@ TASK = TaskSpec(
   reward=params_to_dict(task_params("b")),
   initial_states="primitive_a",
   episode_length=100,
+  ppo=default_ppo(holding_init_std=0.1, output_init_gain=0.01),
 )
