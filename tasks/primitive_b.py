@@ -4,7 +4,7 @@ Reward: docs/design.md §5 with Table II row A-C and primitive_b's DEFAULT_CHANG
 thumb's pointing angle joins the finger-angle termination once it is attached (angle_term_stage = 3),
 since it comes down the far side pointing sideways (docs/training.md, runs B6, B7).
 PPO: the holding fingers start with action std 0.1 (the thumb 0.5) and the policy's mean near zero
-actions, which hold the start (run B27: rsl-rl's initial mean ended 127 of 128 episodes)."""
+actions, which hold the start (runs B26, B27: under rsl-rl's initialisation the mean ended 127 of 128 episodes)."""
 
 from apricot.kernels.reward import params_to_dict, task_params
 from apricot.env.task import TaskSpec, default_ppo
