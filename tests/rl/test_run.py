@@ -114,40 +114,45 @@ def test_holding_still_for_an_episode_counts_the_starts_that_end_early(bank_repo
   assert said[2].startswith("warning: most of primitive_a's starts cannot be held still (dropped ends them)")
 
 
+def _teacher_actor(obs, std_type: str = "scalar", **kwargs) -> TeacherActor:
+  """A 13-action teacher over `obs` (policy 126, privileged 25), initial std 0.5."""
+  dist = {"class_name": "GaussianDistribution", "init_std": 0.5, "std_type": std_type}
+  return TeacherActor(obs, {"actor": ["policy", "privileged"]}, "actor", 13, distribution_cfg=dist, **kwargs)
+
+
+def _observations(n: int, draw):
+  from tensordict import TensorDict
+
+  return TensorDict({"policy": draw(n, 126), "privileged": draw(n, 25)}, batch_size=[n])
+
+
 @pytest.mark.parametrize("std_type", ["scalar", "log"])
 def test_holding_fingers_start_with_their_own_action_std(std_type):
   import torch
-  from tensordict import TensorDict
 
-  obs = TensorDict({"policy": torch.zeros(1, 126), "privileged": torch.zeros(1, 25)}, batch_size=[1])
-  groups = {"actor": ["policy", "privileged"]}
-  dist = {"class_name": "GaussianDistribution", "init_std": 0.5, "std_type": std_type}
+  obs = _observations(1, torch.zeros)
   crossing = [9, 10, 11, 12]
-  actor = TeacherActor(obs, groups, "actor", 13, distribution_cfg=dict(dist), holding_init_std=0.1,
-                       crossing_actions=crossing)
+  actor = _teacher_actor(obs, std_type, holding_init_std=0.1, crossing_actions=crossing)
   actor(obs, stochastic_output=True)
   std = actor.distribution.std.detach()[0]
   assert torch.allclose(std[crossing], torch.full((4,), 0.5)) and torch.allclose(std[:9], torch.full((9,), 0.1))
-  plain = TeacherActor(obs, groups, "actor", 13, distribution_cfg=dict(dist))
+  plain = _teacher_actor(obs, std_type)
   plain(obs, stochastic_output=True)
   assert torch.allclose(plain.distribution.std.detach()[0], torch.full((13,), 0.5))
   for bad in (None, [], [13], [-1]):
     with pytest.raises(ValueError, match="crossing finger's action indices"):
-      TeacherActor(obs, groups, "actor", 13, distribution_cfg=dict(dist), holding_init_std=0.1, crossing_actions=bad)
+      _teacher_actor(obs, std_type, holding_init_std=0.1, crossing_actions=bad)
 
 
 def test_a_small_output_gain_starts_the_policy_near_zero_actions():
   import torch
-  from tensordict import TensorDict
 
   torch.manual_seed(0)
-  obs = TensorDict({"policy": torch.randn(256, 126), "privileged": torch.randn(256, 25)}, batch_size=[256])
-  groups = {"actor": ["policy", "privileged"]}
-  dist = {"class_name": "GaussianDistribution", "init_std": 0.5, "std_type": "scalar"}
-  small = TeacherActor(obs, groups, "actor", 13, distribution_cfg=dict(dist), output_init_gain=0.01)
+  obs = _observations(256, torch.randn)
+  small = _teacher_actor(obs, output_init_gain=0.01)
   last = [m for m in small.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
   assert torch.count_nonzero(last.bias) == 0
   assert torch.allclose(last.weight @ last.weight.T, 1e-4 * torch.eye(13), atol=1e-7)  # orthogonal rows, gain 0.01
-  plain = TeacherActor(obs, groups, "actor", 13, distribution_cfg=dict(dist))
+  plain = _teacher_actor(obs)
   with torch.no_grad():
     assert small(obs).abs().max() < 0.05 < plain(obs).abs().max()
