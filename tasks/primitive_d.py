@@ -1,9 +1,11 @@
 """primitive_d: the index finger (I) detaches, crosses over the object and attaches on the other
 side; the other three fingers keep the grasp. Starts from the final states of primitive_c's successful episodes (`apricot states --from-checkpoint`).
-Reward: docs/design.md §5 with Table II row D."""
+Reward: docs/design.md §5 with Table II row D.
+PPO: the quiet start of primitive_b and primitive_c (the holding fingers' action std 0.1, the
+policy's mean near zero actions), which keeps a grasp of three fingers from being shaken loose."""
 
 from apricot.kernels.reward import params_to_dict, task_params
-from apricot.env.task import TaskSpec
+from apricot.env.task import TaskSpec, default_ppo
 
 TASK = TaskSpec(
   name="primitive_d",
@@ -12,4 +14,5 @@ TASK = TaskSpec(
   reward=params_to_dict(task_params("d")),
   initial_states="primitive_c",
   episode_length=100,
+  ppo=default_ppo(holding_init_std=0.1, output_init_gain=0.01),
 )
