@@ -24,8 +24,11 @@ back earns c_X1 no more. The defaults are Table II's coefficients (TABLE_II) wit
 departures that train, DEFAULT_CHANGES: w_det = 10 per metre for rows A-C (Table II prints 0.1:
 with d^z in metres that pays 0.002 per step for a fingertip 2 cm below the top, and no run
 detached; 0.1 per centimetre does); for primitive_b also w_att = 10 (the thumb hovered 2 cm off
-the far side under 0.1, never attaching) and angle_term_stage = 3 (below). Table II exactly is
-`--set reward.w_det=0.1` (and `reward.w_att=0.1 reward.angle_term_stage=2` for primitive_b).
+the far side under 0.1, never attaching) and angle_term_stage = 3 (below); for primitive_d,
+c_term = 0.2 (under row D's 0.1 holding still from primitive_c's final states costs 0.04 per step,
+and the policy learnt to end its episodes by rolling the object). Table II exactly is
+`--set reward.w_det=0.1` (and `reward.w_att=0.1 reward.angle_term_stage=2` for primitive_b,
+`reward.c_term=0.1` for primitive_d).
 
 Termination (cause bits): 1 object dropped, ||p - p_init|| > drop_distance; 2 the pointing
 angles of the fingers that must hold the object sum above theta1 (those of r_dir, except that
@@ -113,10 +116,10 @@ DEFAULT_CHANGES = {
   "a": {"w_det": 10.0},
   "b": {"w_det": 10.0, "w_att": 10.0, "angle_term_stage": 3.0},
   "c": {"w_det": 10.0},
-  "d": {},
+  "d": {"c_term": 0.2},
 }
 """Each primitive's departures from its TABLE_II row and READINGS, the smallest that trains
-(docs/training.md, runs 24 and 28; primitive_b: runs B6 and B7)."""
+(docs/training.md, runs 24 and 28; primitive_b: runs B6 and B7; primitive_d: run D3)."""
 
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "c_release": 0.0,
             "drop_distance": DEFAULT_DROP_DISTANCE}

@@ -115,6 +115,7 @@ def test_student_pi_sees_what_the_teacher_saw(distilled):
     z = runner.teacher.encode(obs)
     probe = StudentPolicy(runner.teacher, FixedLatent(z), 30, 42)
     assert torch.allclose(probe(obs["student"]), runner.teacher(obs), atol=1e-6)
+    assert torch.allclose(runner.policy.actions_with(obs["student"], z), runner.teacher(obs), atol=1e-6)
 
 
 def test_distillation_lowers_the_latent_error(distilled):
@@ -139,6 +140,34 @@ def test_distillation_lowers_the_latent_error(distilled):
   assert all(0 <= r["Eval/student_success"] <= 1 and 0 <= r["Eval/student_stage"] <= 3 for r in evals)
   assert all(np.isfinite(r["Eval/student_return"]) for r in evals)
   assert list(distilled.log_dir.glob("events.out.tfevents.*"))
+
+
+@pytest.mark.parametrize("loss", ["latent", "action"])
+def test_phi_descends_the_configured_loss(teacher_file, bank_file, tmp_path, loss):
+  """One update of one minibatch: Adam's first step moves each weight of φ against the sign of
+  its gradient, so the step's signs tell which loss φ descended (computed here independently)."""
+  cfg = StudentConfig(loss=loss, num_learning_epochs=1, num_mini_batches=1, eval_interval=0, save_interval=0)
+  runner = build_runner(StudentRunConfig(task="primitive_a", teacher=str(teacher_file), num_envs=8, device="cpu",
+                                         max_iterations=1, seed=2, log_dir=str(tmp_path / "s"), bank=str(bank_file),
+                                         config=cfg), log=lambda s: None)
+  runner.rollout()
+  hist, z = runner.storage.observations["student"].flatten(0, 1), runner.storage.privileged_actions.flatten(0, 1)
+  probe = copy.deepcopy(runner.policy)
+  probe.train()
+  target = probe.actions_with(hist, z).detach()
+  z_hat, actions = probe.act(hist)
+  grads = {}
+  for name, value in (("latent", (z_hat - z).square().mean()), ("action", (actions - target).square().mean())):
+    grads[name] = torch.cat([g.flatten() for g in torch.autograd.grad(value, list(probe.encoder.parameters()),
+                                                                       retain_graph=True)])
+  before = torch.cat([p.detach().flatten().clone() for p in runner.policy.encoder.parameters()])
+  torch.manual_seed(0)
+  runner.update()
+  step = torch.cat([p.detach().flatten() for p in runner.policy.encoder.parameters()]) - before
+  other = "action" if loss == "latent" else "latent"
+  moved = step.abs() > 1e-9
+  agree = lambda g: (torch.sign(step[moved]) == -torch.sign(g[moved])).float().mean().item()  # noqa: E731
+  assert agree(grads[loss]) > 0.99 and agree(grads[other]) < 0.9, (agree(grads[loss]), agree(grads[other]))
 
 
 def test_pi_mu_and_normalisers_stay_frozen(distilled):

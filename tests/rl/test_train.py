@@ -36,8 +36,10 @@ def teacher(tmp_path_factory, bank_file):
 def test_registry_lists_every_primitive():
   assert {"primitive_a", "primitive_b", "primitive_c", "primitive_d"} <= set(tasks())
   assert get_task("primitive_a").crossing_finger == 3 and get_task("primitive_b").crossing_finger == 0
-  assert get_task("primitive_d").reward["w_det"] == pytest.approx(2.0)  # row D as printed
   from apricot.kernels.reward import TABLE_II, READINGS
+  r = get_task("primitive_d").reward  # row D as printed, but the price of ending an episode
+  assert r["c_term"] == pytest.approx(0.2) and r["w_det"] == pytest.approx(2.0)
+  assert all(r[k] == pytest.approx(v) for k, v in {**READINGS, **TABLE_II["d"]}.items() if k != "c_term"), r
   own = {"primitive_b": {"w_att": 10.0, "angle_term_stage": 3.0}}  # the thumb's departures besides w_det
   for name in ("primitive_a", "primitive_b", "primitive_c"):  # rows A-C: Table II but w_det per centimetre
     r = get_task(name).reward

@@ -84,7 +84,8 @@ def test_values_ppo_and_torch_cannot_take_are_one_line_exit_2(tmp_path, capsys, 
 
 def test_student_settings_are_checked(tmp_path, capsys):
   for setting, message in (("learning_rate=-1.0", "learning_rate"), ("kernels=[40, 5, 5]", "used up"),
-                           ("strides=[2, 1]", "one stride per kernel"), ("max_grad_norm=0.0", "max_grad_norm")):
+                           ("strides=[2, 1]", "one stride per kernel"), ("max_grad_norm=0.0", "max_grad_norm"),
+                           ("loss=actions", "loss: 'actions' is not one of latent, action")):
     capsys.readouterr()
     assert main(["train", "--task", "primitive_a", "--stage", "student", "--teacher", __file__, "--device", "cpu",
                  "--log-dir", str(tmp_path / "s"), "--set", setting]) == 2

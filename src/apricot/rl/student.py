@@ -70,6 +70,10 @@ class StudentConfig:
   num_mini_batches: int = 4
   learning_rate: float = 5e-4
   max_grad_norm: float = 1.0
+  loss: str = "latent"
+  """latent: φ fit to the teacher's latent, ‖z − ẑ‖² (the paper's L); action: φ fit through the
+  frozen π to the teacher's deterministic actions, ‖π(ẑ, o) − π(z, o)‖², so that ẑ's errors count
+  by what they do to the action (for teachers that steer by z: docs/training.md point 51)."""
   eval_interval: int = 50
   """iterations between same-start evaluations (0: none)."""
   save_interval: int = 50
@@ -138,8 +142,16 @@ class StudentPolicy(nn.Module):
     """(ẑ, deterministic actions)."""
     frames = self.normalized_frames(history)
     z_hat = self.encoder(frames)
+    return z_hat, self._pi(z_hat, frames)
+
+  def actions_with(self, history: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """π's deterministic actions on the history's o_{t−2:t} with the latent z (the teacher's own
+    z gives the teacher's actions)."""
+    return self._pi(z, self.normalized_frames(history))
+
+  def _pi(self, z: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
     o = frames[:, -self.teacher_frames:].reshape(-1, self.teacher.proprio_dim)
-    return z_hat, self.deterministic(self.teacher.mlp(torch.cat([z_hat, o], dim=-1)))
+    return self.deterministic(self.teacher.mlp(torch.cat([z, o], dim=-1)))
 
   def latent(self, history: torch.Tensor) -> torch.Tensor:
     return self.encoder(self.normalized_frames(history))
@@ -239,28 +251,37 @@ class StudentRunner:
         tr.clear()
 
   def update(self) -> dict[str, float]:
-    """Minibatch epochs of the latent MSE on φ only (‖z − ẑ‖² / latent size: the paper's L up to a
-    constant, which Adam does not see); returns the rollout's MSE (the φ that acted, before this
-    update) and the mean minibatch MSE of the fit."""
+    """Minibatch epochs on φ only of the configured loss: the latent MSE (‖z − ẑ‖² / latent size:
+    the paper's L up to a constant, which Adam does not see) or the action MSE through the frozen
+    π. Returns the rollout's latent and action MSE (the φ that acted, before this update) and the
+    mean minibatch latent MSE (and action MSE) of the fit."""
     s = self.storage
-    rollout_mse = (s.actions - s.privileged_actions).square().mean().item()
     hist, z = s.observations["student"].flatten(0, 1), s.privileged_actions.flatten(0, 1)
+    with torch.no_grad():
+      target = self.policy.actions_with(hist, z)  # the teacher's deterministic actions
+      rollout = {"latent_mse": (s.actions - s.privileged_actions).square().mean().item(),
+                 "action_mse": (self.policy(hist) - target).square().mean().item()}
     size = len(z) // self.cfg.num_mini_batches
-    total, count = torch.zeros((), device=z.device), 0
+    latent_total, action_total, count = torch.zeros((), device=z.device), torch.zeros((), device=z.device), 0
     self.policy.train()
     for _ in range(self.cfg.num_learning_epochs):
       order = torch.randperm(len(z)).to(z.device)  # the CPU stream, saved in checkpoints
       for i in range(self.cfg.num_mini_batches):
         idx = order[i * size:(i + 1) * size]
-        loss = (self.policy.latent(hist[idx]) - z[idx]).square().mean()
+        z_hat, actions = self.policy.act(hist[idx])
+        latent_loss = (z_hat - z[idx]).square().mean()
+        action_loss = (actions - target[idx]).square().mean()
+        loss = action_loss if self.cfg.loss == "action" else latent_loss
         self.optimizer.zero_grad()
         loss.backward()
         nn.utils.clip_grad_norm_(self.policy.encoder.parameters(), self.cfg.max_grad_norm)
         self.optimizer.step()
-        total, count = total + loss.detach(), count + 1  # no host sync per minibatch
+        latent_total, action_total = latent_total + latent_loss.detach(), action_total + action_loss.detach()
+        count += 1  # no host sync per minibatch
     self.policy.eval()
     s.clear()
-    return {"latent_mse": rollout_mse, "latent_mse_fit": total.item() / max(count, 1)}
+    return {**rollout, "latent_mse_fit": latent_total.item() / max(count, 1),
+            "action_mse_fit": action_total.item() / max(count, 1)}
 
   def evaluate(self) -> dict[str, float]:
     eval_cfg = self.env.cfg

@@ -256,6 +256,7 @@ def validate_student_config(cfg: dict, where: str = "the student config") -> Non
       raise ConfigError(f"kernels/strides: the history of {history} frames is used up by convolution {i} "
                         f"(kernel {k}, stride {s}); raise history or shrink the kernels")
   choice("activation", cfg.get("activation"), ACTIVATIONS)
+  choice("loss", cfg.get("loss", "latent"), ("latent", "action"))  # absent in checkpoints from before it
   integer("num_steps_per_env", cfg.get("num_steps_per_env"), 1, 1 << 16)
   integer("num_learning_epochs", cfg.get("num_learning_epochs"), 1, 1 << 12)
   integer("num_mini_batches", cfg.get("num_mini_batches"), 1)

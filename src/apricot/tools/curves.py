@@ -17,6 +17,7 @@ from apricot.errors import ApricotError
 
 PANELS = (
   ("latent MSE of the distillation (per latent dimension)", ("Loss/latent_mse", "Loss/latent_mse_fit")),
+  ("action MSE of the distillation (student against teacher)", ("Loss/action_mse", "Loss/action_mse_fit")),
   ("success from the same starts (student and teacher)", ("Eval/student_success", "Eval/teacher_success")),
   ("success and crossing stage", ("Episode/success_rate", "Episode/mean_stage", "Episode/stage_now")),
   ("termination causes (share of ended episodes)",
@@ -25,7 +26,7 @@ PANELS = (
    ("Reward/det", "Reward/X", "Reward/att", "Reward/dir", "Reward/rot", "Reward/pos", "Reward/term")),
   ("episode length", ("Train/mean_episode_length",)),
 )
-"""What the figure can show: a panel appears where the run logged one of its tags (the first two
+"""What the figure can show: a panel appears where the run logged one of its tags (the first three
 only in a student's run); every logged scalar goes to the CSV."""
 
 
