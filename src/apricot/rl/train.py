@@ -234,6 +234,15 @@ def curriculum_for(task: TaskSpec, args: RunConfig, log=print) -> CurriculumConf
   return CurriculumConfig(own_share=args.own_share)
 
 
+def task_ppo_config(task, env) -> dict:
+  """The task's PPO config for this env: a quiet start (holding_init_std) learns which actions
+  are the crossing finger's, which keep the initial std."""
+  cfg = task.ppo_config()
+  if cfg["actor"].get("holding_init_std") is not None:
+    cfg["actor"]["crossing_actions"] = finger_actuators(env.sim.mjm, task.crossing_finger)
+  return cfg
+
+
 def train(args: RunConfig, log=print, overwrite: bool = False,
           pose_crossings: Callable[[Bank, int], Bank] | None = None,
           make_starts: Callable[[], Bank] | None = None) -> Path | None:
@@ -306,9 +315,7 @@ def train(args: RunConfig, log=print, overwrite: bool = False,
     if task.reward_kind == "apricot":
       report_holding_reward(task, bank, args.device, args.seed, log)  # at the task's own starts
     set_matmul(args.matmul, str(env.device))
-    cfg = task.ppo_config()
-    if cfg["actor"].get("holding_init_std") is not None:
-      cfg["actor"]["crossing_actions"] = finger_actuators(env.sim.mjm, task.crossing_finger)
+    cfg = task_ppo_config(task, env)
     meta = {"task": task.name, "train": cfg, "env": env_cfg.to_dict(), "args": dataclasses.asdict(args)}
     best = BestCheckpoint.of_run(args, task, env_cfg, bank)
     runner = ApricotRunner(env, cfg, task, meta, str(log_dir), str(env.device), args.deadline(), curriculum, best)

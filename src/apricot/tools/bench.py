@@ -43,7 +43,7 @@ from apricot.errors import ApricotError
 from apricot.files import atomic_write
 from apricot.rl.checkpoint import versions
 from apricot.rl.precision import set_matmul
-from apricot.rl.train import ApricotRunner
+from apricot.rl.train import ApricotRunner, task_ppo_config
 from apricot.sim.bank import BankConfig, generate_bank, load_bank
 from apricot.sim.worlds import SimConfig, resolve_device
 from apricot.tasks import get_task
@@ -202,7 +202,7 @@ def make_runner(env, task, seed: int):
   """rsl-rl's runner with the task's PPO config; log_dir=None writes nothing."""
   torch.manual_seed(seed)
   with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both models at construction
-    return ApricotRunner(env, task.ppo_config(), task, {"task": task.name, "bench": True}, log_dir=None,
+    return ApricotRunner(env, task_ppo_config(task, env), task, {"task": task.name, "bench": True}, log_dir=None,
                          device=str(env.device))
 
 
