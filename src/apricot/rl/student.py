@@ -257,10 +257,11 @@ class StudentRunner:
     mean minibatch latent MSE (and action MSE) of the fit."""
     s = self.storage
     hist, z = s.observations["student"].flatten(0, 1), s.privileged_actions.flatten(0, 1)
+    z_acted = s.actions.flatten(0, 1)  # the ẑ the student acted with
     with torch.no_grad():
       target = self.policy.actions_with(hist, z)  # the teacher's deterministic actions
-      rollout = {"latent_mse": (s.actions - s.privileged_actions).square().mean().item(),
-                 "action_mse": (self.policy(hist) - target).square().mean().item()}
+      rollout = {"latent_mse": (z_acted - z).square().mean().item(),
+                 "action_mse": (self.policy.actions_with(hist, z_acted) - target).square().mean().item()}
     size = len(z) // self.cfg.num_mini_batches
     latent_total, action_total, count = torch.zeros((), device=z.device), torch.zeros((), device=z.device), 0
     self.policy.train()
