@@ -14,6 +14,8 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 PRIV_DIM = 25
+PRIV_TERMS = {"position": (0, 3), "orientation": (3, 7), "shape": (7, 12), "friction": (12, 13), "contacts": (13, 25)}
+"""h_t's terms by name: index range [start, stop) of each."""
 
 
 @wp.kernel

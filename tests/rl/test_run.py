@@ -144,6 +144,30 @@ def test_holding_fingers_start_with_their_own_action_std(std_type):
       _teacher_actor(obs, std_type, holding_init_std=0.1, crossing_actions=bad)
 
 
+def test_hidden_privileged_terms_never_reach_the_latent():
+  import torch
+  from apricot.kernels.observation import PRIV_DIM, PRIV_TERMS
+
+  covered = sorted(i for start, stop in PRIV_TERMS.values() for i in range(start, stop))
+  assert covered == list(range(PRIV_DIM))  # the terms tile h_t, none overlapping
+  torch.manual_seed(0)
+  obs = _observations(64, torch.randn)
+  actor = _teacher_actor(obs, hidden_privileged=["position", "orientation"])
+  actor.update_normalization(obs)
+  moved = obs.clone()
+  moved["privileged"][:, :7] = 10.0 * torch.randn(64, 7)  # another pose, the rest of h_t as it was
+  with torch.no_grad():
+    assert torch.equal(actor.encode(moved), actor.encode(obs))
+    moved["privileged"][:, 7] += 1.0  # a shape term: still seen
+    assert not torch.allclose(actor.encode(moved), actor.encode(obs))
+    plain = _teacher_actor(obs)
+    plain.encoder.load_state_dict(actor.encoder.state_dict())
+    assert not torch.allclose(plain.encode(obs), actor.encode(obs))
+  assert set(actor.state_dict()) == set(plain.state_dict())  # the mask comes from the config, not the weights
+  with pytest.raises(ValueError, match="unknown term 'pose'"):
+    _teacher_actor(obs, hidden_privileged=["pose"])
+
+
 def test_a_small_output_gain_starts_the_policy_near_zero_actions():
   import torch
 

@@ -116,6 +116,7 @@ def test_student_pi_sees_what_the_teacher_saw(distilled):
     probe = StudentPolicy(runner.teacher, FixedLatent(z), 30, 42)
     assert torch.allclose(probe(obs["student"]), runner.teacher(obs), atol=1e-6)
     assert torch.allclose(runner.policy.actions_with(obs["student"], z), runner.teacher(obs), atol=1e-6)
+    assert torch.allclose(runner.policy.teacher_actions(obs["student"], z), runner.teacher(obs), atol=1e-6)
 
 
 def test_distillation_lowers_the_latent_error(distilled):
@@ -154,7 +155,7 @@ def test_phi_descends_the_configured_loss(teacher_file, bank_file, tmp_path, los
   hist, z = runner.storage.observations["student"].flatten(0, 1), runner.storage.privileged_actions.flatten(0, 1)
   probe = copy.deepcopy(runner.policy)
   probe.train()
-  target = probe.actions_with(hist, z).detach()
+  target = probe.teacher_actions(hist, z).detach()
   z_hat, actions = probe.act(hist)
   grads = {}
   for name, value in (("latent", (z_hat - z).square().mean()), ("action", (actions - target).square().mean())):
@@ -168,6 +169,36 @@ def test_phi_descends_the_configured_loss(teacher_file, bank_file, tmp_path, los
   moved = step.abs() > 1e-9
   agree = lambda g: (torch.sign(step[moved]) == -torch.sign(g[moved])).float().mean().item()  # noqa: E731
   assert agree(grads[loss]) > 0.99 and agree(grads[other]) < 0.9, (agree(grads[loss]), agree(grads[other]))
+
+
+def test_train_pi_fits_the_students_own_pi_and_keeps_the_teachers(teacher_file, bank_file, tmp_path):
+  """With train_pi the update moves φ and the student's copy of π, never the teacher's π (the
+  target); the checkpoint carries that π, and the loaded student acts as the trained one."""
+  cfg = StudentConfig(loss="both", train_pi=True, num_learning_epochs=1, num_mini_batches=1, eval_interval=0,
+                      save_interval=0)
+  runner = build_runner(StudentRunConfig(task="primitive_a", teacher=str(teacher_file), num_envs=8, device="cpu",
+                                         max_iterations=1, seed=2, log_dir=str(tmp_path / "s"), bank=str(bank_file),
+                                         config=cfg), log=lambda s: None)
+  policy = runner.policy
+  teacher_before = copy.deepcopy(runner.teacher.state_dict())
+  pi_before = copy.deepcopy(policy.pi.state_dict())
+  assert all(torch.equal(pi_before[k], v) for k, v in policy.teacher.mlp.state_dict().items())  # starts as the teacher's
+  runner.rollout()
+  hist, z = runner.storage.observations["student"].flatten(0, 1), runner.storage.privileged_actions.flatten(0, 1)
+  runner.update()
+  assert all(torch.equal(runner.teacher.state_dict()[k], v) for k, v in teacher_before.items())
+  moved = [k for k, v in pi_before.items() if not torch.equal(policy.pi.state_dict()[k], v)]
+  assert sorted(moved) == sorted(pi_before)
+  with torch.no_grad():
+    assert not torch.allclose(policy.actions_with(hist, z), policy.teacher_actions(hist, z))
+  runner.save(str(tmp_path / "pi.pt"))
+  ckpt = load_checkpoint(tmp_path / "pi.pt")
+  loaded = load_student(ckpt)
+  with torch.no_grad():
+    assert torch.allclose(loaded(hist), policy(hist), atol=1e-6)
+  del ckpt["pi_state_dict"]
+  with pytest.raises(ApricotError, match="holds no pi_state_dict"):
+    load_student(ckpt)
 
 
 def test_pi_mu_and_normalisers_stay_frozen(distilled):

@@ -25,7 +25,7 @@ SET_KEYS = ["algorithm.learning_rate", "algorithm.gamma", "algorithm.lam", "algo
             "algorithm.entropy_coef", "algorithm.desired_kl", "algorithm.max_grad_norm", "algorithm.num_mini_batches",
             "algorithm.num_learning_epochs", "algorithm.schedule", "num_steps_per_env", "save_interval",
             "actor.distribution_cfg.init_std", "actor.holding_init_std", "actor.output_init_gain",
-            "actor.distribution_cfg.std_type", "actor.hidden_dims", "actor.activation", "critic.class_name",
+            "actor.distribution_cfg.std_type", "actor.hidden_privileged", "actor.hidden_dims", "actor.activation", "critic.class_name",
             "obs_groups.actor", "reward.theta1", "reward.c_term", "reward.drop_distance", "episode_length",
             "action_scale"]
 VALUES = st.one_of(
@@ -67,6 +67,8 @@ def test_random_set_values_pass_or_are_one_apricot_error(key, value):
   ("save_interval=0", "save_interval"),
   ("actor.hidden_dims=[512, 0]", "actor.hidden_dims[1]"),
   ("actor.activation=softmax", "actor.activation"),
+  ("actor.hidden_privileged=['pose']", "actor.hidden_privileged: a list of h_t's terms (position, orientation,"),
+  ("actor.hidden_privileged=position", "actor.hidden_privileged: expected a list"),
   ("critic.class_name=os:system", "critic.class_name: 'os:system' is not one of MLPModel"),
   ("obs_groups.actor=['secret']", "obs_groups.actor"),
   ("reward.theta1=0", "reward.theta1"),
@@ -85,7 +87,9 @@ def test_values_ppo_and_torch_cannot_take_are_one_line_exit_2(tmp_path, capsys, 
 def test_student_settings_are_checked(tmp_path, capsys):
   for setting, message in (("learning_rate=-1.0", "learning_rate"), ("kernels=[40, 5, 5]", "used up"),
                            ("strides=[2, 1]", "one stride per kernel"), ("max_grad_norm=0.0", "max_grad_norm"),
-                           ("loss=actions", "loss: 'actions' is not one of latent, action")):
+                           ("loss=actions", "loss: 'actions' is not one of latent, action, both"),
+                           ("train_pi=True", "train_pi: the student's π learns from the action loss"),
+                           ("train_pi=1", "--set train_pi: expected a bool")):
     capsys.readouterr()
     assert main(["train", "--task", "primitive_a", "--stage", "student", "--teacher", __file__, "--device", "cpu",
                  "--log-dir", str(tmp_path / "s"), "--set", setting]) == 2

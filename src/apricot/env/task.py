@@ -18,7 +18,8 @@ def default_ppo(holding_init_std: float | None = None, output_init_gain: float |
   action std of the fingers that hold the object (None: init_std for every actuator), so that
   exploring the crossing finger does not shake the grasp loose. output_init_gain: the gain of
   the actor's orthogonally initialised output layer, bias zero (None: rsl-rl's initialisation),
-  so that a small gain starts the policy near zero actions, which hold the start's grasp."""
+  so that a small gain starts the policy near zero actions, which hold the start's grasp.
+  actor.hidden_privileged: terms of h_t kept from μ (none by default; see rl/models.py)."""
   return {
     "num_steps_per_env": 24,
     "check_for_nan": False,  # the env already resets broken worlds and zeroes their rewards
@@ -33,6 +34,7 @@ def default_ppo(holding_init_std: float | None = None, output_init_gain: float |
       "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5, "std_type": "scalar"},
       "holding_init_std": holding_init_std,
       "output_init_gain": output_init_gain,
+      "hidden_privileged": [],
     },
     "critic": {
       "class_name": "MLPModel",

@@ -68,6 +68,8 @@ INFERENCE_KEYS = {
   "student": ("dims", "teacher_config", "teacher_actor_state_dict", "encoder_state_dict"),
 }
 """What acting needs besides what made the checkpoint: no critic, optimiser, RNG or curriculum."""
+OPTIONAL_INFERENCE_KEYS = {"teacher": (), "student": ("pi_state_dict",)}
+"""What acting needs when the run wrote it (a student's own π: StudentConfig.train_pi)."""
 _IDENTITY = ("format", "version", "stage", "task", "iteration", "config", "versions")
 
 
@@ -77,7 +79,8 @@ def inference_weights(ckpt: dict) -> dict:
   stage = ckpt.get("stage")
   if stage not in INFERENCE_KEYS:
     raise ApricotError(f"not a policy checkpoint (stage {stage!r})")
-  return {k: ckpt[k] for k in (*_IDENTITY, *INFERENCE_KEYS[stage]) if k in ckpt}
+  keys = (*_IDENTITY, *INFERENCE_KEYS[stage], *OPTIONAL_INFERENCE_KEYS[stage])
+  return {k: ckpt[k] for k in keys if k in ckpt}
 
 
 def run_state(stage: str, task: str, iteration: int, meta: dict, env: ApricotEnv) -> dict:

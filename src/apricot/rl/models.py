@@ -5,7 +5,8 @@
 fingers that hold the object start with a smaller std than the crossing finger's; with
 output_init_gain the mean starts near zero actions (orthogonal output layer of that gain).
 h and o have their own running normalisers, so the student can reuse π and o's normaliser
-as they are and only replace μ.
+as they are and only replace μ. hidden_privileged names terms of h_t that μ does not see (fed
+their running mean): a teacher that cannot steer by what a student cannot infer from o.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from rsl_rl.modules import MLP, EmpiricalNormalization, GaussianDistribution, He
 from tensordict import TensorDict
 
 from apricot.errors import ApricotError
+from apricot.kernels.observation import PRIV_TERMS
 
 
 class TeacherActor(MLPModel):
@@ -27,7 +29,7 @@ class TeacherActor(MLPModel):
                distribution_cfg: dict | None = None, encoder_dims=(256, 64), latent_dim: int = 8,
                proprio_group: str = "policy", privileged_group: str = "privileged",
                holding_init_std: float | None = None, crossing_actions: list[int] | None = None,
-               output_init_gain: float | None = None) -> None:
+               output_init_gain: float | None = None, hidden_privileged: list[str] | None = None) -> None:
     if set(obs_groups[obs_set]) != {proprio_group, privileged_group}:
       raise ValueError(f"TeacherActor needs obs groups {proprio_group!r} and {privileged_group!r}, "
                        f"got {obs_groups[obs_set]}")
@@ -41,6 +43,8 @@ class TeacherActor(MLPModel):
     self.privileged_normalizer = (EmpiricalNormalization(self.privileged_dim) if obs_normalization
                                   else torch.nn.Identity())
     self.encoder = MLP(self.privileged_dim, latent_dim, list(encoder_dims), activation)
+    self.register_buffer("privileged_mask", privileged_mask(hidden_privileged or [], self.privileged_dim),
+                         persistent=False)
     if holding_init_std is not None:
       self._init_holding_std(float(holding_init_std), crossing_actions, output_dim)
     if output_init_gain is not None:
@@ -68,7 +72,8 @@ class TeacherActor(MLPModel):
 
   def encode(self, obs: TensorDict) -> torch.Tensor:
     """z_t = tanh(μ(h_t)): the latent the student learns to match."""
-    return torch.tanh(self.encoder(self.privileged_normalizer(obs[self.privileged_group])))
+    h = self.privileged_normalizer(obs[self.privileged_group])
+    return torch.tanh(self.encoder(h * self.privileged_mask))
 
   def get_latent(self, obs: TensorDict, masks=None, hidden_state=None) -> torch.Tensor:
     return torch.cat([self.encode(obs), self.proprio_normalizer(obs[self.proprio_group])], dim=-1)
@@ -83,6 +88,17 @@ class TeacherActor(MLPModel):
 
   def as_onnx(self, verbose: bool):
     raise NotImplementedError("export the student (apricot export), not the teacher")
+
+
+def privileged_mask(hidden: list[str], dim: int) -> torch.Tensor:
+  """1 where μ sees h_t, 0 on the named terms (kernels/observation.py PRIV_TERMS)."""
+  mask = torch.ones(dim)
+  for name in hidden:
+    if name not in PRIV_TERMS:
+      raise ValueError(f"hidden_privileged: unknown term {name!r}; terms: {', '.join(PRIV_TERMS)}")
+    start, stop = PRIV_TERMS[name]
+    mask[start:stop] = 0.0
+  return mask
 
 
 ACTOR_CLASSES = {"apricot.rl.models:TeacherActor": TeacherActor, "apricot.models:TeacherActor": TeacherActor}

@@ -1,7 +1,8 @@
 """The student policy and its latent-matching distillation (docs/design.md §6, Hora's stage 2).
 
 Student = φ + the teacher's π. φ is a temporal conv net over o_{t−29:t} → ẑ_t; π, its
-proprio normaliser and the teacher's μ stay frozen. The student acts in the environment
+proprio normaliser and the teacher's μ stay frozen (with train_pi, the student's π is a trained
+copy of the teacher's and the teacher's own stays frozen as the target). The student acts in the environment
 (deterministic, on-policy) and φ is fit to the teacher's latent: L = ‖z_t − ẑ_t‖², Adam.
 
 The runner is built on rsl-rl's parts, not on its `Distillation` (that one clones actions):
@@ -23,6 +24,7 @@ measured once per run and logged beside every student evaluation.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import inspect
 import json
@@ -73,7 +75,12 @@ class StudentConfig:
   loss: str = "latent"
   """latent: φ fit to the teacher's latent, ‖z − ẑ‖² (the paper's L); action: φ fit through the
   frozen π to the teacher's deterministic actions, ‖π(ẑ, o) − π(z, o)‖², so that ẑ's errors count
-  by what they do to the action (for teachers that steer by z: docs/training.md point 51)."""
+  by what they do to the action (for teachers that steer by z: docs/training.md point 51); both:
+  the sum of the two."""
+  train_pi: bool = False
+  """also fit the student's own copy of π (started from the teacher's) through the action loss
+  (loss action or both): a student that may act on what φ can tell from o where the teacher
+  steered by z."""
   eval_interval: int = 50
   """iterations between same-start evaluations (0: none)."""
   save_interval: int = 50
@@ -115,7 +122,8 @@ class StudentPolicy(nn.Module):
   group of `teacher_frames` frames, so the last group is exactly what the teacher's π saw and
   φ gets the same scaling for free (H must be a multiple of teacher_frames)."""
 
-  def __init__(self, teacher: TeacherActor, encoder: TemporalEncoder, history: int, frame_dim: int):
+  def __init__(self, teacher: TeacherActor, encoder: TemporalEncoder, history: int, frame_dim: int,
+               train_pi: bool = False):
     super().__init__()
     self.teacher, self.encoder = teacher, encoder
     self.history, self.frame_dim = history, frame_dim
@@ -127,6 +135,12 @@ class StudentPolicy(nn.Module):
     self.deterministic = dist.as_deterministic_output_module() if dist is not None else nn.Identity()
     teacher.requires_grad_(False)
     teacher.eval()
+    self.pi = copy.deepcopy(teacher.mlp).requires_grad_(True) if train_pi else None
+    """the student's own π (train_pi), else None: the teacher's."""
+
+  def trained_parameters(self) -> list[nn.Parameter]:
+    """What distillation fits: φ, and the student's π with train_pi."""
+    return [*self.encoder.parameters(), *(self.pi.parameters() if self.pi is not None else ())]
 
   def train(self, mode: bool = True) -> "StudentPolicy":
     super().train(mode)
@@ -145,13 +159,17 @@ class StudentPolicy(nn.Module):
     return z_hat, self._pi(z_hat, frames)
 
   def actions_with(self, history: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-    """π's deterministic actions on the history's o_{t−2:t} with the latent z (the teacher's own
-    z gives the teacher's actions)."""
+    """The student's π's deterministic actions on the history's o_{t−2:t} with the latent z."""
     return self._pi(z, self.normalized_frames(history))
 
-  def _pi(self, z: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
+  def teacher_actions(self, history: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """The teacher's π on the history's o_{t−2:t} with z (its own z gives the teacher's actions)."""
+    return self._pi(z, self.normalized_frames(history), self.teacher.mlp)
+
+  def _pi(self, z: torch.Tensor, frames: torch.Tensor, mlp: nn.Module | None = None) -> torch.Tensor:
     o = frames[:, -self.teacher_frames:].reshape(-1, self.teacher.proprio_dim)
-    return self.deterministic(self.teacher.mlp(torch.cat([z, o], dim=-1)))
+    mlp = mlp if mlp is not None else (self.pi if self.pi is not None else self.teacher.mlp)
+    return self.deterministic(mlp(torch.cat([z, o], dim=-1)))
 
   def latent(self, history: torch.Tensor) -> torch.Tensor:
     return self.encoder(self.normalized_frames(history))
@@ -211,7 +229,20 @@ def load_student(ckpt: dict, device="cpu") -> StudentPolicy:
   teacher = build_teacher(json.loads(ckpt["teacher_config"]), ckpt["teacher_actor_state_dict"], dims, device)
   encoder = TemporalEncoder(dims["frame"], dims["history"], teacher.latent_dim, cfg)
   encoder.load_state_dict(ckpt["encoder_state_dict"], strict=True)
-  return StudentPolicy(teacher, encoder.to(device), dims["history"], dims["frame"]).eval()
+  policy = StudentPolicy(teacher, encoder.to(device), dims["history"], dims["frame"], cfg.train_pi)
+  if cfg.train_pi:
+    _load_pi(policy, ckpt)
+  return policy.eval()
+
+
+def _load_pi(policy: StudentPolicy, ckpt: dict) -> None:
+  if "pi_state_dict" not in ckpt:
+    raise ApricotError("this student was distilled with train_pi but its checkpoint holds no pi_state_dict")
+  try:
+    policy.pi.load_state_dict(ckpt["pi_state_dict"], strict=True)
+  except RuntimeError as exc:
+    raise ApricotError(f"the student's π does not fit its teacher's: {str(exc).strip().splitlines()[0][:300]}") \
+      from None
 
 
 # -- the distillation runner ----------------------------------------------------------------
@@ -224,7 +255,7 @@ class StudentRunner:
     self.env, self.policy, self.cfg, self.bank, self.meta = env, policy, cfg, bank, meta
     self.device, self.log_dir = device, log_dir
     self.teacher = policy.teacher
-    self.optimizer = torch.optim.Adam(policy.encoder.parameters(), lr=cfg.learning_rate)
+    self.optimizer = torch.optim.Adam(policy.trained_parameters(), lr=cfg.learning_rate)
     obs = env.get_observations()
     self.storage = RolloutStorage("distillation", env.num_envs, cfg.num_steps_per_env, obs.select("student"),
                                   [self.teacher.latent_dim], str(device))
@@ -251,15 +282,15 @@ class StudentRunner:
         tr.clear()
 
   def update(self) -> dict[str, float]:
-    """Minibatch epochs on φ only of the configured loss: the latent MSE (‖z − ẑ‖² / latent size:
-    the paper's L up to a constant, which Adam does not see) or the action MSE through the frozen
-    π. Returns the rollout's latent and action MSE (the φ that acted, before this update) and the
+    """Minibatch epochs on φ (and the student's π with train_pi) of the configured loss: the
+    latent MSE (‖z − ẑ‖² / latent size: the paper's L up to a constant, which Adam does not see),
+    the action MSE against the teacher's deterministic actions, or their sum. Returns the rollout's latent and action MSE (the φ that acted, before this update) and the
     mean minibatch latent MSE (and action MSE) of the fit."""
     s = self.storage
     hist, z = s.observations["student"].flatten(0, 1), s.privileged_actions.flatten(0, 1)
     z_acted = s.actions.flatten(0, 1)  # the ẑ the student acted with
     with torch.no_grad():
-      target = self.policy.actions_with(hist, z)  # the teacher's deterministic actions
+      target = self.policy.teacher_actions(hist, z)  # the teacher's deterministic actions
       rollout = {"latent_mse": (z_acted - z).square().mean().item(),
                  "action_mse": (self.policy.actions_with(hist, z_acted) - target).square().mean().item()}
     size = len(z) // self.cfg.num_mini_batches
@@ -272,10 +303,10 @@ class StudentRunner:
         z_hat, actions = self.policy.act(hist[idx])
         latent_loss = (z_hat - z[idx]).square().mean()
         action_loss = (actions - target[idx]).square().mean()
-        loss = action_loss if self.cfg.loss == "action" else latent_loss
+        loss = {"latent": latent_loss, "action": action_loss, "both": latent_loss + action_loss}[self.cfg.loss]
         self.optimizer.zero_grad()
         loss.backward()
-        nn.utils.clip_grad_norm_(self.policy.encoder.parameters(), self.cfg.max_grad_norm)
+        nn.utils.clip_grad_norm_(self.policy.trained_parameters(), self.cfg.max_grad_norm)
         self.optimizer.step()
         latent_total, action_total = latent_total + latent_loss.detach(), action_total + action_loss.detach()
         count += 1  # no host sync per minibatch
@@ -342,6 +373,7 @@ class StudentRunner:
             "teacher_iteration": self.meta["teacher_iteration"],
             "teacher_actor_state_dict": self.teacher.state_dict(),
             "encoder_state_dict": self.policy.encoder.state_dict(),
+            **({"pi_state_dict": self.policy.pi.state_dict()} if self.policy.pi is not None else {}),
             "optimizer_state_dict": self.optimizer.state_dict(),
             "best_student_success": self.best_success}
 
@@ -350,6 +382,8 @@ class StudentRunner:
 
   def load(self, ckpt: dict) -> None:
     self.policy.encoder.load_state_dict(ckpt["encoder_state_dict"], strict=True)
+    if self.policy.pi is not None:
+      _load_pi(self.policy, ckpt)
     self.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
     self.best_success = float(ckpt.get("best_student_success", -1.0))  # a resumed run keeps the better best
     self.current_learning_iteration = restore_run_state(ckpt, self.env)
@@ -449,7 +483,7 @@ def _build(args: StudentRunConfig, task, bank, teacher_ckpt: dict, teacher_meta:
           "actions": env.num_actions}
   teacher = build_teacher(teacher_meta, teacher_ckpt["actor_state_dict"], dims, env.device)
   encoder = TemporalEncoder(env.frame_dim, cfg.history, teacher.latent_dim, cfg).to(env.device)
-  policy = StudentPolicy(teacher, encoder, cfg.history, env.frame_dim).eval()
+  policy = StudentPolicy(teacher, encoder, cfg.history, env.frame_dim, cfg.train_pi).eval()
   meta = {"task": task.name, "student": dataclasses.asdict(cfg), "env": env_cfg.to_dict(),
           "args": dataclasses.asdict(args), "teacher_config": teacher_ckpt["config"],
           "teacher_iteration": int(teacher_ckpt.get("iteration", -1))}

@@ -14,6 +14,7 @@ import torch
 from apricot.env.config import EnvConfig
 from apricot.env.task import TaskSpec
 from apricot.errors import ApricotError
+from apricot.kernels.observation import PRIV_TERMS
 from apricot.rl.models import ACTOR_CLASSES, DISTRIBUTIONS
 from apricot.sim.shapes import SHAPE_SETS
 
@@ -132,6 +133,10 @@ def validate_ppo_config(cfg: dict, num_envs: int | None = None, where: str = "th
     number("actor.holding_init_std", actor["holding_init_std"], 0.0, 1e3, low_open=True)
     if dist.get("class_name") != "GaussianDistribution":
       raise ConfigError("actor.holding_init_std: needs actor.distribution_cfg.class_name GaussianDistribution")
+  hidden = actor.get("hidden_privileged")
+  if hidden is not None:
+    if not isinstance(hidden, (list, tuple)) or any(name not in PRIV_TERMS for name in hidden):
+      raise ConfigError(f"actor.hidden_privileged: a list of h_t's terms ({', '.join(PRIV_TERMS)}), got {hidden!r}")
   critic = section("critic", cfg.get("critic"))
   choice("critic.class_name", critic.get("class_name"), CRITIC_CLASSES)
   dims("critic.hidden_dims", critic.get("hidden_dims"))
@@ -256,7 +261,10 @@ def validate_student_config(cfg: dict, where: str = "the student config") -> Non
       raise ConfigError(f"kernels/strides: the history of {history} frames is used up by convolution {i} "
                         f"(kernel {k}, stride {s}); raise history or shrink the kernels")
   choice("activation", cfg.get("activation"), ACTIVATIONS)
-  choice("loss", cfg.get("loss", "latent"), ("latent", "action"))  # absent in checkpoints from before it
+  loss = choice("loss", cfg.get("loss", "latent"), ("latent", "action", "both"))  # absent in older checkpoints
+  flag("train_pi", cfg.get("train_pi", False))
+  if cfg.get("train_pi", False) and loss == "latent":
+    raise ConfigError("train_pi: the student's π learns from the action loss; set loss=action or loss=both")
   integer("num_steps_per_env", cfg.get("num_steps_per_env"), 1, 1 << 16)
   integer("num_learning_epochs", cfg.get("num_learning_epochs"), 1, 1 << 12)
   integer("num_mini_batches", cfg.get("num_mini_batches"), 1)
@@ -297,7 +305,7 @@ def validate_distributed_env(environ=os.environ) -> None:
 # -- checkpoints -------------------------------------------------------------------------------
 
 TEACHER_STATE = ("actor_state_dict", "critic_state_dict", "optimizer_state_dict")
-STUDENT_STATE = ("encoder_state_dict", "teacher_actor_state_dict", "optimizer_state_dict")
+STUDENT_STATE = ("encoder_state_dict", "pi_state_dict", "teacher_actor_state_dict", "optimizer_state_dict")
 
 
 def _tensors(where: str, tree, finite: bool = True) -> None:
