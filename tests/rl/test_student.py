@@ -21,7 +21,7 @@ from apricot.rl.models import TeacherActor
 from apricot.rl.student import (StudentRunConfig, StudentConfig, StudentPolicy, TemporalEncoder, build_runner, build_teacher,
                              load_student, student_env_config)
 from apricot.rl.same_start import same_start_eval
-from apricot.rl.checkpoint import load_checkpoint, save_checkpoint
+from apricot.rl.checkpoint import inference_weights, load_checkpoint, save_checkpoint
 from apricot.rl.run import PersistentOverflow, RunConfig
 from apricot.rl.train import train
 
@@ -196,6 +196,10 @@ def test_train_pi_fits_the_students_own_pi_and_keeps_the_teachers(teacher_file, 
   loaded = load_student(ckpt)
   with torch.no_grad():
     assert torch.allclose(loaded(hist), policy(hist), atol=1e-6)
+  shipped = inference_weights(ckpt)  # one π in the file: the student's, in the teacher's place
+  assert shipped["pi_folded"] is True and "pi_state_dict" not in shipped
+  with torch.no_grad():
+    assert torch.allclose(load_student(shipped)(hist), policy(hist), atol=1e-6)
   del ckpt["pi_state_dict"]
   with pytest.raises(ApricotError, match="holds no pi_state_dict"):
     load_student(ckpt)

@@ -68,8 +68,9 @@ INFERENCE_KEYS = {
   "student": ("dims", "teacher_config", "teacher_actor_state_dict", "encoder_state_dict"),
 }
 """What acting needs besides what made the checkpoint: no critic, optimiser, RNG or curriculum."""
-OPTIONAL_INFERENCE_KEYS = {"teacher": (), "student": ("pi_state_dict",)}
-"""What acting needs when the run wrote it (a student's own π: StudentConfig.train_pi)."""
+OPTIONAL_INFERENCE_KEYS = {"teacher": (), "student": ("pi_folded",)}
+"""Present when the run wrote it: pi_folded, a train_pi student's own π stored in place of the
+teacher's (which was only its target)."""
 _IDENTITY = ("format", "version", "stage", "task", "iteration", "config", "versions")
 
 
@@ -80,7 +81,12 @@ def inference_weights(ckpt: dict) -> dict:
   if stage not in INFERENCE_KEYS:
     raise ApricotError(f"not a policy checkpoint (stage {stage!r})")
   keys = (*_IDENTITY, *INFERENCE_KEYS[stage], *OPTIONAL_INFERENCE_KEYS[stage])
-  return {k: ckpt[k] for k in keys if k in ckpt}
+  out = {k: ckpt[k] for k in keys if k in ckpt}
+  if "pi_state_dict" in ckpt:  # acting needs the student's π only: one π in the file, not two
+    out["teacher_actor_state_dict"] = {**ckpt["teacher_actor_state_dict"],
+                                       **{f"mlp.{k}": v for k, v in ckpt["pi_state_dict"].items()}}
+    out["pi_folded"] = True
+  return out
 
 
 def run_state(stage: str, task: str, iteration: int, meta: dict, env: ApricotEnv) -> dict:

@@ -230,7 +230,7 @@ def load_student(ckpt: dict, device="cpu") -> StudentPolicy:
   encoder = TemporalEncoder(dims["frame"], dims["history"], teacher.latent_dim, cfg)
   encoder.load_state_dict(ckpt["encoder_state_dict"], strict=True)
   policy = StudentPolicy(teacher, encoder.to(device), dims["history"], dims["frame"], cfg.train_pi)
-  if cfg.train_pi:
+  if cfg.train_pi and not ckpt.get("pi_folded", False):
     _load_pi(policy, ckpt)
   return policy.eval()
 

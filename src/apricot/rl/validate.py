@@ -379,6 +379,8 @@ def _validate_checkpoint(ckpt: dict) -> None:
       integer(f"dims.{k}", v, 1, 1 << 20)
     if not isinstance(ckpt.get("teacher_config"), str):
       raise ConfigError("teacher_config: expected the teacher's config as JSON text")
+    if "pi_folded" in ckpt:
+      flag("pi_folded", ckpt["pi_folded"])
     if "best_student_success" in ckpt:
       number("best_student_success", ckpt["best_student_success"], -1.0, 1.0)
   for name in names:
