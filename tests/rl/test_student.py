@@ -182,7 +182,8 @@ def test_train_pi_fits_the_students_own_pi_and_keeps_the_teachers(teacher_file, 
   policy = runner.policy
   teacher_before = copy.deepcopy(runner.teacher.state_dict())
   pi_before = copy.deepcopy(policy.pi.state_dict())
-  assert all(torch.equal(pi_before[k], v) for k, v in policy.teacher.mlp.state_dict().items())  # starts as the teacher's
+  teacher_pi = policy.teacher.mlp.state_dict()
+  assert all(torch.equal(pi_before[k], v) for k, v in teacher_pi.items())  # starts as the teacher's
   runner.rollout()
   hist, z = runner.storage.observations["student"].flatten(0, 1), runner.storage.privileged_actions.flatten(0, 1)
   runner.update()

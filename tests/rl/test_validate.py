@@ -25,7 +25,8 @@ SET_KEYS = ["algorithm.learning_rate", "algorithm.gamma", "algorithm.lam", "algo
             "algorithm.entropy_coef", "algorithm.desired_kl", "algorithm.max_grad_norm", "algorithm.num_mini_batches",
             "algorithm.num_learning_epochs", "algorithm.schedule", "num_steps_per_env", "save_interval",
             "actor.distribution_cfg.init_std", "actor.holding_init_std", "actor.output_init_gain",
-            "actor.distribution_cfg.std_type", "actor.hidden_privileged", "actor.hidden_dims", "actor.activation", "critic.class_name",
+            "actor.distribution_cfg.std_type", "actor.hidden_privileged", "actor.hidden_dims", "actor.activation",
+            "critic.class_name",
             "obs_groups.actor", "reward.theta1", "reward.c_term", "reward.drop_distance", "episode_length",
             "action_scale"]
 VALUES = st.one_of(

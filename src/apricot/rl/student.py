@@ -2,8 +2,8 @@
 
 Student = φ + the teacher's π. φ is a temporal conv net over o_{t−29:t} → ẑ_t; π, its
 proprio normaliser and the teacher's μ stay frozen (with train_pi, the student's π is a trained
-copy of the teacher's and the teacher's own stays frozen as the target). The student acts in the environment
-(deterministic, on-policy) and φ is fit to the teacher's latent: L = ‖z_t − ẑ_t‖², Adam.
+copy of the teacher's and the teacher's own stays frozen as the target). The student acts in the
+environment (deterministic, on-policy) and φ is fit to the teacher's latent: L = ‖z_t − ẑ_t‖², Adam.
 
 The runner is built on rsl-rl's parts, not on its `Distillation` (that one clones actions):
 its RolloutStorage ("distillation": `actions` = ẑ the student acted with, `privileged_actions`
@@ -156,19 +156,23 @@ class StudentPolicy(nn.Module):
     """(ẑ, deterministic actions)."""
     frames = self.normalized_frames(history)
     z_hat = self.encoder(frames)
-    return z_hat, self._pi(z_hat, frames)
+    return z_hat, self._pi(z_hat, frames, self.acting_mlp)
 
   def actions_with(self, history: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
     """The student's π's deterministic actions on the history's o_{t−2:t} with the latent z."""
-    return self._pi(z, self.normalized_frames(history))
+    return self._pi(z, self.normalized_frames(history), self.acting_mlp)
 
   def teacher_actions(self, history: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
     """The teacher's π on the history's o_{t−2:t} with z (its own z gives the teacher's actions)."""
     return self._pi(z, self.normalized_frames(history), self.teacher.mlp)
 
-  def _pi(self, z: torch.Tensor, frames: torch.Tensor, mlp: nn.Module | None = None) -> torch.Tensor:
+  @property
+  def acting_mlp(self) -> nn.Module:
+    """The π the student acts with: its own (train_pi) or the teacher's."""
+    return self.pi if self.pi is not None else self.teacher.mlp
+
+  def _pi(self, z: torch.Tensor, frames: torch.Tensor, mlp: nn.Module) -> torch.Tensor:
     o = frames[:, -self.teacher_frames:].reshape(-1, self.teacher.proprio_dim)
-    mlp = mlp if mlp is not None else (self.pi if self.pi is not None else self.teacher.mlp)
     return self.deterministic(mlp(torch.cat([z, o], dim=-1)))
 
   def latent(self, history: torch.Tensor) -> torch.Tensor:
@@ -284,8 +288,9 @@ class StudentRunner:
   def update(self) -> dict[str, float]:
     """Minibatch epochs on φ (and the student's π with train_pi) of the configured loss: the
     latent MSE (‖z − ẑ‖² / latent size: the paper's L up to a constant, which Adam does not see),
-    the action MSE against the teacher's deterministic actions, or their sum. Returns the rollout's latent and action MSE (the φ that acted, before this update) and the
-    mean minibatch latent MSE (and action MSE) of the fit."""
+    the action MSE against the teacher's deterministic actions, or their sum. Returns the
+    rollout's latent and action MSE (the student that acted, before this update) and the mean
+    minibatch latent MSE (and action MSE) of the fit."""
     s = self.storage
     hist, z = s.observations["student"].flatten(0, 1), s.privileged_actions.flatten(0, 1)
     z_acted = s.actions.flatten(0, 1)  # the ẑ the student acted with

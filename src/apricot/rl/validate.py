@@ -262,8 +262,7 @@ def validate_student_config(cfg: dict, where: str = "the student config") -> Non
                         f"(kernel {k}, stride {s}); raise history or shrink the kernels")
   choice("activation", cfg.get("activation"), ACTIVATIONS)
   loss = choice("loss", cfg.get("loss", "latent"), ("latent", "action", "both"))  # absent in older checkpoints
-  flag("train_pi", cfg.get("train_pi", False))
-  if cfg.get("train_pi", False) and loss == "latent":
+  if flag("train_pi", cfg.get("train_pi", False)) and loss == "latent":
     raise ConfigError("train_pi: the student's π learns from the action loss; set loss=action or loss=both")
   integer("num_steps_per_env", cfg.get("num_steps_per_env"), 1, 1 << 16)
   integer("num_learning_epochs", cfg.get("num_learning_epochs"), 1, 1 << 12)
