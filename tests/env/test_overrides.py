@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from apricot.env.overrides import apply_to_dataclass, apply_to_task, parse
 from apricot.errors import ApricotError
-from apricot.rl.student import StudentConfig
-from apricot.tasks import get_task
+from apricot.rl.student import StudentConfig, task_student_config
+from apricot.rl.validate import validate_student_config
+from apricot.tasks import get_task, tasks
 
 
 def test_parse_reads_python_literals_and_keeps_strings():
@@ -139,3 +142,14 @@ def test_student_overrides():
   assert cfg.learning_rate == 1e-3 and cfg.kernels == (7, 5, 3) and StudentConfig().kernels == (9, 5, 5)
   with pytest.raises(ApricotError, match="unknown key 'lr'"):
     apply_to_dataclass(StudentConfig(), ["lr=1"], "the student config")
+
+
+def test_each_task_distils_with_its_student_defaults_under_set():
+  a, c = task_student_config("primitive_a"), task_student_config("primitive_c")
+  assert (a.loss, a.train_pi) == ("both", True) and (c.loss, c.train_pi) == ("latent", False)
+  assert task_student_config("primitive_b").train_pi and not task_student_config("primitive_d").train_pi
+  plain = task_student_config("primitive_a", ["loss=latent", "train_pi=False", "learning_rate=2e-4"])
+  assert (plain.loss, plain.train_pi, plain.learning_rate) == ("latent", False, 2e-4)
+  assert get_task("primitive_a").student == {"loss": "both", "train_pi": True}  # the task is not changed
+  for name in tasks():
+    validate_student_config(dataclasses.asdict(task_student_config(name)))

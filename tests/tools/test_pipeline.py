@@ -186,6 +186,9 @@ def test_the_whole_flow_to_the_tsne_with_chained_banks_faked(stopped, tmp_path, 
     assert student["iterations"] == 1 and student["samples"] == 64 and 0.0 <= student["success"] <= 1.0
     ck = load_checkpoint(out / student["outputs"]["checkpoint"])
     assert ck["stage"] == "student" and ck["task"] == f"primitive_{x}"
+    distilled = json.loads(ck["config"])["student"]  # each task's student defaults, under --set-student
+    assert (distilled["loss"], distilled["train_pi"]) == (("both", True) if x in "ab" else ("latent", False))
+    assert distilled["num_steps_per_env"] == 8 and ("pi_state_dict" in ck) == (x in "ab")
     assert "--stage student --teacher" in student["commands"][0]
   assert _marker(out, "bank_c")["success"] == 1.0
   b = _marker(out, "teacher_b")  # judged, chained and distilled from its best checkpoint

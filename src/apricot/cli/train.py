@@ -12,11 +12,11 @@ from torch.distributed.run import main as torchrun
 
 from apricot.cli.args import (add_device, add_matmul, add_set, input_file, non_negative_int, positive_float,
                               positive_int, seed)
-from apricot.env.overrides import apply_to_dataclass, apply_to_task
+from apricot.env.overrides import apply_to_task
 from apricot.errors import ApricotError
 from apricot.rl import interrupts
 from apricot.rl.run import RunConfig
-from apricot.rl.student import StudentConfig, StudentRunConfig, train_student
+from apricot.rl.student import StudentRunConfig, task_student_config, train_student
 from apricot.rl.train import train
 from apricot.rl.validate import validate_distributed_env, validate_student_config, validate_task
 from apricot.sim.worlds import DEFAULT_NUM_ENVS, SimConfig, default_num_envs, resolve_device
@@ -50,7 +50,7 @@ def run(args) -> None:
     if overrides and args.resume:
       raise ApricotError("--set with --stage student --resume: a resumed student keeps its checkpoint's "
                          "hyperparameters")
-    student_cfg = apply_to_dataclass(StudentConfig(), overrides, "the student config")
+    student_cfg = task_student_config(args.task, overrides)
     validate_student_config(dataclasses.asdict(student_cfg))  # values φ's layers and Adam can take
   else:
     validate_task(apply_to_task(get_task(args.task), overrides), num_envs)  # fail fast on a bad key or value
@@ -138,7 +138,7 @@ def register(sub) -> None:
   add_set(p, "change a hyperparameter (repeatable). Teacher: a path into the task's PPO config "
              "(algorithm.learning_rate=3e-4, num_steps_per_env=32, actor.distribution_cfg.init_std=0.3), "
              "reward.FIELD (reward.c_term=0.2) or episode_length=150; student: a StudentConfig field "
-             "(learning_rate=1e-3). Unknown keys and wrong types are refused")
+             "over the task's student defaults (learning_rate=1e-3, loss=latent). Unknown keys and wrong types are refused")
   p.add_argument("--curriculum", choices=("on", "off"), default="on",
                  help="teacher of a primitive: restart a share of the episodes from crossing states its own rollouts "
                       "reached (on, default), or train from the task's own bank alone (off)")

@@ -77,6 +77,8 @@ class TaskSpec:
   reward_kind: str = "apricot"
   """'apricot' (kernels/reward.py, RewardParams) or 'rotation' (kernels/baseline_reward.py, RotationParams)."""
   ppo: dict = dataclasses.field(default_factory=default_ppo)
+  student: dict = dataclasses.field(default_factory=dict)
+  """StudentConfig fields this task's students distil with unless --set says otherwise."""
 
   def ppo_config(self) -> dict:
     return copy.deepcopy(self.ppo)

@@ -41,6 +41,7 @@ from tensordict import TensorDict
 from torch import nn
 
 from apricot.env.config import EnvConfig
+from apricot.env.overrides import apply_to_dataclass
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.rl import interrupts
@@ -88,6 +89,11 @@ class StudentConfig:
   @classmethod
   def from_dict(cls, d: dict) -> "StudentConfig":
     return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def task_student_config(task: str, overrides=()) -> StudentConfig:
+  """A task's student hyperparameters: its defaults (TaskSpec.student) with the --set pairs applied."""
+  return apply_to_dataclass(StudentConfig.from_dict(get_task(task).student), overrides, "the student config")
 
 
 class TemporalEncoder(nn.Module):

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apricot.env.overrides import apply_to_dataclass, apply_to_task
+from apricot.env.overrides import apply_to_task
 from apricot.errors import ApricotError
 from apricot.eval.halfturn import HalfTurnConfig
 from apricot.eval.starts import bank_worlds, grasp_states
@@ -32,7 +32,7 @@ from apricot.rl.checkpoint import checkpoint_meta, load_checkpoint
 from apricot.rl.policy import PolicyFile, load_policy
 from apricot.rl.run import RunConfig
 from apricot.rl.run_folder import LOCK_NAME, claim_run_folder
-from apricot.rl.student import StudentConfig, StudentRunConfig, train_student
+from apricot.rl.student import StudentConfig, StudentRunConfig, task_student_config, train_student
 from apricot.rl.train import train
 from apricot.rl.validate import validate_student_config, validate_task
 from apricot.sim.bank import save_bank
@@ -93,14 +93,15 @@ class PipelineConfig:
   set_teacher: tuple[str, ...] = ()
   set_student: tuple[str, ...] = ()
 
-  def student_config(self) -> StudentConfig:
-    return apply_to_dataclass(StudentConfig(), self.set_student, "the student config")
+  def student_config(self, task: str) -> StudentConfig:
+    """The task's student defaults with --set-student applied."""
+    return task_student_config(task, self.set_student)
 
   def check(self) -> None:
     """Every --set of every teacher and student, before anything is simulated."""
     for x in "abcd":
       validate_task(apply_to_task(get_task(f"primitive_{x}"), self.set_teacher), self.num_envs)
-    validate_student_config(dataclasses.asdict(self.student_config()))
+      validate_student_config(dataclasses.asdict(self.student_config(f"primitive_{x}")))
 
 
 def flag(key: str) -> str:
@@ -354,7 +355,7 @@ def _train_once(ctx: Context, stage: Stage, folder: Path, runs: list, budget: in
       words += ["--crossing-seeds", cfg.crossing_seeds]
   else:
     teacher = ctx.output(f"teacher_{stage.name[-1]}", "checkpoint")
-    student_cfg = StudentRunConfig(**fields, teacher=str(teacher), config=cfg.student_config())
+    student_cfg = StudentRunConfig(**fields, teacher=str(teacher), config=cfg.student_config(stage.task))
     work = lambda: train_student(student_cfg, log=ctx.log)  # noqa: E731
     words[4:4] = ["--stage", "student", "--teacher", teacher]
     if latest is None:  # a resumed student keeps its checkpoint's hyperparameters
