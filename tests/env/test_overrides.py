@@ -153,3 +153,10 @@ def test_each_task_distils_with_its_student_defaults_under_set():
   assert get_task("primitive_a").student == {"loss": "both", "train_pi": True}  # the task is not changed
   for name in tasks():
     validate_student_config(dataclasses.asdict(task_student_config(name)))
+
+
+def test_primitive_b_alone_trains_without_an_entropy_bonus_and_set_restores_it():
+  b = get_task("primitive_b")
+  assert b.ppo_config()["algorithm"]["entropy_coef"] == 0.0
+  assert get_task("primitive_a").ppo_config()["algorithm"]["entropy_coef"] == 0.005
+  assert apply_to_task(b, ["algorithm.entropy_coef=0.005"]).ppo_config()["algorithm"]["entropy_coef"] == 0.005

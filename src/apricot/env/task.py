@@ -12,13 +12,15 @@ from apricot.env.config import EnvConfig
 from apricot.sim.worlds import SimConfig
 
 
-def default_ppo(holding_init_std: float | None = None, output_init_gain: float | None = None) -> dict:
+def default_ppo(holding_init_std: float | None = None, output_init_gain: float | None = None,
+                entropy_coef: float = 0.005) -> dict:
   """rsl-rl-lib runner config of the teacher (docs/design.md §6): μ = MLP[256, 64] → z (8, tanh),
   π and critic = MLP[512, 256, 128, 64] on {z, o_{t−2:t}}, ELU. holding_init_std: the initial
   action std of the fingers that hold the object (None: init_std for every actuator), so that
   exploring the crossing finger does not shake the grasp loose. output_init_gain: the gain of
   the actor's orthogonally initialised output layer, bias zero (None: rsl-rl's initialisation),
   so that a small gain starts the policy near zero actions, which hold the start's grasp.
+  entropy_coef: PPO's entropy bonus; at 0 the quiet start's small noise is not widened by it.
   actor.hidden_privileged: terms of h_t kept from μ (none by default; see rl/models.py)."""
   return {
     "num_steps_per_env": 24,
@@ -51,7 +53,7 @@ def default_ppo(holding_init_std: float | None = None, output_init_gain: float |
       "lam": 0.95,
       "value_loss_coef": 1.0,
       "use_clipped_value_loss": True,
-      "entropy_coef": 0.005,
+      "entropy_coef": entropy_coef,
       "learning_rate": 5e-4,
       "max_grad_norm": 1.0,
       "schedule": "adaptive",
