@@ -86,13 +86,17 @@ def test_values_ppo_and_torch_cannot_take_are_one_line_exit_2(tmp_path, capsys, 
 
 
 def test_student_settings_are_checked(tmp_path, capsys):
-  for setting, message in (("learning_rate=-1.0", "learning_rate"), ("kernels=[40, 5, 5]", "used up"),
-                           ("strides=[2, 1]", "one stride per kernel"), ("max_grad_norm=0.0", "max_grad_norm"),
-                           ("loss=actions", "loss: 'actions' is not one of latent, action, both"),
-                           ("train_pi=True", "train_pi: the student's π learns from the action loss"),
-                           ("train_pi=1", "--set train_pi: expected a bool")):
+  pi_needs_action = "train_pi: the student's π learns from the action loss"
+  for task, setting, message in (("primitive_a", "learning_rate=-1.0", "learning_rate"),
+                                 ("primitive_a", "kernels=[40, 5, 5]", "used up"),
+                                 ("primitive_a", "strides=[2, 1]", "one stride per kernel"),
+                                 ("primitive_a", "max_grad_norm=0.0", "max_grad_norm"),
+                                 ("primitive_a", "loss=actions", "loss: 'actions' is not one of latent, action, both"),
+                                 ("primitive_c", "train_pi=True", pi_needs_action),  # c: latent matching
+                                 ("primitive_a", "loss=latent", pi_needs_action),  # a: train_pi by default
+                                 ("primitive_a", "train_pi=1", "--set train_pi: expected a bool")):
     capsys.readouterr()
-    assert main(["train", "--task", "primitive_a", "--stage", "student", "--teacher", __file__, "--device", "cpu",
+    assert main(["train", "--task", task, "--stage", "student", "--teacher", __file__, "--device", "cpu",
                  "--log-dir", str(tmp_path / "s"), "--set", setting]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], lines
