@@ -138,7 +138,8 @@ def register(sub) -> None:
   add_set(p, "change a hyperparameter (repeatable). Teacher: a path into the task's PPO config "
              "(algorithm.learning_rate=3e-4, num_steps_per_env=32, actor.distribution_cfg.init_std=0.3), "
              "reward.FIELD (reward.c_term=0.2) or episode_length=150; student: a StudentConfig field "
-             "over the task's student defaults (learning_rate=1e-3, loss=latent). Unknown keys and wrong types are refused")
+             "over the task's student defaults (learning_rate=1e-3, loss=latent). Unknown keys and wrong types "
+             "are refused")
   p.add_argument("--curriculum", choices=("on", "off"), default="on",
                  help="teacher of a primitive: restart a share of the episodes from crossing states its own rollouts "
                       "reached (on, default), or train from the task's own bank alone (off)")
