@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 
 import torch
@@ -18,7 +17,7 @@ from apricot.rl import interrupts
 from apricot.rl.run import RunConfig
 from apricot.rl.student import StudentRunConfig, task_student_config, train_student
 from apricot.rl.train import train
-from apricot.rl.validate import validate_distributed_env, validate_student_config, validate_task
+from apricot.rl.validate import validate_distributed_env, validate_task
 from apricot.sim.worlds import DEFAULT_NUM_ENVS, SimConfig, default_num_envs, resolve_device
 from apricot.tasks import get_task
 from apricot.eval.rollout import shipped_chain_starts
@@ -50,8 +49,7 @@ def run(args) -> None:
     if overrides and args.resume:
       raise ApricotError("--set with --stage student --resume: a resumed student keeps its checkpoint's "
                          "hyperparameters")
-    student_cfg = task_student_config(args.task, overrides)
-    validate_student_config(dataclasses.asdict(student_cfg))  # values φ's layers and Adam can take
+    student_cfg = task_student_config(args.task, overrides)  # checked before anything is built
   else:
     validate_task(apply_to_task(get_task(args.task), overrides), num_envs)  # fail fast on a bad key or value
   if args.gpus > 1 and "WORLD_SIZE" not in os.environ:

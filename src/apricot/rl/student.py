@@ -92,8 +92,11 @@ class StudentConfig:
 
 
 def task_student_config(task: str, overrides=()) -> StudentConfig:
-  """A task's student hyperparameters: its defaults (TaskSpec.student) with the --set pairs applied."""
-  return apply_to_dataclass(StudentConfig.from_dict(get_task(task).student), overrides, "the student config")
+  """A task's student hyperparameters: its defaults (TaskSpec.student) with the --set pairs
+  applied, checked to be values φ's layers and Adam can take."""
+  cfg = apply_to_dataclass(StudentConfig.from_dict(get_task(task).student), overrides, "the student config")
+  validate_student_config(dataclasses.asdict(cfg))
+  return cfg
 
 
 class TemporalEncoder(nn.Module):

@@ -34,7 +34,7 @@ from apricot.rl.run import RunConfig
 from apricot.rl.run_folder import LOCK_NAME, claim_run_folder
 from apricot.rl.student import StudentConfig, StudentRunConfig, task_student_config, train_student
 from apricot.rl.train import train
-from apricot.rl.validate import validate_student_config, validate_task
+from apricot.rl.validate import validate_task
 from apricot.sim.bank import save_bank
 from apricot.sim.shapes import shape_ids
 from apricot.sim.worlds import default_num_envs
@@ -94,14 +94,14 @@ class PipelineConfig:
   set_student: tuple[str, ...] = ()
 
   def student_config(self, task: str) -> StudentConfig:
-    """The task's student defaults with --set-student applied."""
+    """The task's student defaults with --set-student applied, checked."""
     return task_student_config(task, self.set_student)
 
   def check(self) -> None:
     """Every --set of every teacher and student, before anything is simulated."""
     for x in "abcd":
       validate_task(apply_to_task(get_task(f"primitive_{x}"), self.set_teacher), self.num_envs)
-      validate_student_config(dataclasses.asdict(self.student_config(f"primitive_{x}")))
+      self.student_config(f"primitive_{x}")  # checks the values
 
 
 def flag(key: str) -> str:
