@@ -1,6 +1,6 @@
 """Step-wise reward, termination and success of one action primitive (docs/design.md §5, Table II).
 
-    r = w_det r_det + r_X + w_att r_att + w_dir r_dir + w_rot r_rot + w_pos r_pos + r_term
+    r = w_det r_det + r_X + w_att r_att + w_dir r_dir + w_rot r_rot + w_pos r_pos + w_yaw r_yaw + r_term
 
 with F the crossing finger and s its stage now (contact_state's stage_out, from where the
 finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 attached):
@@ -18,6 +18,14 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
            surface (s >= 2)
   r_rot  = -(|roll| + |pitch|)   relative to the initial orientation (roll_pitch)
   r_pos  = -||p - p_init||
+  r_yaw  = 0 (s < 2), |e(ψ_init)| - |e(ψ)| (s >= 2), e(ψ) = wrap(ψ - yaw_target): how much nearer
+           the object's heading ψ (its x axis about the world vertical, yaw_heading) has come to
+           yaw_target since the start, paid once F spans below the upper surface (paid before, it
+           taught turning the object with the holding fingers instead of crossing); negative when
+           it turned away. Not in the paper (w_yaw = 0 by
+           default): the paper's reward leaves yaw free, and its four crossings then turn the
+           object what the attaches happen to leave, short of a half turn; a chain's primitive k
+           can be paid for leaving the object at the grasp's heading + k · 45°.
   r_term = +c_term while alive, -c_term on the terminating step.
 Every term is paid on the stage the finger is in now: a finger that went over the top and came
 back earns c_X1 no more. The defaults are Table II's coefficients (TABLE_II) with the smallest
@@ -56,8 +64,8 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-TERM_NAMES = ("det", "X", "att", "dir", "rot", "pos", "term")
-NUM_TERMS = wp.constant(7)
+TERM_NAMES = ("det", "X", "att", "dir", "rot", "pos", "yaw", "term")
+NUM_TERMS = wp.constant(8)
 
 CAUSE_DROPPED = wp.constant(1)
 CAUSE_FINGER_ANGLE = wp.constant(2)
@@ -91,6 +99,9 @@ class RewardParams:
   w_dir: float
   w_rot: float
   w_pos: float
+  w_yaw: float
+  yaw_target: float
+  """rad: the heading (yaw_heading) r_yaw pays the object for nearing."""
   drop_distance: float
   """m: "object dropped" when ||p - p_init|| exceeds it."""
 
@@ -98,7 +109,7 @@ class RewardParams:
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
   "w_det", "det_to_face", "det_max_stage", "angle_term_stage", "c_release", "w_att", "w_dir", "w_rot", "w_pos",
-  "drop_distance",
+  "w_yaw", "yaw_target", "drop_distance",
 )
 
 DEFAULT_DROP_DISTANCE = 0.04
@@ -112,20 +123,35 @@ TABLE_II = {
 }
 """Table II of the paper as printed (angles converted to radians)."""
 
+GRASP_HEADING_DEG = -7.0
+"""The heading (yaw_heading) of the object in the grasp bank the chain starts from: `apricot states`
+leaves it at −7.0° ± 3.2° (seed 1, 492 grasps of the training shapes)."""
+
+
+def chain_heading(k: int) -> float:
+  """rad: where primitive k (1..4) of the half turn should leave the object's heading, a quarter of
+  the half turn per primitive from the grasp's."""
+  return math.radians(GRASP_HEADING_DEG + 45.0 * k)
+
+
 DEFAULT_CHANGES = {
   "a": {"w_det": 10.0},
   "b": {"w_det": 10.0, "w_att": 10.0, "angle_term_stage": 3.0},
-  "c": {"w_det": 10.0},
-  "d": {"c_term": 0.2},
+  "c": {"w_det": 10.0, "c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(3)},
+  "d": {"c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(4)},
 }
 """Each primitive's departures from its TABLE_II row and READINGS, the smallest that trains
-(docs/training.md, runs 24 and 28; primitive_b: runs B6 and B7; primitive_d: run D3)."""
+(docs/training.md, runs 24 and 28; primitive_b: runs B6 and B7; primitive_d: run D3; primitive_c:
+c_term 0.2 as primitive_d's, run C6). primitive_c and primitive_d are paid for the heading of the
+half turn's third and fourth quarters (r_yaw): primitive_a and primitive_b leave the object at
++83°, on the second quarter's heading, and without r_yaw primitive_c turned it 15° (run C6).
+The shipped primitive_a and primitive_b were trained without it."""
 
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "c_release": 0.0,
-            "drop_distance": DEFAULT_DROP_DISTANCE}
+            "w_yaw": 0.0, "yaw_target": 0.0, "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
 done; theta_F in the theta1 termination as in r_dir; no bonus for letting go while detaching;
-the drop distance."""
+no pay for the heading (the paper's reward); the drop distance."""
 
 
 def make_params(**values: float) -> RewardParams:
@@ -186,6 +212,19 @@ def roll_pitch(obj_mat: wp.mat33, init_mat: wp.mat33) -> wp.vec2:
   up0 = wp.vec3(init_mat[0, 2], init_mat[1, 2], init_mat[2, 2])
   u = wp.transpose(obj_mat) @ up0
   return wp.vec2(wp.atan2(u[1], u[2]), wp.atan2(-u[0], u[2]))
+
+
+@wp.func
+def yaw_heading(obj_mat: wp.mat33) -> float:
+  """Heading of the object's x (depth) axis about the world vertical, in (-π, π]."""
+  return wp.atan2(obj_mat[1, 0], obj_mat[0, 0])
+
+
+@wp.func
+def heading_error(heading: float, target: float) -> float:
+  """|heading - target| wrapped to [0, π]."""
+  d = heading - target
+  return wp.abs(wp.atan2(wp.sin(d), wp.cos(d)))
 
 
 @wp.kernel
@@ -251,6 +290,10 @@ def _reward(
   r_rot = -(wp.abs(rp[0]) + wp.abs(rp[1]))
   disp = wp.length(obj_pos - init_pos[worldid])
   r_pos = -disp
+  r_yaw = float(0.0)
+  if s >= 2:
+    r_yaw = (heading_error(yaw_heading(init_xmat[worldid]), params.yaw_target)
+             - heading_error(yaw_heading(xmat[worldid, object_body]), params.yaw_target))
 
   c = int(0)
   if disp > params.drop_distance:
@@ -268,14 +311,16 @@ def _reward(
   t_dir = params.w_dir * r_dir
   t_rot = params.w_rot * r_rot
   t_pos = params.w_pos * r_pos
+  t_yaw = params.w_yaw * r_yaw
   terms[worldid, 0] = t_det
   terms[worldid, 1] = r_x
   terms[worldid, 2] = t_att
   terms[worldid, 3] = t_dir
   terms[worldid, 4] = t_rot
   terms[worldid, 5] = t_pos
-  terms[worldid, 6] = r_term
-  reward[worldid] = t_det + r_x + t_att + t_dir + t_rot + t_pos + r_term
+  terms[worldid, 6] = t_yaw
+  terms[worldid, 7] = r_term
+  reward[worldid] = t_det + r_x + t_att + t_dir + t_rot + t_pos + t_yaw + r_term
 
   cause[worldid] = c
   done = int(0)

@@ -14,7 +14,7 @@ import numpy as np
 NUM_FINGERS = 4
 LINKS_PER_FINGER = 3
 NUM_LINKS = 12
-TERM_NAMES = ("det", "X", "att", "dir", "rot", "pos", "term")
+TERM_NAMES = ("det", "X", "att", "dir", "rot", "pos", "yaw", "term")
 
 TABLE_II = {
   # c_X1, c_X2, c_att, c_term, Θ1 [deg], Θ2 [deg], w_det, w_att, w_dir, w_rot, w_pos
@@ -26,15 +26,17 @@ DET_TO_FACE = 0.0  # our default: r_det on d^z_F, the upper surface's plane to t
 DET_MAX_STAGE = 1.0  # our default: r_det until the crossover is done (stages 0 and 1)
 ANGLE_TERM_STAGE = 2.0  # our default: theta_F in the finger-angle termination from stage 2, as in r_dir
 C_RELEASE = 0.0  # our default: letting go while detaching earns nothing extra
+W_YAW, YAW_TARGET = 0.0, 0.0  # our default: the heading is not paid for (the paper's reward)
 
 
 def table_params(row: str) -> dict[str, float]:
   """Table II as a dict with angles in radians, the default drop distance, det_to_face,
-  det_max_stage, angle_term_stage and c_release."""
+  det_max_stage, angle_term_stage, c_release, w_yaw and yaw_target."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
               w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, angle_term_stage=ANGLE_TERM_STAGE,
-              c_release=C_RELEASE, w_att=w_att, w_dir=w_dir, w_rot=w_rot, w_pos=w_pos, drop_distance=DROP_DISTANCE)
+              c_release=C_RELEASE, w_att=w_att, w_dir=w_dir, w_rot=w_rot, w_pos=w_pos,
+              w_yaw=W_YAW, yaw_target=YAW_TARGET, drop_distance=DROP_DISTANCE)
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -375,7 +377,7 @@ def roll_pitch(obj_mat: np.ndarray, init_mat: np.ndarray) -> tuple[np.ndarray, n
 
 def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, stage_out, dplane, dtop, dx, theta,
            touch):
-  """Per world: reward, weighted terms [w, 7], terminated, cause, success, and the continuous
+  """Per world: reward, weighted terms [w, 8], terminated, cause, success, and the continuous
   quantities behind the termination tests (for boundary screening)."""
   P = params
   f = crossing_finger
@@ -398,13 +400,18 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   r_rot = -(np.abs(roll) + np.abs(pitch))
   disp = np.linalg.norm(obj_pos - init_pos, axis=1)
   r_pos = -disp
+  # r_yaw: from stage 2 on, how much nearer yaw_target the heading of the object's x axis has come since the start
+  def heading_error(mat):
+    d = np.arctan2(mat[:, 1, 0], mat[:, 0, 0]) - P["yaw_target"]
+    return np.abs((d + np.pi) % (2 * np.pi) - np.pi)
+  r_yaw = np.where(s >= 2, heading_error(np.asarray(init_mat, float)) - heading_error(np.asarray(obj_mat, float)), 0.0)
   cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_held > P["theta1"]).astype(np.int32) * 2
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)
   terminated = (cause != 0).astype(np.int32)
   r_term = np.where(terminated == 1, -P["c_term"], P["c_term"])
   terms = np.stack([P["w_det"] * r_det + release, r_x, P["w_att"] * r_att, P["w_dir"] * r_dir, P["w_rot"] * r_rot,
-                    P["w_pos"] * r_pos, r_term], axis=1)
-  assert terms.shape == (nw, 7)
+                    P["w_pos"] * r_pos, P["w_yaw"] * r_yaw, r_term], axis=1)
+  assert terms.shape == (nw, 8)
   return dict(reward=terms.sum(axis=1), terms=terms, terminated=terminated, cause=cause,
               success=((s == 3) & (terminated == 0)).astype(np.int32), roll=roll, pitch=pitch, disp=disp,
               theta_sum=theta_sum, theta_held=theta_held)

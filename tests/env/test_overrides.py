@@ -108,14 +108,16 @@ def test_action_scale_is_a_task_setting():
 @pytest.mark.parametrize("task_name", ["primitive_a", "primitive_d"])
 def test_reward_configs_without_the_readings_load_with_their_defaults(task_name):
   """A saved reward config lacking any of the fields the paper gives no number for (READINGS)
-  loads with our defaults for them, which are the tasks' own."""
+  loads with our defaults for them, which are the tasks' own where the task leaves them be."""
   import itertools
 
   from apricot.kernels import reward as rw
 
   task = get_task(task_name)
-  readings = tuple(rw.READINGS)
-  assert set(readings) == {"det_to_face", "det_max_stage", "angle_term_stage", "c_release", "drop_distance"}, readings
+  assert set(rw.READINGS) == {"det_to_face", "det_max_stage", "angle_term_stage", "c_release", "w_yaw", "yaw_target",
+                              "drop_distance"}, rw.READINGS
+  readings = tuple(key for key in rw.READINGS if task.reward[key] == rw.READINGS[key])
+  assert len(readings) >= 4, readings
   for k in range(1, len(readings) + 1):
     for lacking in itertools.combinations(readings, k):
       old = {key: v for key, v in task.reward.items() if key not in lacking}

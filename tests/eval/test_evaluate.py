@@ -252,9 +252,15 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
                                                                   axis=1), rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(run.tilt[i, rows], ht.tilt_between(bank.qpos[rows, oq + 3:oq + 7],
                                                                   ep.qpos[:, oq + 3:oq + 7]), atol=1e-6)
+    # each primitive's turn, from its own start (the previous one's end)
+    np.testing.assert_allclose(run.turn[i, rows], ht.yaw_between(start["qpos"][:, oq + 3:oq + 7],
+                                                                 ep.qpos[:, oq + 3:oq + 7]), atol=1e-5)
   report = ev.summarize(run, "chain", ht.HalfTurnConfig(), policies)
   assert report["primitives"][0]["mean_tilt_deg"] == pytest.approx(
     math.degrees(run.tilt[0, run.success[0]].mean()))
+  assert report["primitives"][1]["mean_turn_deg"] == pytest.approx(
+    math.degrees(run.turn[1, run.success[1] & run.started[1]].mean()))
+  assert "turn the object" in ev.format_report(report)
   assert report["chain"]["survived"] == 1  # world 0; 2 fails in B (2nd of 0, 2, 4, 6), 4 in C (2nd of 0, 4)
   assert report["per_world"]["failed_at"][:5] == [None, "primitive_a", "primitive_b", "primitive_a", "primitive_c"]
   assert [p["started"] for p in report["primitives"]] == [8, 4, 2, 1]

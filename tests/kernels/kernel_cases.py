@@ -156,7 +156,7 @@ def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stag
   outputs as NumPy."""
   nw = len(stage_out)
   touch = np.zeros((nw, 4), np.int32) if touch is None else np.asarray(touch, np.int32)
-  out = dict(reward=wp.zeros(nw, dtype=float, device=DEVICE), terms=wp.zeros((nw, 7), dtype=float, device=DEVICE),
+  out = dict(reward=wp.zeros(nw, dtype=float, device=DEVICE), terms=wp.zeros((nw, len(rw.TERM_NAMES)), dtype=float, device=DEVICE),
              terminated=wp.zeros(nw, dtype=int, device=DEVICE), cause=wp.zeros(nw, dtype=int, device=DEVICE),
              success=wp.zeros(nw, dtype=int, device=DEVICE))
   f32 = lambda v: np.asarray(v, np.float32)

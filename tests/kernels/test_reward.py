@@ -79,7 +79,7 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
 
   assert rw.READINGS == {"det_to_face": ref.DET_TO_FACE, "det_max_stage": ref.DET_MAX_STAGE,
                          "angle_term_stage": ref.ANGLE_TERM_STAGE, "c_release": ref.C_RELEASE,
-                         "drop_distance": ref.DROP_DISTANCE}, \
+                         "w_yaw": ref.W_YAW, "yaw_target": ref.YAW_TARGET, "drop_distance": ref.DROP_DISTANCE}, \
     msg(rw.READINGS)
   for row, make in (("abc", rw.params_abc), ("d", rw.params_d)):
     full = rw.params_to_dict(make())
@@ -89,7 +89,8 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
         cfg = {key: v for key, v in full.items() if key not in lacking}
         assert rw.params_to_dict(rw.make_params(**cfg)) == full, msg(row, "lacking", lacking)
     # given ones win over the defaults
-    other = dict(det_to_face=0.25, det_max_stage=0.0, angle_term_stage=3.0, c_release=0.05, drop_distance=0.03)
+    other = dict(det_to_face=0.25, det_max_stage=0.0, angle_term_stage=3.0, c_release=0.05, w_yaw=0.5,
+                 yaw_target=0.75, drop_distance=0.03)
     assert rw.params_to_dict(rw.make_params(**{**rw.TABLE_II[row], **other})) == {**full, **other}, msg(row)
   fields = re.escape("fields are " + ", ".join(rw.PARAM_NAMES))
   full = rw.params_to_dict(rw.params_abc())
@@ -136,6 +137,7 @@ def test_reward_matches_reference_on_random_worlds():
                 det_to_face=rng.uniform(0, 1), det_max_stage=float(rng.integers(0, 2)),
                 angle_term_stage=float(rng.integers(2, 4)), c_release=rng.uniform(0, 0.5), w_att=rng.uniform(0, 3),
                 w_dir=rng.uniform(0, 1), w_rot=rng.uniform(0, 1), w_pos=rng.uniform(0, 1),
+                w_yaw=rng.uniform(0.1, 1), yaw_target=rng.uniform(-np.pi, np.pi),
                 drop_distance=rng.uniform(0.02, 0.045))
   rows.append(("custom", rw.params_abc(**custom), custom))
   for row in ("abc", "d"):
@@ -154,6 +156,10 @@ def test_reward_matches_reference_on_random_worlds():
       clear = ((np.abs(want["theta_held"] - ref_params["theta1"]) > 1e-5)
                & (np.abs(np.abs(want["roll"]) - ref_params["theta2"]) > 1e-5)
                & (np.abs(want["disp"] - ref_params["drop_distance"]) > 1e-6))
+      # the heading of an x axis within 3° of the vertical is float32 noise: r_yaw is not judged there
+      steep = (np.hypot(inputs[1][:, OBJECT_BODY, 0, 0], inputs[1][:, OBJECT_BODY, 1, 0]) < 0.05) | \
+        (np.hypot(inputs[3][:, 0, 0], inputs[3][:, 1, 0]) < 0.05)
+      clear &= ~steep
       ambiguous += int((~clear).sum())
       for k in ("terminated", "cause", "success"):
         np.testing.assert_array_equal(got[k][clear], want[k][clear], err_msg=msg(tag, k))
@@ -338,6 +344,43 @@ def test_roll_pitch_convention():
   assert np.all(err <= 2e-6 + 1e-6 / short), msg("random orientations", f"max error {err.max():.3g}")
 
 
+def test_r_yaw_pays_the_heading_nearing_its_target():
+  """r_yaw = |e(start)| - |e(now)| from stage 2 on (0 before) for the heading of the object's x axis
+  about the world vertical, e wrapped to [-π, π]: scripted upright objects turned about the
+  vertical by known angles, a tilt that leaves the heading, and the wrap at ±π (a target at 170°
+  from a start at -170° is 20° away)."""
+  rng = rng_for("r_yaw")
+  n = 200
+  start, target = rng.uniform(-np.pi, np.pi, n), rng.uniform(-np.pi, np.pi, n)
+  turn = rng.uniform(-np.pi, np.pi, n)
+  tilt = rng.uniform(-0.2, 0.2, n)
+  init_mat = np.stack([ref.rot_z(a) for a in start])
+  # a tilt about the object's own x axis moves the vertical, not the heading of x
+  obj_mat = np.stack([ref.rot_z(a + t) @ ref.rot_x(b) for a, t, b in zip(start, turn, tilt)])
+  wrap = lambda a: (a + np.pi) % (2 * np.pi) - np.pi
+  stage = rng.integers(0, 4, n)
+  want = np.where(stage >= 2, np.abs(wrap(start - target)) - np.abs(wrap(start + turn - target)), 0.0)
+  zeros = np.zeros((n, 4))
+  pos = np.zeros((n, 3))
+  for w_yaw in (0.0, 0.7):
+    params = rw.params_abc(w_yaw=w_yaw, yaw_target=0.0)
+    got = [launch_reward(rw.params_abc(w_yaw=w_yaw, yaw_target=float(t)), 0, *bodies(rng, pos[i:i + 1], obj_mat[i:i + 1]),
+                         pos[i:i + 1], init_mat[i:i + 1], stage[i:i + 1], zeros[:1], zeros[:1], zeros[:1], zeros[:1])
+           for i, t in enumerate(target)]
+    t_yaw = np.array([g["terms"][0, rw.TERM_NAMES.index("yaw")] for g in got])
+    np.testing.assert_allclose(t_yaw, w_yaw * want, atol=2e-5, err_msg=msg("w_yaw", w_yaw))
+    assert params.w_yaw == pytest.approx(w_yaw)
+  t = np.deg2rad
+  cases = [("nearer by 30°", 0.0, 30.0, 45.0, t(30.0)), ("past the target", 0.0, 60.0, 45.0, t(30.0)),
+           ("turned away", 0.0, -10.0, 45.0, -t(10.0)), ("across ±180°", -170.0, 175.0, 170.0, t(15.0)),
+           ("still", 20.0, 20.0, 128.0, 0.0)]
+  for name, a0, a1, target_deg, r in cases:
+    got = launch_reward(rw.params_d(w_yaw=1.0, yaw_target=t(target_deg)), 1,
+                        *bodies(rng, pos[:1], ref.rot_z(t(a1))[None]), pos[:1], ref.rot_z(t(a0))[None], [3],
+                        zeros[:1], zeros[:1], zeros[:1], zeros[:1])
+    assert got["terms"][0, rw.TERM_NAMES.index("yaw")] == pytest.approx(r, abs=2e-5), msg(name)
+
+
 # ----------------------------------------------------------------------------- termination
 
 def test_termination_boundaries():
@@ -383,7 +426,7 @@ def test_termination_boundaries():
       tag = f"params {name}: {c[0]}"
       assert got["cause"][w] == c[5] and want["cause"][w] == c[5], msg(tag, "cause", got["cause"][w], want["cause"][w])
       assert got["terminated"][w] == int(c[5] != 0), msg(tag, "terminated")
-      assert got["terms"][w, 6] == pytest.approx(-P["c_term"] if c[5] else P["c_term"]), msg(tag, "r_term")
+      assert got["terms"][w, rw.TERM_NAMES.index("term")] == pytest.approx(-P["c_term"] if c[5] else P["c_term"]), msg(tag, "r_term")
       assert got["success"][w] == int(c[4] == 3 and c[5] == 0), msg(tag, "success")
     np.testing.assert_allclose(got["terms"], want["terms"], atol=3e-6, err_msg=msg(name, "terms"))
     w = [c[0] for c in cases].index("pitch far beyond theta2 does not terminate")

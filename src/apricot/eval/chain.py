@@ -22,7 +22,8 @@ from apricot.env.stats import CAUSES
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.eval import rollout
-from apricot.eval.halfturn import HalfTurnConfig, finger_touch, half_turn_success, tilt_between, tips_in_object_frame
+from apricot.eval.halfturn import (HalfTurnConfig, finger_touch, half_turn_success, tilt_between, tips_in_object_frame,
+                                   yaw_between)
 from apricot.rl.policy import Actor, PolicyFile
 from apricot.sim.bank import Bank
 from apricot.sim.scene import OBJECT_BODY, TIP_SITES, compile_scene
@@ -54,6 +55,7 @@ class ChainRun:
   pointing: np.ndarray  # (k, n, 4): mean pointing angles [rad] of T, I, M, R over the episode
   tilt: np.ndarray  # (k, n): the object's tilt [rad] from the chain's start at the end of the episode
   shift: np.ndarray  # (k, n): the object's distance [m] from where it was at the chain's start, then
+  turn: np.ndarray  # (k, n): the object's yaw [rad] about the vertical from the primitive's own start to its end
   require_success: bool
   """Chains hand a world on only if its primitive succeeded; a single policy only needs to survive."""
 
@@ -71,7 +73,8 @@ class ChainRun:
     return ChainRun(tasks=first.tasks, require_success=first.require_success, **cat)
 
 
-_STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken", "highest_stage", "pointing", "tilt", "shift")
+_STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken", "highest_stage", "pointing", "tilt", "shift",
+                 "turn")
 
 
 def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step=None, log=None) -> ChainRun:
@@ -80,7 +83,8 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
   n, k = len(bank), len(policies)
   stage = {f: np.zeros((k, n), dtype=np.int32 if f in ("cause", "highest_stage") else bool) for f in _STAGE_FIELDS}
   stage["pointing"] = np.full((k, n, 4), np.nan)
-  stage["tilt"], stage["shift"] = np.full((k, n), np.nan), np.full((k, n), np.nan)
+  for f in ("tilt", "shift", "turn"):
+    stage[f] = np.full((k, n), np.nan)
   oq = model_info()[2]
   last_qpos, last_contacts = bank.qpos.astype(np.float64).copy(), bank.contacts.astype(np.int32).copy()
   ids, current, stopped = np.arange(n), bank, False
@@ -104,6 +108,7 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
     start = bank.qpos[ids].astype(np.float64)
     stage["tilt"][i, ids] = tilt_between(start[:, oq + 3:oq + 7], ep.qpos[:, oq + 3:oq + 7])
     stage["shift"][i, ids] = np.linalg.norm(ep.qpos[:, oq:oq + 3] - start[:, oq:oq + 3], axis=1)
+    stage["turn"][i, ids] = yaw_between(current.qpos[:, oq + 3:oq + 7].astype(np.float64), ep.qpos[:, oq + 3:oq + 7])
     keep = ep.success
     ids = ids[keep]
     current = Bank(qpos=ep.qpos[keep], qvel=ep.qvel[keep], ctrl=ep.ctrl[keep], shape_id=current.shape_id[keep],
@@ -197,10 +202,13 @@ def summarize(run: ChainRun, metric: str, cfg: HalfTurnConfig, policies: list[Po
 
 
 def _drift(run: ChainRun, i: int, sel: np.ndarray) -> dict:
-  """Mean tilt [deg] and shift [mm] from the chain's start at the end of primitive i, over `sel`."""
+  """Mean tilt [deg] and shift [mm] from the chain's start at the end of primitive i, and the mean
+  turn [deg] about the vertical from the primitive's own start, over `sel`."""
   if not sel.any():
-    return {"mean_tilt_deg": None, "mean_shift_mm": None}
-  return {"mean_tilt_deg": float(np.degrees(run.tilt[i][sel].mean())), "mean_shift_mm": float(1000 * run.shift[i][sel].mean())}
+    return {"mean_tilt_deg": None, "mean_shift_mm": None, "mean_turn_deg": None}
+  return {"mean_tilt_deg": float(np.degrees(run.tilt[i][sel].mean())),
+          "mean_shift_mm": float(1000 * run.shift[i][sel].mean()),
+          "mean_turn_deg": float(np.degrees(run.turn[i][sel].mean()))}
 
 
 def per_shape_table(shape_id: np.ndarray, success: np.ndarray, ids=None) -> list[dict]:
@@ -227,8 +235,8 @@ def format_report(report: dict) -> str:
       extra.append(f"mean highest stage {p['mean_highest_stage']:.2f} (0 not crossed, 1 over the top, 2 far side, "
                    "3 attached)")
     if p.get("mean_tilt_deg") is not None:
-      extra.append(f"its successes end with the object {p['mean_tilt_deg']:.1f}° tilted and "
-                   f"{p['mean_shift_mm']:.1f} mm shifted from the worlds' first start")
+      extra.append(f"its successes turn the object {p['mean_turn_deg']:+.1f}° about the vertical and end with it "
+                   f"{p['mean_tilt_deg']:.1f}° tilted and {p['mean_shift_mm']:.1f} mm shifted from the worlds' first start")
     if p.get("pointing_deg"):
       extra.append("mean pointing angles from the object's −z over the episodes: "
                    + ", ".join(f"{f} {v:.1f}°" for f, v in p["pointing_deg"].items()))
