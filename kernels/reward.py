@@ -137,15 +137,15 @@ def chain_heading(k: int) -> float:
 DEFAULT_CHANGES = {
   "a": {"w_det": 10.0},
   "b": {"w_det": 10.0, "w_att": 10.0, "angle_term_stage": 3.0},
-  "c": {"w_det": 10.0, "c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(3)},
-  "d": {"c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(4)},
+  "c": {"w_det": 10.0, "c_term": 0.2, "yaw_target": chain_heading(3)},
+  "d": {"c_term": 0.2, "yaw_target": chain_heading(4)},
 }
 """Each primitive's departures from its TABLE_II row and READINGS, the smallest that trains
 (docs/training.md, runs 24 and 28; primitive_b: runs B6 and B7; primitive_d: run D3; primitive_c:
-c_term 0.2 as primitive_d's, run C6). primitive_c and primitive_d are paid for the heading of the
-half turn's third and fourth quarters (r_yaw): primitive_a and primitive_b leave the object at
-+83°, on the second quarter's heading, and without r_yaw primitive_c turned it 15° (run C6).
-The shipped primitive_a and primitive_b were trained without it."""
+c_term 0.2 as primitive_d's, run C6). r_yaw stays off (w_yaw = 0, the paper's reward); for
+primitive_c and primitive_d its target is already the half turn's third and fourth quarter
+heading (primitive_a and primitive_b leave the object at +83°, on the second's), so that
+`--set reward.w_yaw=0.5` turns it on (runs CY2 and DY1)."""
 
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "c_release": 0.0,
             "w_yaw": 0.0, "yaw_target": 0.0, "drop_distance": DEFAULT_DROP_DISTANCE}
