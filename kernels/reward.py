@@ -137,15 +137,15 @@ def chain_heading(k: int) -> float:
 DEFAULT_CHANGES = {
   "a": {"w_det": 10.0},
   "b": {"w_det": 10.0, "w_att": 10.0, "angle_term_stage": 3.0},
-  "c": {"w_det": 10.0, "c_term": 0.2, "yaw_target": chain_heading(3)},
-  "d": {"c_term": 0.2, "yaw_target": chain_heading(4)},
+  "c": {"w_det": 10.0, "c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(3)},
+  "d": {"c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(4)},
 }
 """Each primitive's departures from its TABLE_II row and READINGS, the smallest that trains
 (docs/training.md, runs 24 and 28; primitive_b: runs B6 and B7; primitive_d: run D3; primitive_c:
-c_term 0.2 as primitive_d's, run C6). r_yaw stays off (w_yaw = 0, the paper's reward); for
-primitive_c and primitive_d its target is already the half turn's third and fourth quarter
-heading (primitive_a and primitive_b leave the object at +83°, on the second's), so that
-`--set reward.w_yaw=0.5` turns it on (runs CY2 and DY1)."""
+c_term 0.2 as primitive_d's, run C6). primitive_c and primitive_d are paid for the half turn's
+third and fourth quarter headings (r_yaw; primitive_a and primitive_b, trained without it, leave
+the object at +83°, on the second's): chained with them the half-turn test passes 2.5 times as
+often (runs CY2 and DY1). `--set reward.w_yaw=0` is the paper's reward."""
 
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "c_release": 0.0,
             "w_yaw": 0.0, "yaw_target": 0.0, "drop_distance": DEFAULT_DROP_DISTANCE}
