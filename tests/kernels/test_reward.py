@@ -364,8 +364,9 @@ def test_r_yaw_pays_the_heading_nearing_its_target():
   pos = np.zeros((n, 3))
   for w_yaw in (0.0, 0.7):
     params = rw.params_abc(w_yaw=w_yaw, yaw_target=0.0)
-    got = [launch_reward(rw.params_abc(w_yaw=w_yaw, yaw_target=float(t)), 0, *bodies(rng, pos[i:i + 1], obj_mat[i:i + 1]),
-                         pos[i:i + 1], init_mat[i:i + 1], stage[i:i + 1], zeros[:1], zeros[:1], zeros[:1], zeros[:1])
+    got = [launch_reward(rw.params_abc(w_yaw=w_yaw, yaw_target=float(t)), 0,
+                         *bodies(rng, pos[i:i + 1], obj_mat[i:i + 1]), pos[i:i + 1], init_mat[i:i + 1],
+                         stage[i:i + 1], zeros[:1], zeros[:1], zeros[:1], zeros[:1])
            for i, t in enumerate(target)]
     t_yaw = np.array([g["terms"][0, rw.TERM_NAMES.index("yaw")] for g in got])
     np.testing.assert_allclose(t_yaw, w_yaw * want, atol=2e-5, err_msg=msg("w_yaw", w_yaw))

@@ -236,7 +236,8 @@ def format_report(report: dict) -> str:
                    "3 attached)")
     if p.get("mean_tilt_deg") is not None:
       extra.append(f"its successes turn the object {p['mean_turn_deg']:+.1f}° about the vertical and end with it "
-                   f"{p['mean_tilt_deg']:.1f}° tilted and {p['mean_shift_mm']:.1f} mm shifted from the worlds' first start")
+                   f"{p['mean_tilt_deg']:.1f}° tilted and {p['mean_shift_mm']:.1f} mm shifted from the worlds' "
+                   "first start")
     if p.get("pointing_deg"):
       extra.append("mean pointing angles from the object's −z over the episodes: "
                    + ", ".join(f"{f} {v:.1f}°" for f, v in p["pointing_deg"].items()))
