@@ -14,6 +14,8 @@ same bit as the primitive reward's).
 
 import warp as wp
 
+from apricot.kernels.reward import wrap_angle
+
 wp.set_module_options({"enable_backward": False})
 
 CAUSE_DROPPED = wp.constant(1)
@@ -59,11 +61,6 @@ def relative_yaw(obj_mat: wp.mat33, init_mat: wp.mat33) -> float:
   a = wp.vec3(init_mat[0, 0], init_mat[1, 0], 0.0)
   b = wp.vec3(obj_mat[0, 0], obj_mat[1, 0], 0.0)
   return wp.atan2(a[0] * b[1] - a[1] * b[0], a[0] * b[0] + a[1] * b[1])
-
-
-@wp.func
-def wrap_angle(x: float) -> float:
-  return wp.atan2(wp.sin(x), wp.cos(x))
 
 
 @wp.kernel

@@ -22,10 +22,10 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
            the object's heading ψ (its x axis about the world vertical, yaw_heading) has come to
            yaw_target since the start, paid once F spans below the upper surface (paid before, it
            taught turning the object with the holding fingers instead of crossing); negative when
-           it turned away. Not in the paper (w_yaw = 0 by
-           default): the paper's reward leaves yaw free, and its four crossings then turn the
-           object what the attaches happen to leave, short of a half turn; a chain's primitive k
-           can be paid for leaving the object at the grasp's heading + k · 45°.
+           it turned away. Not in the paper (w_yaw = 0 in READINGS; primitive_c's and primitive_d's
+           DEFAULT_CHANGES turn it on): the paper's reward leaves yaw free, and its four crossings
+           then turn the object what the attaches happen to leave, short of a half turn; a chain's
+           primitive k can be paid for leaving the object at the grasp's heading + k · 45°.
   r_term = +c_term while alive, -c_term on the terminating step.
 Every term is paid on the stage the finger is in now: a finger that went over the top and came
 back earns c_X1 no more. The defaults are Table II's coefficients (TABLE_II) with the smallest
@@ -221,10 +221,14 @@ def yaw_heading(obj_mat: wp.mat33) -> float:
 
 
 @wp.func
+def wrap_angle(x: float) -> float:
+  return wp.atan2(wp.sin(x), wp.cos(x))
+
+
+@wp.func
 def heading_error(heading: float, target: float) -> float:
   """|heading - target| wrapped to [0, π]."""
-  d = heading - target
-  return wp.abs(wp.atan2(wp.sin(d), wp.cos(d)))
+  return wp.abs(wrap_angle(heading - target))
 
 
 @wp.kernel
