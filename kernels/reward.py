@@ -18,14 +18,17 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
            surface (s >= 2)
   r_rot  = -(|roll| + |pitch|)   relative to the initial orientation (roll_pitch)
   r_pos  = -||p - p_init||
-  r_yaw  = 0 (s < 2), |e(ψ_init)| - |e(ψ)| (s >= 2), e(ψ) = wrap(ψ - yaw_target): how much nearer
+  r_yaw  = 0 (s < m), |e(ψ_init)| - |e(ψ)| (s >= m), e(ψ) = wrap(ψ - yaw_target): how much nearer
            the object's heading ψ (its x axis about the world vertical, yaw_heading) has come to
-           yaw_target since the start, paid once F spans below the upper surface (paid before, it
-           taught turning the object with the holding fingers instead of crossing); negative when
-           it turned away. Not in the paper (w_yaw = 0 in READINGS; primitive_c's and primitive_d's
-           DEFAULT_CHANGES turn it on): the paper's reward leaves yaw free, and its four crossings
-           then turn the object what the attaches happen to leave, short of a half turn; a chain's
-           primitive k can be paid for leaving the object at the grasp's heading + k · 45°.
+           yaw_target since the start, paid from stage m = yaw_min_stage on: 2 (READINGS), once F
+           spans below the upper surface (paid before, it taught turning the object with the
+           holding fingers instead of crossing), or 3, once F is attached (primitive_c's and
+           primitive_d's: paid down the far side, the object was turned there instead of
+           attaching); negative when it turned away. Not in the paper (w_yaw = 0 in READINGS;
+           primitive_c's and primitive_d's DEFAULT_CHANGES turn it on): the paper's reward leaves
+           yaw free, and its four crossings then turn the object what the attaches happen to leave,
+           short of a half turn; a chain's primitive k can be paid for leaving the object at the
+           grasp's heading + k · 45°.
   r_term = +c_term while alive, -c_term on the terminating step.
 Every term is paid on the stage the finger is in now: a finger that went over the top and came
 back earns c_X1 no more. The defaults are Table II's coefficients (TABLE_II) with the smallest
@@ -102,6 +105,9 @@ class RewardParams:
   w_yaw: float
   yaw_target: float
   """rad: the heading (yaw_heading) r_yaw pays the object for nearing."""
+  yaw_min_stage: float
+  """r_yaw is paid while the stage s >= yaw_min_stage: 2 (default) once F spans below the upper
+  surface; 3, once it is attached."""
   drop_distance: float
   """m: "object dropped" when ||p - p_init|| exceeds it."""
 
@@ -109,7 +115,7 @@ class RewardParams:
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
   "w_det", "det_to_face", "det_max_stage", "angle_term_stage", "c_release", "w_att", "w_dir", "w_rot", "w_pos",
-  "w_yaw", "yaw_target", "drop_distance",
+  "w_yaw", "yaw_target", "yaw_min_stage", "drop_distance",
 )
 
 DEFAULT_DROP_DISTANCE = 0.04
@@ -137,18 +143,20 @@ def chain_heading(k: int) -> float:
 DEFAULT_CHANGES = {
   "a": {"w_det": 10.0},
   "b": {"w_det": 10.0, "w_att": 10.0, "angle_term_stage": 3.0},
-  "c": {"w_det": 10.0, "c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(3)},
-  "d": {"c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(4)},
+  "c": {"w_det": 10.0, "c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(3), "yaw_min_stage": 3.0},
+  "d": {"c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(4), "yaw_min_stage": 3.0},
 }
 """Each primitive's departures from its TABLE_II row and READINGS, the smallest that trains
 (docs/training.md, runs 24 and 28; primitive_b: runs B6 and B7; primitive_d: run D3; primitive_c:
 c_term 0.2 as primitive_d's, run C6). primitive_c and primitive_d are paid for the half turn's
 third and fourth quarter headings (r_yaw; primitive_a and primitive_b, trained without it, leave
 the object at +83°, on the second's): chained with them the half-turn test passes 2.5 times as
-often (runs CY2 and DY1). `--set reward.w_yaw=0` is the paper's reward."""
+often (runs CY2 and DY1). They are paid once attached (yaw_min_stage 3): paid from stage 2 on, a
+policy that had learnt primitive_c turned the object down the far side instead of attaching (runs
+CF1, CF2). `--set reward.w_yaw=0` is the paper's reward."""
 
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "c_release": 0.0,
-            "w_yaw": 0.0, "yaw_target": 0.0, "drop_distance": DEFAULT_DROP_DISTANCE}
+            "w_yaw": 0.0, "yaw_target": 0.0, "yaw_min_stage": 2.0, "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
 done; theta_F in the theta1 termination as in r_dir; no bonus for letting go while detaching;
 no pay for the heading (the paper's reward); the drop distance."""
@@ -295,7 +303,7 @@ def _reward(
   disp = wp.length(obj_pos - init_pos[worldid])
   r_pos = -disp
   r_yaw = float(0.0)
-  if s >= 2:
+  if float(s) >= params.yaw_min_stage:
     r_yaw = (heading_error(yaw_heading(init_xmat[worldid]), params.yaw_target)
              - heading_error(yaw_heading(xmat[worldid, object_body]), params.yaw_target))
 

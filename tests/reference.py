@@ -27,16 +27,17 @@ DET_MAX_STAGE = 1.0  # our default: r_det until the crossover is done (stages 0 
 ANGLE_TERM_STAGE = 2.0  # our default: theta_F in the finger-angle termination from stage 2, as in r_dir
 C_RELEASE = 0.0  # our default: letting go while detaching earns nothing extra
 W_YAW, YAW_TARGET = 0.0, 0.0  # our default: the heading is not paid for (the paper's reward)
+YAW_MIN_STAGE = 2.0  # our default: r_yaw, where paid, once the crossing finger is down the far side
 
 
 def table_params(row: str) -> dict[str, float]:
   """Table II as a dict with angles in radians, the default drop distance, det_to_face,
-  det_max_stage, angle_term_stage, c_release, w_yaw and yaw_target."""
+  det_max_stage, angle_term_stage, c_release, w_yaw, yaw_target and yaw_min_stage."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
               w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, angle_term_stage=ANGLE_TERM_STAGE,
               c_release=C_RELEASE, w_att=w_att, w_dir=w_dir, w_rot=w_rot, w_pos=w_pos,
-              w_yaw=W_YAW, yaw_target=YAW_TARGET, drop_distance=DROP_DISTANCE)
+              w_yaw=W_YAW, yaw_target=YAW_TARGET, yaw_min_stage=YAW_MIN_STAGE, drop_distance=DROP_DISTANCE)
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -400,11 +401,11 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   r_rot = -(np.abs(roll) + np.abs(pitch))
   disp = np.linalg.norm(obj_pos - init_pos, axis=1)
   r_pos = -disp
-  # r_yaw: from stage 2 on, how much nearer yaw_target the heading of the object's x axis has come since the start
+  # r_yaw: from stage yaw_min_stage on, how much nearer yaw_target the heading of the object's x axis has come since the start
   def heading_error(mat):
     d = np.arctan2(mat[:, 1, 0], mat[:, 0, 0]) - P["yaw_target"]
     return np.abs((d + np.pi) % (2 * np.pi) - np.pi)
-  r_yaw = np.where(s >= 2, heading_error(np.asarray(init_mat, float)) - heading_error(np.asarray(obj_mat, float)), 0.0)
+  r_yaw = np.where(s >= P["yaw_min_stage"], heading_error(np.asarray(init_mat, float)) - heading_error(np.asarray(obj_mat, float)), 0.0)
   cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_held > P["theta1"]).astype(np.int32) * 2
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)
   terminated = (cause != 0).astype(np.int32)

@@ -79,7 +79,8 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
 
   assert rw.READINGS == {"det_to_face": ref.DET_TO_FACE, "det_max_stage": ref.DET_MAX_STAGE,
                          "angle_term_stage": ref.ANGLE_TERM_STAGE, "c_release": ref.C_RELEASE,
-                         "w_yaw": ref.W_YAW, "yaw_target": ref.YAW_TARGET, "drop_distance": ref.DROP_DISTANCE}, \
+                         "w_yaw": ref.W_YAW, "yaw_target": ref.YAW_TARGET, "yaw_min_stage": ref.YAW_MIN_STAGE,
+                         "drop_distance": ref.DROP_DISTANCE}, \
     msg(rw.READINGS)
   for row, make in (("abc", rw.params_abc), ("d", rw.params_d)):
     full = rw.params_to_dict(make())
@@ -90,7 +91,7 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
         assert rw.params_to_dict(rw.make_params(**cfg)) == full, msg(row, "lacking", lacking)
     # given ones win over the defaults
     other = dict(det_to_face=0.25, det_max_stage=0.0, angle_term_stage=3.0, c_release=0.05, w_yaw=0.5,
-                 yaw_target=0.75, drop_distance=0.03)
+                 yaw_target=0.75, yaw_min_stage=3.0, drop_distance=0.03)
     assert rw.params_to_dict(rw.make_params(**{**rw.TABLE_II[row], **other})) == {**full, **other}, msg(row)
   fields = re.escape("fields are " + ", ".join(rw.PARAM_NAMES))
   full = rw.params_to_dict(rw.params_abc())
@@ -138,6 +139,7 @@ def test_reward_matches_reference_on_random_worlds():
                 angle_term_stage=float(rng.integers(2, 4)), c_release=rng.uniform(0, 0.5), w_att=rng.uniform(0, 3),
                 w_dir=rng.uniform(0, 1), w_rot=rng.uniform(0, 1), w_pos=rng.uniform(0, 1),
                 w_yaw=rng.uniform(0.1, 1), yaw_target=rng.uniform(-np.pi, np.pi),
+                yaw_min_stage=float(rng.integers(2, 4)),
                 drop_distance=rng.uniform(0.02, 0.045))
   rows.append(("custom", rw.params_abc(**custom), custom))
   for row in ("abc", "d"):
@@ -345,10 +347,10 @@ def test_roll_pitch_convention():
 
 
 def test_r_yaw_pays_the_heading_nearing_its_target():
-  """r_yaw = |e(start)| - |e(now)| from stage 2 on (0 before) for the heading of the object's x axis
-  about the world vertical, e wrapped to [-π, π]: scripted upright objects turned about the
-  vertical by known angles, a tilt that leaves the heading, and the wrap at ±π (a target at 170°
-  from a start at -170° is 20° away)."""
+  """r_yaw = |e(start)| - |e(now)| from stage yaw_min_stage on (0 before: stage 2 by default, 3 once
+  attached) for the heading of the object's x axis about the world vertical, e wrapped to [-π, π]:
+  scripted upright objects turned about the vertical by known angles, a tilt that leaves the
+  heading, and the wrap at ±π (a target at 170° from a start at -170° is 20° away)."""
   rng = rng_for("r_yaw")
   n = 200
   start, target = rng.uniform(-np.pi, np.pi, n), rng.uniform(-np.pi, np.pi, n)
@@ -359,18 +361,22 @@ def test_r_yaw_pays_the_heading_nearing_its_target():
   obj_mat = np.stack([ref.rot_z(a + t) @ ref.rot_x(b) for a, t, b in zip(start, turn, tilt)])
   wrap = lambda a: (a + np.pi) % (2 * np.pi) - np.pi
   stage = rng.integers(0, 4, n)
-  want = np.where(stage >= 2, np.abs(wrap(start - target)) - np.abs(wrap(start + turn - target)), 0.0)
   zeros = np.zeros((n, 4))
   pos = np.zeros((n, 3))
-  for w_yaw in (0.0, 0.7):
-    params = rw.params_abc(w_yaw=w_yaw, yaw_target=0.0)
-    got = [launch_reward(rw.params_abc(w_yaw=w_yaw, yaw_target=float(t)), 0,
+  for w_yaw, min_stage in ((0.0, None), (0.7, None), (0.7, 3.0), (0.4, 2.0)):
+    paid = stage >= (2 if min_stage is None else min_stage)
+    want = np.where(paid, np.abs(wrap(start - target)) - np.abs(wrap(start + turn - target)), 0.0)
+    extra = {} if min_stage is None else {"yaw_min_stage": min_stage}
+    params = rw.params_abc(w_yaw=w_yaw, yaw_target=0.0, **extra)
+    got = [launch_reward(rw.params_abc(w_yaw=w_yaw, yaw_target=float(t), **extra), 0,
                          *bodies(rng, pos[i:i + 1], obj_mat[i:i + 1]), pos[i:i + 1], init_mat[i:i + 1],
                          stage[i:i + 1], zeros[:1], zeros[:1], zeros[:1], zeros[:1])
            for i, t in enumerate(target)]
     t_yaw = np.array([g["terms"][0, rw.TERM_NAMES.index("yaw")] for g in got])
-    np.testing.assert_allclose(t_yaw, w_yaw * want, atol=2e-5, err_msg=msg("w_yaw", w_yaw))
+    np.testing.assert_allclose(t_yaw, w_yaw * want, atol=2e-5, err_msg=msg("w_yaw", w_yaw, "min stage", min_stage))
     assert params.w_yaw == pytest.approx(w_yaw)
+    if w_yaw > 0:
+      assert np.all(t_yaw[~paid] == 0.0) and np.sum(np.abs(t_yaw[paid]) > 1e-3) > 20, msg(min_stage)
   t = np.deg2rad
   cases = [("nearer by 30°", 0.0, 30.0, 45.0, t(30.0)), ("past the target", 0.0, 60.0, 45.0, t(30.0)),
            ("turned away", 0.0, -10.0, 45.0, -t(10.0)), ("across ±180°", -170.0, 175.0, 170.0, t(15.0)),

@@ -38,15 +38,16 @@ def test_registry_lists_every_primitive():
   assert get_task("primitive_a").crossing_finger == 3 and get_task("primitive_b").crossing_finger == 0
   from apricot.kernels.reward import TABLE_II, READINGS
   from apricot.kernels.reward import chain_heading
-  # row D as printed, but the price of ending an episode and r_yaw towards the half turn's end
+  # row D as printed, but the price of ending an episode and r_yaw, once attached, towards the half turn's end
   r = get_task("primitive_d").reward
   assert r["c_term"] == pytest.approx(0.2) and r["w_det"] == pytest.approx(2.0)
   assert r["w_yaw"] == pytest.approx(0.5) and r["yaw_target"] == pytest.approx(chain_heading(4))
-  d_changed = {"c_term", "w_yaw", "yaw_target"}
+  assert r["yaw_min_stage"] == 3.0
+  d_changed = {"c_term", "w_yaw", "yaw_target", "yaw_min_stage"}
   assert all(r[k] == pytest.approx(v) for k, v in {**READINGS, **TABLE_II["d"]}.items() if k not in d_changed), r
   # the thumb's departures besides w_det; primitive_c's c_term and r_yaw towards the third quarter
   own = {"primitive_b": {"w_att": 10.0, "angle_term_stage": 3.0},
-         "primitive_c": {"c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(3)}}
+         "primitive_c": {"c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(3), "yaw_min_stage": 3.0}}
   for name in ("primitive_a", "primitive_b", "primitive_c"):  # rows A-C: Table II but w_det per centimetre
     r = get_task(name).reward
     assert r["w_det"] == pytest.approx(10.0)

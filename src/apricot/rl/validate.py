@@ -164,7 +164,8 @@ def validate_ppo_config(cfg: dict, num_envs: int | None = None, where: str = "th
 
 APRICOT_REWARD_RANGES = {
   "theta1": (0.0, MAX_ANGLE, True), "theta2": (0.0, MAX_ANGLE, True), "det_to_face": (0.0, 1.0, False),
-  "det_max_stage": (0.0, 2.0, False), "angle_term_stage": (2.0, 3.0, False), "drop_distance": (0.0, 1.0, True),
+  "det_max_stage": (0.0, 2.0, False), "angle_term_stage": (2.0, 3.0, False),
+  "yaw_min_stage": (0.0, 3.0, False), "drop_distance": (0.0, 1.0, True),
   "c_release": (0.0, 10.0, False),
 }
 """(low, high, low open) of the reward fields with a range; every other field: finite."""
