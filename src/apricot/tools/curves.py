@@ -23,7 +23,7 @@ PANELS = (
   ("termination causes (share of ended episodes)",
    ("Termination/dropped", "Termination/finger_angle", "Termination/roll")),
   ("reward terms (mean per step)",
-   ("Reward/det", "Reward/X", "Reward/att", "Reward/dir", "Reward/rot", "Reward/pos", "Reward/term")),
+   ("Reward/det", "Reward/X", "Reward/att", "Reward/dir", "Reward/rot", "Reward/pos", "Reward/yaw", "Reward/term")),
   ("episode length", ("Train/mean_episode_length",)),
 )
 """What the figure can show: a panel appears where the run logged one of its tags (the first three
