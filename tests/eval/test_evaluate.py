@@ -507,3 +507,29 @@ def test_bad_input_from_a_real_process(ckpts, tmp_path):
   assert proc.returncode == 2 and not out.exists()
   lines = proc.stderr.strip().splitlines()
   assert len(lines) == 1 and "primitive_d (D.pt) starts from primitive_c's final states" in lines[0], proc.stderr
+
+
+def test_half_turn_checks_name_the_parts_a_world_fails(held):
+  """Each part of the test fails on its own: a world short of the turn fails yaw only, a tilted one
+  tilt only, a moved one shift only, one whose ring finger let go grasp only; success is all four."""
+  q0, tips0 = held
+  q1, tips1 = _after_turn(q0, tips0, 180)
+  q_short, tips_short = _after_turn(q0, tips0, 160)
+  p0 = np.array([0.01, 0.02, -0.03])
+  rows = {"none": (q1, tips1, (1, 1, 1, 1), p0), "yaw": (q_short, tips_short, (1, 1, 1, 1), p0),
+          "tilt": (ht.quat_mul(_about_x(20), q1), tips1, (1, 1, 1, 1), p0),
+          "shift": (q1, tips1, (1, 1, 1, 1), p0 + np.array([0.0, 0.0, 0.025])),
+          "grasp": (q1, tips1, (1, 1, 1, 0), p0)}
+  q_end = np.stack([r[0] for r in rows.values()])
+  checks, err = ht.half_turn_checks(np.repeat(q0[None], len(rows), 0), q_end, np.stack([r[1] for r in rows.values()]),
+                                    np.array([r[2] for r in rows.values()], bool), ht.HalfTurnConfig(),
+                                    np.repeat(p0[None], len(rows), 0), np.stack([r[3] for r in rows.values()]))
+  assert set(checks) == set(ht.HALF_TURN_CHECKS)
+  for i, failing in enumerate(rows):
+    failed = {c for c in ht.HALF_TURN_CHECKS if not checks[c][i]}
+    assert failed == ({failing} if failing != "none" else set()), (failing, failed)
+  ok, err2 = ht.half_turn_success(np.repeat(q0[None], len(rows), 0), q_end, np.stack([r[1] for r in rows.values()]),
+                                  np.array([r[2] for r in rows.values()], bool), ht.HalfTurnConfig(),
+                                  np.repeat(p0[None], len(rows), 0), np.stack([r[3] for r in rows.values()]))
+  assert ok.tolist() == [True, False, False, False, False] and np.allclose(err, err2)
+  assert math.degrees(err[1]) == pytest.approx(20.0, abs=1e-6)

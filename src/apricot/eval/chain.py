@@ -22,8 +22,8 @@ from apricot.env.stats import CAUSES
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.eval import rollout
-from apricot.eval.halfturn import (HalfTurnConfig, finger_touch, half_turn_success, tilt_between, tips_in_object_frame,
-                                   yaw_between)
+from apricot.eval.halfturn import (HALF_TURN_CHECKS, HalfTurnConfig, finger_touch, half_turn_checks, tilt_between,
+                                   tips_in_object_frame, yaw_between)
 from apricot.rl.policy import Actor, PolicyFile
 from apricot.sim.bank import Bank
 from apricot.sim.scene import OBJECT_BODY, TIP_SITES, compile_scene
@@ -142,17 +142,18 @@ def model_info():
   return mjm, np.array([mjm.site(s).id for s in TIP_SITES]), int(mjm.jnt_qposadr[mjm.body_jntadr[body]])
 
 
-def chain_metric(run: ChainRun, cfg: HalfTurnConfig) -> tuple[np.ndarray, np.ndarray]:
-  """(success, yaw error [rad]) per world: the half-turn test at the state it stopped in, and
-  no termination (nor primitive failure, in a chain) on the way."""
+def chain_metric(run: ChainRun, cfg: HalfTurnConfig) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+  """(success, yaw error [rad], {check: passed}) per world: the half-turn test at the state it
+  stopped in, and no termination (nor primitive failure, in a chain) on the way."""
   mjm, tips_sites, oq = model_info()
   tips = tips_in_object_frame(mjm, tips_sites, oq, run.last_qpos)
   q0, q1 = run.start_qpos[:, oq + 3:oq + 7], run.last_qpos[:, oq + 3:oq + 7]
-  ok, err = half_turn_success(q0, q1, np.nan_to_num(tips), finger_touch(run.last_contacts), cfg,
-                              run.start_qpos[:, oq:oq + 3], run.last_qpos[:, oq:oq + 3])
+  checks, err = half_turn_checks(q0, q1, np.nan_to_num(tips), finger_touch(run.last_contacts), cfg,
+                                 run.start_qpos[:, oq:oq + 3], run.last_qpos[:, oq:oq + 3])
   bad = ~np.all(np.isfinite(run.last_qpos), axis=1)
   err = np.where(bad, np.nan, err)
-  return ok & run.survived & ~bad, err
+  ok = np.logical_and.reduce([checks[c] for c in HALF_TURN_CHECKS])
+  return ok & run.survived & ~bad, err, checks
 
 
 def _rate(k, n):
@@ -177,7 +178,7 @@ def summarize(run: ChainRun, metric: str, cfg: HalfTurnConfig, policies: list[Po
                   **_drift(run, i, run.success[i] & st)})
   report = {"tasks": run.tasks, "metric": metric, "worlds": n, "primitives": prims}
   if metric == "chain":
-    ok, err = chain_metric(run, cfg)
+    ok, err, checks = chain_metric(run, cfg)
     alive = run.survived
     failed_at = np.full(n, -1)
     for i in reversed(range(len(policies))):
@@ -188,7 +189,8 @@ def summarize(run: ChainRun, metric: str, cfg: HalfTurnConfig, policies: list[Po
                        "target_yaw_deg": cfg.target_yaw_deg, "yaw_tolerance_deg": cfg.yaw_tolerance_deg,
                        "max_tilt_deg": cfg.max_tilt_deg, "max_shift_mm": 1000 * cfg.max_shift_m,
                        "survived": int(alive.sum()), "mean_final_yaw_error_deg": deg(err),
-                       "mean_final_yaw_error_survivors_deg": deg(err[alive])}
+                       "mean_final_yaw_error_survivors_deg": deg(err[alive]),
+                       "survivors_failing": {c: int((alive & ~checks[c]).sum()) for c in HALF_TURN_CHECKS}}
     report["per_world"] = {"shape": [ALL_SHAPES[s].name for s in run.shape_id], "success": ok.tolist(),
                            "failed_at": [run.tasks[i] if i >= 0 else None for i in failed_at],
                            "yaw_error_deg": [None if not np.isfinite(e) else round(float(np.degrees(e)), 3)
@@ -250,6 +252,9 @@ def format_report(report: dict) -> str:
                  f"{c['max_tilt_deg']:g}°, shift ≤ {c['max_shift_mm']:g} mm, initial grasp, no termination): {c['successes']}/{report['worlds']} ({pct(c['rate']).strip()}); "
                  f"mean final yaw error {fmt(c['mean_final_yaw_error_deg'])} over all worlds, "
                  f"{fmt(c['mean_final_yaw_error_survivors_deg'])} over the {c['survived']} that survived")
+    if c.get("survivors_failing"):
+      lines.append("of those that survived, failing the test's parts: "
+                   + ", ".join(f"{k} {v}" for k, v in c["survivors_failing"].items()))
   lines.append(f"{'shape':<14}{'trials':>8}{'success':>9}{'rate':>8}")
   for r in report["per_shape"]:
     lines.append(f"{r['shape']:<14}{r['trials']:>8}{r['successes']:>9}{pct(r['rate']):>8}")

@@ -78,19 +78,33 @@ def initial_grasp(tips: np.ndarray, touch: np.ndarray) -> np.ndarray:
   return np.all(touch, axis=-1) & faces & clockwise_order(tips)
 
 
-def half_turn_success(q_start, q_end, tips, touch, cfg: HalfTurnConfig = HalfTurnConfig(), p_start=None,
-                      p_end=None):
-  """(success, yaw error [rad]) per world from the object quaternion at the start and at the
-  end (w, x, y, z), the fingertips in the object frame at the end (n, 4, 3, order T, I, M, R),
-  per-finger contact at the end (n, 4) and the object's centre at the start and the end (n, 3;
-  None: the shift is not judged). Termination on the way is the caller's to add."""
+HALF_TURN_CHECKS = ("yaw", "tilt", "shift", "grasp")
+"""The half-turn test's parts, in the order a report lists the ones a world fails."""
+
+
+def half_turn_checks(q_start, q_end, tips, touch, cfg: HalfTurnConfig = HalfTurnConfig(), p_start=None,
+                     p_end=None) -> tuple[dict[str, np.ndarray], np.ndarray]:
+  """({check: passed} per world for HALF_TURN_CHECKS, yaw error [rad]) from the object quaternion
+  at the start and at the end (w, x, y, z), the fingertips in the object frame at the end (n, 4,
+  3, order T, I, M, R), per-finger contact at the end (n, 4) and the object's centre at the start
+  and the end (n, 3; None: the shift is not judged and passes)."""
   yaw = yaw_between(q_start, q_end)
   err = np.abs(wrap_angle(yaw - math.radians(cfg.target_yaw_deg)))
-  ok = (err <= math.radians(cfg.yaw_tolerance_deg)) & initial_grasp(np.asarray(tips), np.asarray(touch, bool))
-  ok &= tilt_between(q_start, q_end) <= math.radians(cfg.max_tilt_deg)
+  checks = {"yaw": err <= math.radians(cfg.yaw_tolerance_deg),
+            "tilt": tilt_between(q_start, q_end) <= math.radians(cfg.max_tilt_deg),
+            "shift": np.ones(len(err), bool),
+            "grasp": initial_grasp(np.asarray(tips), np.asarray(touch, bool))}
   if p_start is not None:
-    ok &= np.linalg.norm(np.asarray(p_end, float) - np.asarray(p_start, float), axis=-1) <= cfg.max_shift_m
-  return ok, err
+    checks["shift"] = np.linalg.norm(np.asarray(p_end, float) - np.asarray(p_start, float), axis=-1) <= cfg.max_shift_m
+  return checks, err
+
+
+def half_turn_success(q_start, q_end, tips, touch, cfg: HalfTurnConfig = HalfTurnConfig(), p_start=None,
+                      p_end=None):
+  """(success, yaw error [rad]) per world: every part of half_turn_checks passed. Termination on
+  the way is the caller's to add."""
+  checks, err = half_turn_checks(q_start, q_end, tips, touch, cfg, p_start, p_end)
+  return np.logical_and.reduce([checks[c] for c in HALF_TURN_CHECKS]), err
 
 
 def finger_touch(link_contacts: np.ndarray) -> np.ndarray:
