@@ -401,11 +401,13 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   r_rot = -(np.abs(roll) + np.abs(pitch))
   disp = np.linalg.norm(obj_pos - init_pos, axis=1)
   r_pos = -disp
-  # r_yaw: from stage yaw_min_stage on, how much nearer yaw_target the heading of the object's x axis has come since the start
+  # r_yaw: from stage yaw_min_stage on, how much nearer yaw_target the heading of the object's x axis has come
+  # since the start
   def heading_error(mat):
     d = np.arctan2(mat[:, 1, 0], mat[:, 0, 0]) - P["yaw_target"]
     return np.abs((d + np.pi) % (2 * np.pi) - np.pi)
-  r_yaw = np.where(s >= P["yaw_min_stage"], heading_error(np.asarray(init_mat, float)) - heading_error(np.asarray(obj_mat, float)), 0.0)
+  r_yaw = np.where(s >= P["yaw_min_stage"],
+                   heading_error(np.asarray(init_mat, float)) - heading_error(np.asarray(obj_mat, float)), 0.0)
   cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_held > P["theta1"]).astype(np.int32) * 2
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)
   terminated = (cause != 0).astype(np.int32)

@@ -520,16 +520,15 @@ def test_half_turn_checks_name_the_parts_a_world_fails(held):
           "tilt": (ht.quat_mul(_about_x(20), q1), tips1, (1, 1, 1, 1), p0),
           "shift": (q1, tips1, (1, 1, 1, 1), p0 + np.array([0.0, 0.0, 0.025])),
           "grasp": (q1, tips1, (1, 1, 1, 0), p0)}
-  q_end = np.stack([r[0] for r in rows.values()])
-  checks, err = ht.half_turn_checks(np.repeat(q0[None], len(rows), 0), q_end, np.stack([r[1] for r in rows.values()]),
-                                    np.array([r[2] for r in rows.values()], bool), ht.HalfTurnConfig(),
-                                    np.repeat(p0[None], len(rows), 0), np.stack([r[3] for r in rows.values()]))
+  n = len(rows)
+  args = (np.repeat(q0[None], n, 0), np.stack([r[0] for r in rows.values()]), np.stack([r[1] for r in rows.values()]),
+          np.array([r[2] for r in rows.values()], bool), ht.HalfTurnConfig(), np.repeat(p0[None], n, 0),
+          np.stack([r[3] for r in rows.values()]))
+  checks, err = ht.half_turn_checks(*args)
   assert set(checks) == set(ht.HALF_TURN_CHECKS)
   for i, failing in enumerate(rows):
     failed = {c for c in ht.HALF_TURN_CHECKS if not checks[c][i]}
     assert failed == ({failing} if failing != "none" else set()), (failing, failed)
-  ok, err2 = ht.half_turn_success(np.repeat(q0[None], len(rows), 0), q_end, np.stack([r[1] for r in rows.values()]),
-                                  np.array([r[2] for r in rows.values()], bool), ht.HalfTurnConfig(),
-                                  np.repeat(p0[None], len(rows), 0), np.stack([r[3] for r in rows.values()]))
+  ok, err2 = ht.half_turn_success(*args)
   assert ok.tolist() == [True, False, False, False, False] and np.allclose(err, err2)
   assert math.degrees(err[1]) == pytest.approx(20.0, abs=1e-6)

@@ -22,8 +22,8 @@ from apricot.env.stats import CAUSES
 from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.eval import rollout
-from apricot.eval.halfturn import (HALF_TURN_CHECKS, HalfTurnConfig, finger_touch, half_turn_checks, tilt_between,
-                                   tips_in_object_frame, yaw_between)
+from apricot.eval.halfturn import (HALF_TURN_CHECKS, HalfTurnConfig, finger_touch, half_turn_checks, passes_all,
+                                   tilt_between, tips_in_object_frame, yaw_between)
 from apricot.rl.policy import Actor, PolicyFile
 from apricot.sim.bank import Bank
 from apricot.sim.scene import OBJECT_BODY, TIP_SITES, compile_scene
@@ -152,8 +152,7 @@ def chain_metric(run: ChainRun, cfg: HalfTurnConfig) -> tuple[np.ndarray, np.nda
                                  run.start_qpos[:, oq:oq + 3], run.last_qpos[:, oq:oq + 3])
   bad = ~np.all(np.isfinite(run.last_qpos), axis=1)
   err = np.where(bad, np.nan, err)
-  ok = np.logical_and.reduce([checks[c] for c in HALF_TURN_CHECKS])
-  return ok & run.survived & ~bad, err, checks
+  return passes_all(checks) & run.survived & ~bad, err, checks
 
 
 def _rate(k, n):

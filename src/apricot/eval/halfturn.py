@@ -104,7 +104,12 @@ def half_turn_success(q_start, q_end, tips, touch, cfg: HalfTurnConfig = HalfTur
   """(success, yaw error [rad]) per world: every part of half_turn_checks passed. Termination on
   the way is the caller's to add."""
   checks, err = half_turn_checks(q_start, q_end, tips, touch, cfg, p_start, p_end)
-  return np.logical_and.reduce([checks[c] for c in HALF_TURN_CHECKS]), err
+  return passes_all(checks), err
+
+
+def passes_all(checks: dict[str, np.ndarray]) -> np.ndarray:
+  """Per world: every part of the half-turn test (half_turn_checks) passed."""
+  return np.logical_and.reduce([checks[c] for c in HALF_TURN_CHECKS])
 
 
 def finger_touch(link_contacts: np.ndarray) -> np.ndarray:
