@@ -45,6 +45,9 @@ over_top, 1 → 2 when far_side. It remembers that F has been over the top, and 
 episode logs as its progress. Strict inequalities on dz: a tip centre exactly level with the
 upper surface is neither over the top nor down the far side.
 
+finger_forces sums, per finger, the normal force of its links' contacts with the object (from
+mujoco_warp's contact wrenches), for the reward's r_load.
+
 record_start writes start_side, the initial object pose (for the reward's r_rot,
 r_pos and the drop test) and the stage, for the worlds whose reset_mask != 0: stage 0 and
 the tips' present sides, except for bank states part-way through a crossing, which carry
@@ -196,6 +199,19 @@ def stage_now(progress: int, over_top: bool, far_side: bool, desired: int) -> in
   return STAGE_NOT_CROSSED
 
 
+@wp.func
+def object_contact_link(geom_link: wp.array(dtype=int), object_geom: int, geom: wp.vec2i) -> int:
+  """The finger link (0..11) of a contact between the object and a finger link's geom, else -1."""
+  other = int(-1)
+  if geom[0] == object_geom:
+    other = geom[1]
+  elif geom[1] == object_geom:
+    other = geom[0]
+  if other < 0:
+    return -1
+  return geom_link[other]
+
+
 @wp.kernel
 def _contact_flags(
   # Model:
@@ -220,15 +236,7 @@ def _contact_flags(
     return
   if not (contact_dist[conid] <= touch_dist):
     return
-  geom = contact_geom[conid]
-  other = int(-1)
-  if geom[0] == object_geom:
-    other = geom[1]
-  elif geom[1] == object_geom:
-    other = geom[0]
-  if other < 0:
-    return
-  link = geom_link[other]
+  link = object_contact_link(geom_link, object_geom, contact_geom[conid])
   if link < 0:
     return
   link_contact[contact_worldid[conid], link] = 1
@@ -257,6 +265,58 @@ def contact_flags(
     dim=contact_dist.shape[0],
     inputs=[geom_link, object_geom, touch_dist, nacon, contact_geom, contact_worldid, contact_dist],
     outputs=[link_contact],
+    device=device,
+  )
+
+
+@wp.kernel
+def _finger_forces(
+  # Model:
+  geom_link: wp.array(dtype=int),
+  object_geom: int,
+  # Data in:
+  nacon: wp.array(dtype=int),
+  contact_geom: wp.array(dtype=wp.vec2i),
+  contact_worldid: wp.array(dtype=int),
+  contact_wrench: wp.array(dtype=wp.spatial_vector),
+  # Out:
+  finger_force: wp.array2d(dtype=float),
+):
+  """One tid per contact slot (launch over naconmax). Adds the normal force [N] of each live
+  object–finger-link contact (contact_wrench[c][0], in the contact frame) to
+  finger_force[world, finger]; the caller zeroes it first. Stale slots (>= nacon[0]) are ignored."""
+  conid = wp.tid()
+  if conid >= nacon[0]:
+    return
+  link = object_contact_link(geom_link, object_geom, contact_geom[conid])
+  if link < 0:
+    return
+  wp.atomic_add(finger_force, contact_worldid[conid], link // LINKS_PER_FINGER, contact_wrench[conid][0])
+
+
+def finger_forces(
+  *,
+  # Model:
+  geom_link: wp.array,
+  object_geom: int,
+  # Data in:
+  nacon: wp.array,
+  contact_geom: wp.array,
+  contact_worldid: wp.array,
+  contact_wrench: wp.array,
+  # Out:
+  finger_force: wp.array,
+  # Device (None: the current one):
+  device: wp.DeviceLike = None,
+):
+  """Sums the normal force each finger presses the object with (finger_force must be zeroed
+  first), from the contact wrenches of mujoco_warp.contact_force: what the reward's load term
+  charges. One thread per contact slot."""
+  wp.launch(
+    _finger_forces,
+    dim=contact_wrench.shape[0],
+    inputs=[geom_link, object_geom, nacon, contact_geom, contact_worldid, contact_wrench],
+    outputs=[finger_force],
     device=device,
   )
 

@@ -1,6 +1,7 @@
 """Step-wise reward, termination and success of one action primitive (docs/design.md §5, Table II).
 
-    r = w_det r_det + r_X + w_att r_att + w_dir r_dir + w_rot r_rot + w_pos r_pos + w_yaw r_yaw + r_term
+    r = w_det r_det + r_X + w_att r_att + w_dir r_dir + w_rot r_rot + w_pos r_pos + w_yaw r_yaw + w_load r_load
+        + w_span r_span + r_term
 
 with F the crossing finger and s its stage now (contact_state's stage_out, from where the
 finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 attached):
@@ -16,7 +17,11 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
   r_att  = 0 (s < 2), -dx_F (s = 2), -dx_F + c_att (s = 3)      (attach)
   r_dir  = -sum_{f != F} theta_f at s < 2, -sum_f theta_f once F spans below the upper
            surface (s >= 2)
-  r_rot  = -(|roll| + |pitch|)   relative to the initial orientation (roll_pitch)
+  r_rot  = -(|roll| + |pitch|)   relative to the initial orientation (roll_pitch), or with
+           rot_from_grasp = 1 to GRASP_UP, the up axis of the chain's grasp in the world: the
+           hand holds the object 7° tilted, and a primitive paid from its own start carries that
+           tilt round with the object's heading (after a half turn it is 14° from the grasp's),
+           one paid from GRASP_UP tilts it back. The roll termination stays the episode's.
   r_pos  = -||p - p_init||
   r_yaw  = 0 (s < m), |e(ψ_init)| - |e(ψ)| (s >= m), e(ψ) = wrap(ψ - yaw_target): how much nearer
            the object's heading ψ (its x axis about the world vertical, yaw_heading) has come to
@@ -29,6 +34,20 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
            yaw free, and its four crossings then turn the object what the attaches happen to leave,
            short of a half turn; a chain's primitive k can be paid for leaving the object at the
            grasp's heading + k · 45°.
+  r_load = -N_L (s = 3), else 0: the normal force [N] the finger L = next_finger (the one the next
+           primitive lifts first) presses the object with (contact_state's finger_forces),
+           charged once F is attached.
+  r_span = -g_L (s = 3), else 0: how far [m], along the object's long axis y, the fingers on L's
+           side of the mid-plane other than L lie outside the span of the tips on the other side
+           (sum of max(y - y_max, y_min - y, 0)): with L lifted, a thumb beyond the span of the
+           two fingers it presses against turns the object about the nearer one.
+           r_load and r_span are not in the paper (w_load = w_span = 0 in READINGS; next_finger
+           -1 pays neither). Its primitive_c ends where the index finger cannot let go: the thumb
+           on the index finger's side lies some 30 mm beyond the middle and ring fingers'
+           span (in the final states that primitive_d learnt from, those within it held without
+           the index finger, those beyond it all rolled), and halving the index finger's force
+           (r_load) does not change that; paid for the span, primitive_c ends in a grasp the
+           next primitive can let go of.
   r_term = +c_term while alive, -c_term on the terminating step.
 Every term is paid on the stage the finger is in now: a finger that went over the top and came
 back earns c_X1 no more. The defaults are Table II's coefficients (TABLE_II) with the smallest
@@ -67,8 +86,8 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-TERM_NAMES = ("det", "X", "att", "dir", "rot", "pos", "yaw", "term")
-NUM_TERMS = wp.constant(8)
+TERM_NAMES = ("det", "X", "att", "dir", "rot", "pos", "yaw", "load", "span", "term")
+NUM_TERMS = wp.constant(10)
 
 CAUSE_DROPPED = wp.constant(1)
 CAUSE_FINGER_ANGLE = wp.constant(2)
@@ -105,9 +124,18 @@ class RewardParams:
   w_yaw: float
   yaw_target: float
   """rad: the heading (yaw_heading) r_yaw pays the object for nearing."""
+  rot_from_grasp: float
+  """0 (default): r_rot's roll and pitch from the episode's initial orientation; 1: from GRASP_UP
+  (the termination's roll is the episode's either way)."""
   yaw_min_stage: float
   """r_yaw is paid while the stage s >= yaw_min_stage: 2 (default) once F spans below the upper
   surface; 3, once it is attached."""
+  w_load: float
+  """per N: the weight of r_load, the normal force of finger next_finger once F is attached."""
+  w_span: float
+  """per m: the weight of r_span, how far the next finger's side-mates lie outside the other side's span."""
+  next_finger: float
+  """0..3 = T, I, M, R: the finger r_load charges (the next primitive's crossing finger); -1 none."""
   drop_distance: float
   """m: "object dropped" when ||p - p_init|| exceeds it."""
 
@@ -115,7 +143,8 @@ class RewardParams:
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
   "w_det", "det_to_face", "det_max_stage", "angle_term_stage", "c_release", "w_att", "w_dir", "w_rot", "w_pos",
-  "w_yaw", "yaw_target", "yaw_min_stage", "drop_distance",
+  "w_yaw", "yaw_target", "yaw_min_stage", "rot_from_grasp", "w_load", "w_span", "next_finger",
+  "drop_distance",
 )
 
 DEFAULT_DROP_DISTANCE = 0.04
@@ -134,6 +163,12 @@ GRASP_HEADING_DEG = -7.0
 leaves it at −7.0° ± 3.2° (seed 1, 492 grasps of the training shapes)."""
 
 
+GRASP_UP = (-0.1207, 0.0017, 0.9927)
+"""The object's up axis in the world in the grasp bank the chain starts from, 6.9° from the vertical
+towards -x (the same 492 grasps; each within 3.6° of it)."""
+_GRASP_UP = wp.constant(wp.vec3(*(x / math.hypot(*GRASP_UP) for x in GRASP_UP)))
+
+
 def chain_heading(k: int) -> float:
   """rad: where primitive k (1..4) of the half turn should leave the object's heading, a quarter of
   the half turn per primitive from the grasp's."""
@@ -143,8 +178,9 @@ def chain_heading(k: int) -> float:
 DEFAULT_CHANGES = {
   "a": {"w_det": 10.0},
   "b": {"w_det": 10.0, "w_att": 10.0, "angle_term_stage": 3.0},
-  "c": {"w_det": 10.0, "c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(3), "yaw_min_stage": 3.0},
-  "d": {"c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(4), "yaw_min_stage": 3.0},
+  "c": {"w_det": 10.0, "c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(3), "yaw_min_stage": 3.0,
+        "rot_from_grasp": 1.0, "w_span": 2.0, "next_finger": 1.0},
+  "d": {"c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(4), "yaw_min_stage": 3.0, "rot_from_grasp": 1.0},
 }
 """Each primitive's departures from its TABLE_II row and READINGS, the smallest that trains
 (docs/training.md, runs 24 and 28; primitive_b: runs B6 and B7; primitive_d: run D3; primitive_c:
@@ -156,10 +192,12 @@ policy that had learnt primitive_c turned the object down the far side instead o
 CF1, CF2). `--set reward.w_yaw=0` is the paper's reward."""
 
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "c_release": 0.0,
-            "w_yaw": 0.0, "yaw_target": 0.0, "yaw_min_stage": 2.0, "drop_distance": DEFAULT_DROP_DISTANCE}
+            "w_yaw": 0.0, "yaw_target": 0.0, "yaw_min_stage": 2.0, "rot_from_grasp": 0.0,
+            "w_load": 0.0, "w_span": 0.0, "next_finger": -1.0, "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
 done; theta_F in the theta1 termination as in r_dir; no bonus for letting go while detaching;
-no pay for the heading (the paper's reward); the drop distance."""
+no pay for the heading (the paper's reward); the tilt from the episode's start; no charge for a
+finger's load; the drop distance."""
 
 
 def make_params(**values: float) -> RewardParams:
@@ -239,15 +277,40 @@ def heading_error(heading: float, target: float) -> float:
   return wp.abs(wrap_angle(heading - target))
 
 
+@wp.func
+def span_gap(nxt: int, tip_sites: wp.array(dtype=int), obj_pos: wp.vec3, obj_mat: wp.mat33,
+             site_xpos: wp.array2d(dtype=wp.vec3), worldid: int) -> float:
+  """r_span's g_L (module docstring): along the object's y, how far the tips on finger nxt's side
+  (x sign in the object frame) other than nxt lie outside the span of the tips on the other side."""
+  rot = wp.transpose(obj_mat)
+  x_n = (rot @ (site_xpos[worldid, tip_sites[nxt]] - obj_pos))[0]
+  y_min = float(1.0e9)
+  y_max = float(-1.0e9)
+  for f in range(4):
+    p = rot @ (site_xpos[worldid, tip_sites[f]] - obj_pos)
+    if (p[0] >= 0.0) != (x_n >= 0.0):
+      y_min = wp.min(y_min, p[1])
+      y_max = wp.max(y_max, p[1])
+  gap = float(0.0)
+  if y_min <= y_max:
+    for f in range(4):
+      p = rot @ (site_xpos[worldid, tip_sites[f]] - obj_pos)
+      if f != nxt and (p[0] >= 0.0) == (x_n >= 0.0):
+        gap = gap + wp.max(wp.max(p[1] - y_max, y_min - p[1]), 0.0)
+  return gap
+
+
 @wp.kernel
 def _reward(
   # Model:
   params: RewardParams,
   crossing_finger: int,
   object_body: int,
+  tip_sites: wp.array(dtype=int),
   # Data in:
   xpos: wp.array2d(dtype=wp.vec3),
   xmat: wp.array2d(dtype=wp.mat33),
+  site_xpos: wp.array2d(dtype=wp.vec3),
   init_pos: wp.array(dtype=wp.vec3),
   init_xmat: wp.array(dtype=wp.mat33),
   stage_out: wp.array(dtype=int),
@@ -256,6 +319,7 @@ def _reward(
   dx: wp.array2d(dtype=float),
   theta: wp.array2d(dtype=float),
   touch: wp.array2d(dtype=int),
+  finger_force: wp.array2d(dtype=float),
   # Out:
   reward: wp.array(dtype=float),
   terms: wp.array2d(dtype=float),
@@ -300,12 +364,22 @@ def _reward(
   obj_pos = xpos[worldid, object_body]
   rp = roll_pitch(xmat[worldid, object_body], init_xmat[worldid])
   r_rot = -(wp.abs(rp[0]) + wp.abs(rp[1]))
+  if params.rot_from_grasp != 0.0:
+    u = wp.transpose(xmat[worldid, object_body]) @ _GRASP_UP
+    r_rot = -(wp.abs(wp.atan2(u[1], u[2])) + wp.abs(wp.atan2(-u[0], u[2])))
   disp = wp.length(obj_pos - init_pos[worldid])
   r_pos = -disp
   r_yaw = float(0.0)
   if float(s) >= params.yaw_min_stage:
     r_yaw = (heading_error(yaw_heading(init_xmat[worldid]), params.yaw_target)
              - heading_error(yaw_heading(xmat[worldid, object_body]), params.yaw_target))
+
+  r_load = float(0.0)
+  r_span = float(0.0)
+  nxt = int(params.next_finger)
+  if s == 3 and nxt >= 0 and nxt < 4:
+    r_load = -finger_force[worldid, nxt]
+    r_span = -span_gap(nxt, tip_sites, obj_pos, xmat[worldid, object_body], site_xpos, worldid)
 
   c = int(0)
   if disp > params.drop_distance:
@@ -324,6 +398,8 @@ def _reward(
   t_rot = params.w_rot * r_rot
   t_pos = params.w_pos * r_pos
   t_yaw = params.w_yaw * r_yaw
+  t_load = params.w_load * r_load
+  t_span = params.w_span * r_span
   terms[worldid, 0] = t_det
   terms[worldid, 1] = r_x
   terms[worldid, 2] = t_att
@@ -331,8 +407,10 @@ def _reward(
   terms[worldid, 4] = t_rot
   terms[worldid, 5] = t_pos
   terms[worldid, 6] = t_yaw
-  terms[worldid, 7] = r_term
-  reward[worldid] = t_det + r_x + t_att + t_dir + t_rot + t_pos + t_yaw + r_term
+  terms[worldid, 7] = t_load
+  terms[worldid, 8] = t_span
+  terms[worldid, 9] = r_term
+  reward[worldid] = t_det + r_x + t_att + t_dir + t_rot + t_pos + t_yaw + t_load + t_span + r_term
 
   cause[worldid] = c
   done = int(0)
@@ -351,9 +429,11 @@ def reward(
   params: RewardParams,
   crossing_finger: int,
   object_body: int,
+  tip_sites: wp.array,
   # Data in:
   xpos: wp.array,
   xmat: wp.array,
+  site_xpos: wp.array,
   init_pos: wp.array,
   init_xmat: wp.array,
   stage_out: wp.array,
@@ -362,6 +442,7 @@ def reward(
   dx: wp.array,
   theta: wp.array,
   touch: wp.array,
+  finger_force: wp.array,
   # Out:
   reward: wp.array,
   terms: wp.array,
@@ -380,8 +461,10 @@ def reward(
       params,
       crossing_finger,
       object_body,
+      tip_sites,
       xpos,
       xmat,
+      site_xpos,
       init_pos,
       init_xmat,
       stage_out,
@@ -390,6 +473,7 @@ def reward(
       dx,
       theta,
       touch,
+      finger_force,
     ],
     outputs=[reward, terms, terminated, cause, success],
     device=device,

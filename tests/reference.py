@@ -14,7 +14,7 @@ import numpy as np
 NUM_FINGERS = 4
 LINKS_PER_FINGER = 3
 NUM_LINKS = 12
-TERM_NAMES = ("det", "X", "att", "dir", "rot", "pos", "yaw", "term")
+TERM_NAMES = ("det", "X", "att", "dir", "rot", "pos", "yaw", "load", "span", "term")
 
 TABLE_II = {
   # c_X1, c_X2, c_att, c_term, Θ1 [deg], Θ2 [deg], w_det, w_att, w_dir, w_rot, w_pos
@@ -28,16 +28,22 @@ ANGLE_TERM_STAGE = 2.0  # our default: theta_F in the finger-angle termination f
 C_RELEASE = 0.0  # our default: letting go while detaching earns nothing extra
 W_YAW, YAW_TARGET = 0.0, 0.0  # our default: the heading is not paid for (the paper's reward)
 YAW_MIN_STAGE = 2.0  # our default: r_yaw, where paid, once the crossing finger is down the far side
+ROT_FROM_GRASP = 0.0  # our default: r_rot's tilt from the episode's start
+GRASP_UP = np.array([-0.1207, 0.0017, 0.9927]) / np.linalg.norm([-0.1207, 0.0017, 0.9927])  # the grasp bank's up axis
+W_LOAD, W_SPAN, NEXT_FINGER = 0.0, 0.0, -1  # our default: no finger is charged for the force it presses with
 
 
 def table_params(row: str) -> dict[str, float]:
   """Table II as a dict with angles in radians, the default drop distance, det_to_face,
-  det_max_stage, angle_term_stage, c_release, w_yaw, yaw_target and yaw_min_stage."""
+  det_max_stage, angle_term_stage, c_release, w_yaw, yaw_target, yaw_min_stage, rot_from_grasp, w_load, w_span
+  and next_finger."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
               w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, angle_term_stage=ANGLE_TERM_STAGE,
               c_release=C_RELEASE, w_att=w_att, w_dir=w_dir, w_rot=w_rot, w_pos=w_pos,
-              w_yaw=W_YAW, yaw_target=YAW_TARGET, yaw_min_stage=YAW_MIN_STAGE, drop_distance=DROP_DISTANCE)
+              w_yaw=W_YAW, yaw_target=YAW_TARGET, yaw_min_stage=YAW_MIN_STAGE,
+              rot_from_grasp=ROT_FROM_GRASP, w_load=W_LOAD, w_span=W_SPAN, next_finger=NEXT_FINGER,
+              drop_distance=DROP_DISTANCE)
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -263,6 +269,20 @@ def contact_flags(nacon, contact_geom, contact_worldid, contact_dist, geom_link,
   return out
 
 
+def finger_forces(nacon, contact_geom, contact_worldid, normal_force, geom_link, object_geom, nworld):
+  """[nworld, 4]: per finger, the sum of the normal forces of its links' live contacts with the object."""
+  out = np.zeros((nworld, NUM_FINGERS))
+  for c in range(int(nacon)):
+    pair = [int(g) for g in contact_geom[c]]
+    if object_geom not in pair:
+      continue
+    other = pair[1] if pair[0] == object_geom else pair[0]
+    if other < 0 or geom_link[other] < 0:
+      continue
+    out[contact_worldid[c], geom_link[other] // LINKS_PER_FINGER] += normal_force[c]
+  return out
+
+
 def side(x: np.ndarray) -> np.ndarray:
   """+1 for x >= 0 (the mid-plane belongs to +1), -1 for x < 0."""
   return np.where(np.asarray(x) >= 0.0, 1.0, -1.0)
@@ -377,9 +397,10 @@ def roll_pitch(obj_mat: np.ndarray, init_mat: np.ndarray) -> tuple[np.ndarray, n
 
 
 def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, stage_out, dplane, dtop, dx, theta,
-           touch):
-  """Per world: reward, weighted terms [w, 8], terminated, cause, success, and the continuous
-  quantities behind the termination tests (for boundary screening)."""
+           touch, finger_force, tips):
+  """Per world (tips [w, 4, 3]: the fingertips T, I, M, R in the world): reward, weighted terms [w, 10],
+  terminated, cause, success, and the continuous quantities behind the termination tests (for boundary
+  screening)."""
   P = params
   f = crossing_finger
   s = np.asarray(stage_out)
@@ -398,7 +419,11 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   # the termination's sum: theta_F joins it from stage angle_term_stage on
   theta_held = np.where(s >= P["angle_term_stage"], theta.sum(axis=1), theta[:, others].sum(axis=1))
   roll, pitch = roll_pitch(obj_mat, init_mat)
-  r_rot = -(np.abs(roll) + np.abs(pitch))
+  if P["rot_from_grasp"]:  # the tilt from the grasp's up axis, by angles of its components in the object frame
+    up = np.einsum("wji,j->wi", np.asarray(obj_mat), GRASP_UP)
+    r_rot = -(np.abs(np.arctan2(up[:, 1], up[:, 2])) + np.abs(np.arctan2(-up[:, 0], up[:, 2])))
+  else:
+    r_rot = -(np.abs(roll) + np.abs(pitch))
   disp = np.linalg.norm(obj_pos - init_pos, axis=1)
   r_pos = -disp
   # r_yaw: from stage yaw_min_stage on, how much nearer yaw_target the heading of the object's x axis has come
@@ -408,13 +433,26 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
     return np.abs((d + np.pi) % (2 * np.pi) - np.pi)
   r_yaw = np.where(s >= P["yaw_min_stage"],
                    heading_error(np.asarray(init_mat, float)) - heading_error(np.asarray(obj_mat, float)), 0.0)
+  # r_load: once F is attached, the normal force of the next primitive's finger (none where next_finger < 0)
+  lf = int(P["next_finger"])
+  r_load = np.where(s == 3, -finger_force[:, lf], 0.0) if lf >= 0 else np.zeros(nw)
+  # r_span: once F is attached, how far along y the fingers on L's side (but L) lie outside the other side's span
+  r_span = np.zeros(nw)
+  if lf >= 0:
+    for w in range(nw):
+      y = [to_object_frame(tips[w, g], obj_pos[w], obj_mat[w]) for g in range(4)]
+      mine = [g for g in range(4) if (y[g][0] >= 0) == (y[lf][0] >= 0)]
+      other = [y[g][1] for g in range(4) if g not in mine]
+      if s[w] == 3 and other:
+        r_span[w] = -sum(max(y[g][1] - max(other), min(other) - y[g][1], 0.0) for g in mine if g != lf)
   cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_held > P["theta1"]).astype(np.int32) * 2
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)
   terminated = (cause != 0).astype(np.int32)
   r_term = np.where(terminated == 1, -P["c_term"], P["c_term"])
   terms = np.stack([P["w_det"] * r_det + release, r_x, P["w_att"] * r_att, P["w_dir"] * r_dir, P["w_rot"] * r_rot,
-                    P["w_pos"] * r_pos, P["w_yaw"] * r_yaw, r_term], axis=1)
-  assert terms.shape == (nw, 8)
+                    P["w_pos"] * r_pos, P["w_yaw"] * r_yaw, P["w_load"] * r_load, P["w_span"] * r_span,
+                    r_term], axis=1)
+  assert terms.shape == (nw, 10)
   return dict(reward=terms.sum(axis=1), terms=terms, terminated=terminated, cause=cause,
               success=((s == 3) & (terminated == 0)).astype(np.int32), roll=roll, pitch=pitch, disp=disp,
               theta_sum=theta_sum, theta_held=theta_held)

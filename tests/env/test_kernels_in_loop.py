@@ -49,11 +49,12 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_
 
   reward, terms = z(n), z(n, len(rw.TERM_NAMES))
   term, cause, success = z(n, dtype=int), z(n, dtype=int), z(n, dtype=int)
-  rw.reward(params=env.params, crossing_finger=env.cfg.crossing_finger, object_body=s.object_body, xpos=d.xpos,
-            xmat=d.xmat, init_pos=wp.array(init_pos, dtype=wp.vec3, device="cpu"),
+  rw.reward(params=env.params, crossing_finger=env.cfg.crossing_finger, object_body=s.object_body,
+            tip_sites=env._tip_sites, xpos=d.xpos, xmat=d.xmat, site_xpos=d.site_xpos,
+            init_pos=wp.array(init_pos, dtype=wp.vec3, device="cpu"),
             init_xmat=wp.array(init_xmat, dtype=wp.mat33, device="cpu"), stage_out=outs["stage_out"],
             dplane=outs["dplane"], dtop=outs["dtop"], dx=outs["dx"], theta=outs["theta"], touch=outs["touch"],
-            reward=reward, terms=terms,
+            finger_force=s.finger_force, reward=reward, terms=terms,
             terminated=term, cause=cause, success=success, device="cpu")
   np.testing.assert_array_equal(reward.numpy()[keep], env.rewards.numpy()[keep])
   np.testing.assert_array_equal(terms.numpy()[keep], env.terms.numpy()[keep])

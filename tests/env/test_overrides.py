@@ -115,7 +115,8 @@ def test_reward_configs_without_the_readings_load_with_their_defaults(task_name)
 
   task = get_task(task_name)
   assert set(rw.READINGS) == {"det_to_face", "det_max_stage", "angle_term_stage", "c_release", "w_yaw", "yaw_target",
-                              "yaw_min_stage", "drop_distance"}, rw.READINGS
+                              "yaw_min_stage", "rot_from_grasp", "w_load", "w_span", "next_finger",
+                              "drop_distance"}, rw.READINGS
   readings = tuple(key for key in rw.READINGS if task.reward[key] == rw.READINGS[key])
   assert len(readings) >= 4, readings
   for k in range(1, len(readings) + 1):
@@ -162,3 +163,22 @@ def test_primitive_b_alone_trains_without_an_entropy_bonus_and_set_restores_it()
   assert b.ppo_config()["algorithm"]["entropy_coef"] == 0.0
   assert get_task("primitive_a").ppo_config()["algorithm"]["entropy_coef"] == 0.005
   assert apply_to_task(b, ["algorithm.entropy_coef=0.005"]).ppo_config()["algorithm"]["entropy_coef"] == 0.005
+
+
+def test_next_finger_is_none_or_a_finger():
+  """`reward.next_finger` takes -1 (no finger charged) or a finger 0..3; anything else is refused in
+  one line naming the field, and w_load, w_span must not be negative (validate_task, before any work starts)."""
+  from apricot.rl.validate import validate_task
+
+  task = get_task("primitive_c")
+  assert task.reward["next_finger"] == 1.0 and task.reward["w_span"] > 0, task.reward
+  for ok in (-1, 0, 3):
+    new = apply_to_task(task, [f"reward.next_finger={ok}"])
+    validate_task(new)
+    assert new.reward["next_finger"] == float(ok)
+  for bad in ("reward.next_finger=4", "reward.next_finger=1.5", "reward.next_finger=-2", "reward.w_load=-0.1",
+              "reward.w_span=-1"):
+    with pytest.raises(ApricotError) as err:
+      validate_task(apply_to_task(task, [bad]))
+    text = str(err.value)
+    assert "\n" not in text and bad.split("=")[0] in text, text

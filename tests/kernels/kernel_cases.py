@@ -151,29 +151,38 @@ def reference_state(data, a, eps, tip_radius, link_contact, start_side, stage, c
 
 
 def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dplane, dtop, dx, theta,
-                  touch=None):
-  """One reward launch (pose arrays [w, NBODY, ...]; touch [w, 4], none by default); returns the
+                  touch=None, finger_force=None, site_xpos=None):
+  """One reward launch (pose arrays [w, NBODY, ...]; touch [w, 4], none by default; finger_force
+  [w, 4] in N, zero by default; site_xpos [w, NSITE, 3], all at the origin by default); returns the
   outputs as NumPy."""
   nw = len(stage_out)
+  site_xpos = np.zeros((nw, NSITE, 3)) if site_xpos is None else site_xpos
   touch = np.zeros((nw, 4), np.int32) if touch is None else np.asarray(touch, np.int32)
+  finger_force = np.zeros((nw, 4)) if finger_force is None else finger_force
   out = dict(reward=wp.zeros(nw, dtype=float, device=DEVICE), terms=wp.zeros((nw, len(rw.TERM_NAMES)), dtype=float, device=DEVICE),
              terminated=wp.zeros(nw, dtype=int, device=DEVICE), cause=wp.zeros(nw, dtype=int, device=DEVICE),
              success=wp.zeros(nw, dtype=int, device=DEVICE))
   f32 = lambda v: np.asarray(v, np.float32)
-  rw.reward(params=params, crossing_finger=int(crossing_finger), object_body=OBJECT_BODY, xpos=_arr(f32(xpos), wp.vec3),
-            xmat=_arr(f32(xmat), wp.mat33), init_pos=_arr(f32(init_pos), wp.vec3),
+  rw.reward(params=params, crossing_finger=int(crossing_finger), object_body=OBJECT_BODY,
+            tip_sites=_arr(TIP_SITES, int), xpos=_arr(f32(xpos), wp.vec3), xmat=_arr(f32(xmat), wp.mat33),
+            site_xpos=_arr(f32(site_xpos), wp.vec3), init_pos=_arr(f32(init_pos), wp.vec3),
             init_xmat=_arr(f32(init_xmat), wp.mat33), stage_out=_arr(np.asarray(stage_out, np.int32), int),
             dplane=_arr(f32(dplane), float), dtop=_arr(f32(dtop), float), dx=_arr(f32(dx), float),
-            theta=_arr(f32(theta), float), touch=_arr(touch, int), **out, device=DEVICE)
+            theta=_arr(f32(theta), float), touch=_arr(touch, int), finger_force=_arr(f32(finger_force), float), **out,
+            device=DEVICE)
   return {k: v.numpy() for k, v in out.items()}
 
 
-def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dplane, dtop, dx, theta, touch=None):
+def reference_reward(params, f, xpos, xmat, init_pos, init_xmat, stage_out, dplane, dtop, dx, theta, touch=None,
+                     finger_force=None, site_xpos=None):
   """reference.reward on the same inputs, rounded to float32 as the kernel sees them."""
   d = lambda v: np.asarray(v, np.float32).astype(np.float64)
+  site_xpos = np.zeros((len(stage_out), NSITE, 3)) if site_xpos is None else site_xpos
   touch = np.zeros((len(stage_out), 4), np.int32) if touch is None else np.asarray(touch, np.int32)
+  finger_force = np.zeros((len(stage_out), 4)) if finger_force is None else finger_force
   return ref.reward(params, f, d(xpos)[:, OBJECT_BODY], d(xmat)[:, OBJECT_BODY], d(init_pos), d(init_xmat),
-                    stage_out, d(dplane), d(dtop), d(dx), d(theta), touch)
+                    stage_out, d(dplane), d(dtop), d(dx), d(theta), touch, d(finger_force),
+                    d(site_xpos)[:, TIP_SITES])
 
 
 def touching_links(rng, touch):

@@ -82,20 +82,25 @@ def test_contact_flags_hand_built_buffer():
     err_msg=msg("reference on the hand-built buffer"))
 
 
-def test_contact_flags_random_buffer():
-  rng = rng_for("flags")
-  nworld, naconmax, ngeom, obj = 64, 600, 20, 5
+def random_contact_buffer(rng, nworld, naconmax, ngeom=20, obj=5):
+  """(geom_link, link_geoms, nacon, g0, g1, worlds): a contact buffer of random geom pairs, 70 % of them
+  with the object (geom obj), 12 of the geoms finger links, in every world but the last."""
   geom_link = np.full(ngeom, -1, np.int32)
   link_geoms = rng.permutation(np.arange(6, ngeom))[:12]
   geom_link[link_geoms] = np.arange(12)
+  nacon = int(rng.integers(100, naconmax - 20))
+  g0, g1 = rng.integers(-1, ngeom, naconmax), rng.integers(-1, ngeom, naconmax)
+  with_obj = rng.random(naconmax) < 0.7
+  g0 = np.where(with_obj & (rng.random(naconmax) < 0.5), obj, g0)
+  g1 = np.where(with_obj & (g0 != obj), obj, g1)
+  return geom_link, link_geoms, nacon, g0, g1, rng.integers(0, nworld - 1, naconmax)
+
+
+def test_contact_flags_random_buffer():
+  rng = rng_for("flags")
+  nworld, naconmax, obj = 64, 600, 5
   for trial in range(3):
-    nacon = int(rng.integers(100, naconmax - 20))
-    g0 = rng.integers(-1, ngeom, naconmax)
-    g1 = rng.integers(-1, ngeom, naconmax)
-    with_obj = rng.random(naconmax) < 0.7
-    g0 = np.where(with_obj & (rng.random(naconmax) < 0.5), obj, g0)
-    g1 = np.where(with_obj & (g0 != obj), obj, g1)
-    worlds = rng.integers(0, nworld - 1, naconmax)
+    geom_link, link_geoms, nacon, g0, g1, worlds = random_contact_buffer(rng, nworld, naconmax, obj=obj)
     dist = rng.uniform(-0.01, 0.006, naconmax).astype(np.float32)
     # Stale slots past nacon that would mark links of the last world, which no live
     # contact touches: they must not show up.
@@ -108,6 +113,27 @@ def test_contact_flags_random_buffer():
     np.testing.assert_array_equal(got, want, err_msg=msg(f"random contact buffer, trial {trial}, nacon={nacon}"))
     assert want.sum() > 20 and not want[-1].any(), \
       msg("random buffer: too few live contacts, or a live one in the last world")
+
+
+def test_finger_forces_random_buffer():
+  """Each finger's summed normal force (the wrench's first component) over its links' live object
+  contacts; stale slots, contacts between other geoms and the wrench's other components count not."""
+  rng = rng_for("finger_forces")
+  nworld, naconmax, obj = 48, 500, 5
+  for trial in range(3):
+    geom_link, link_geoms, nacon, g0, g1, worlds = random_contact_buffer(rng, nworld, naconmax, obj=obj)
+    wrench = rng.uniform(-5.0, 20.0, (naconmax, 6)).astype(np.float32)
+    stale = np.arange(nacon, nacon + 10)  # would load the last world, which no live contact touches
+    g0[stale], g1[stale], worlds[stale] = obj, link_geoms[rng.integers(0, 12, 10)], nworld - 1
+    geoms = np.stack([g0, g1], 1)
+    out = wp.zeros((nworld, 4), dtype=float, device=DEVICE)
+    cs.finger_forces(geom_link=_arr(geom_link, int), object_geom=obj, nacon=_arr(np.array([nacon], np.int32), int),
+                     contact_geom=_arr(geoms.astype(np.int32), wp.vec2i),
+                     contact_worldid=_arr(worlds.astype(np.int32), int),
+                     contact_wrench=_arr(wrench, wp.spatial_vector), finger_force=out, device=DEVICE)
+    want = ref.finger_forces(nacon, geoms, worlds, wrench[:, 0].astype(np.float64), geom_link, obj, nworld)
+    np.testing.assert_allclose(out.numpy(), want, rtol=1e-5, atol=1e-4, err_msg=msg(f"trial {trial}, nacon={nacon}"))
+    assert np.count_nonzero(want) > 40 and not want[-1].any(), msg("too few loaded fingers, or the last world loaded")
 
 
 # ----------------------------------------------------------------------------- record start

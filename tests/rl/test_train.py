@@ -42,12 +42,14 @@ def test_registry_lists_every_primitive():
   r = get_task("primitive_d").reward
   assert r["c_term"] == pytest.approx(0.2) and r["w_det"] == pytest.approx(2.0)
   assert r["w_yaw"] == pytest.approx(0.5) and r["yaw_target"] == pytest.approx(chain_heading(4))
-  assert r["yaw_min_stage"] == 3.0
-  d_changed = {"c_term", "w_yaw", "yaw_target", "yaw_min_stage"}
+  assert r["yaw_min_stage"] == 3.0 and r["rot_from_grasp"] == 1.0
+  d_changed = {"c_term", "w_yaw", "yaw_target", "yaw_min_stage", "rot_from_grasp"}
   assert all(r[k] == pytest.approx(v) for k, v in {**READINGS, **TABLE_II["d"]}.items() if k not in d_changed), r
-  # the thumb's departures besides w_det; primitive_c's c_term and r_yaw towards the third quarter
+  # the thumb's departures besides w_det; primitive_c's c_term, r_yaw towards the third quarter and the index
+  # finger's load once attached
   own = {"primitive_b": {"w_att": 10.0, "angle_term_stage": 3.0},
-         "primitive_c": {"c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(3), "yaw_min_stage": 3.0}}
+         "primitive_c": {"c_term": 0.2, "w_yaw": 0.5, "yaw_target": chain_heading(3), "yaw_min_stage": 3.0,
+                         "rot_from_grasp": 1.0, "w_span": 2.0, "next_finger": 1.0}}
   for name in ("primitive_a", "primitive_b", "primitive_c"):  # rows A-C: Table II but w_det per centimetre
     r = get_task(name).reward
     assert r["w_det"] == pytest.approx(10.0)

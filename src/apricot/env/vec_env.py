@@ -245,9 +245,10 @@ class ApricotEnv:
                          device=s.device)
     else:
       rw.reward(params=self.params, crossing_finger=self.cfg.crossing_finger, object_body=s.object_body,
-                xpos=d.xpos, xmat=d.xmat, init_pos=self._init_pos, init_xmat=self._init_xmat,
+                tip_sites=self._tip_sites, xpos=d.xpos, xmat=d.xmat, site_xpos=d.site_xpos, init_pos=self._init_pos,
+                init_xmat=self._init_xmat,
                 stage_out=self._stage_out, dplane=self._dplane, dtop=self._dtop, dx=self._dx, theta=self._theta,
-                touch=self._touch, **outputs, device=s.device)
+                touch=self._touch, finger_force=s.finger_force, **outputs, device=s.device)
 
   def episode(self) -> None:
     """Phase 4: episode clock, broken-world check and reset draws, masked resets from the bank,

@@ -166,7 +166,9 @@ APRICOT_REWARD_RANGES = {
   "theta1": (0.0, MAX_ANGLE, True), "theta2": (0.0, MAX_ANGLE, True), "det_to_face": (0.0, 1.0, False),
   "det_max_stage": (0.0, 2.0, False), "angle_term_stage": (2.0, 3.0, False),
   "yaw_min_stage": (0.0, 3.0, False), "drop_distance": (0.0, 1.0, True),
-  "c_release": (0.0, 10.0, False),
+  "c_release": (0.0, 10.0, False), "w_load": (0.0, 10.0, False), "w_span": (0.0, 1e3, False),
+  "next_finger": (-1.0, 3.0, False),
+  "rot_from_grasp": (0.0, 1.0, False),
 }
 """(low, high, low open) of the reward fields with a range; every other field: finite."""
 ROTATION_REWARD_RANGES = {
@@ -185,6 +187,9 @@ def validate_reward(reward: dict, kind: str, where: str = "reward") -> None:
       number(name, value, low, high, low_open=low_open)
     else:
       number(name, value)
+  if kind == "apricot" and "next_finger" in reward and float(reward["next_finger"]) not in (-1.0, 0.0, 1.0, 2.0, 3.0):
+    raise ConfigError(f"{where}.next_finger: expected -1 (none) or a finger 0..3 (T, I, M, R), "
+                      f"got {reward['next_finger']}")
   if kind != "apricot":
     integer(f"{where}.kind", reward.get("kind"), 0, 1)
     if reward.get("direction") not in (-1, 1, -1.0, 1.0):

@@ -17,7 +17,7 @@ import warp as wp
 
 from apricot import init_warp
 from apricot.errors import ApricotError
-from apricot.kernels.contact_state import contact_flags
+from apricot.kernels.contact_state import contact_flags, finger_forces
 from apricot.sim.scene import FINGER_LINKS, FINGERS, OBJECT_BODY, OBJECT_GEOM, TIP_SITES, SceneConfig
 from apricot.sim.scene import build_spec, cached_shape_fields
 from apricot.sim.shapes import ALL_SHAPES, shape_ids
@@ -193,6 +193,10 @@ class Sim:
       self.data = mjw.make_data(self.mjm, nworld=n, nconmax=cfg.nconmax, njmax=cfg.njmax)
       self.geom_link = wp.array(geom_link, dtype=int)
       self.link_contact = wp.zeros((n, NLINKS), dtype=int)
+      slots = self.data.contact.dist.shape[0]
+      self.contact_ids = wp.array(np.arange(slots, dtype=np.int32), dtype=int)
+      self.contact_wrench = wp.zeros(slots, dtype=wp.spatial_vector)
+      self.finger_force = wp.zeros((n, len(FINGERS)), dtype=float)
     self._graph = None
 
     t = wp.to_torch
@@ -201,6 +205,7 @@ class Sim:
     self.xpos, self.xquat, self.xmat = t(d.xpos), t(d.xquat), t(d.xmat)
     self.site_xpos, self.site_xmat = t(d.site_xpos), t(d.site_xmat)
     self.contacts = t(self.link_contact)
+    self.forces = t(self.finger_force)
     self.overflow = t(d.overflow)
     self.nefc = t(d.nefc)
     self.nacon = t(d.nacon)
@@ -225,8 +230,8 @@ class Sim:
   # -- stepping --------------------------------------------------------------------------
 
   def physics_step(self) -> None:
-    """Launch one control step (decimation physics steps, then the link contact flags)
-    without capturing it; callers that capture a larger step include this in their graph."""
+    """Launch one control step (decimation physics steps, then the link contact flags and the
+    fingers' normal forces) without capturing it; callers that capture a larger step include this in their graph."""
     for _ in range(self.cfg.decimation):
       mjw.step(self.model, self.data)
     self.link_contact.zero_()
@@ -234,6 +239,10 @@ class Sim:
     contact_flags(geom_link=self.geom_link, object_geom=self.object_geom, touch_dist=TOUCH_DIST, nacon=d.nacon,
                   contact_geom=d.contact.geom, contact_worldid=d.contact.worldid, contact_dist=d.contact.dist,
                   link_contact=self.link_contact)
+    mjw.contact_force(self.model, d, self.contact_ids, False, self.contact_wrench)
+    self.finger_force.zero_()
+    finger_forces(geom_link=self.geom_link, object_geom=self.object_geom, nacon=d.nacon, contact_geom=d.contact.geom,
+                  contact_worldid=d.contact.worldid, contact_wrench=self.contact_wrench, finger_force=self.finger_force)
 
   def step(self, graph: bool = True) -> None:
     """One control step with the targets in `self.ctrl`, replayed from a captured graph."""
