@@ -39,8 +39,10 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
            charged once F is attached.
   r_span = -g_L (s = 3), else 0: how far [m], along the object's long axis y, the fingers on L's
            side of the mid-plane other than L lie outside the span of the tips on the other side
-           (sum of max(y - y_max, y_min - y, 0)): with L lifted, a thumb beyond the span of the
-           two fingers it presses against turns the object about the nearer one.
+           (sum of max(y - y_max, y_min - y, 0)), plus how far the object's centre (y = 0) lies
+           outside the span of the tips other than L shrunk by SPAN_MARGIN (1 cm) at each end:
+           with L lifted, a thumb beyond the span of the two fingers it presses against turns the
+           object about the nearer one, and fingers all on one side of the centre let it tip.
            r_load and r_span are not in the paper (w_load = w_span = 0 in READINGS; next_finger
            -1 pays neither). Its primitive_c ends where the index finger cannot let go: the thumb
            on the index finger's side lies some 30 mm beyond the middle and ring fingers'
@@ -277,11 +279,16 @@ def heading_error(heading: float, target: float) -> float:
   return wp.abs(wrap_angle(heading - target))
 
 
+SPAN_MARGIN = wp.constant(0.01)
+"""m: r_span wants the object's centre this far inside the span of the fingertips that stay."""
+
+
 @wp.func
 def span_gap(nxt: int, tip_sites: wp.array(dtype=int), obj_pos: wp.vec3, obj_mat: wp.mat33,
              site_xpos: wp.array2d(dtype=wp.vec3), worldid: int) -> float:
   """r_span's g_L (module docstring): along the object's y, how far the tips on finger nxt's side
-  (x sign in the object frame) other than nxt lie outside the span of the tips on the other side."""
+  (x sign in the object frame) other than nxt lie outside the span of the tips on the other side, plus
+  how far the object's centre lies outside the span of the tips other than nxt, shrunk by SPAN_MARGIN."""
   rot = wp.transpose(obj_mat)
   x_n = (rot @ (site_xpos[worldid, tip_sites[nxt]] - obj_pos))[0]
   y_min = float(1.0e9)
@@ -292,12 +299,17 @@ def span_gap(nxt: int, tip_sites: wp.array(dtype=int), obj_pos: wp.vec3, obj_mat
       y_min = wp.min(y_min, p[1])
       y_max = wp.max(y_max, p[1])
   gap = float(0.0)
-  if y_min <= y_max:
-    for f in range(4):
-      p = rot @ (site_xpos[worldid, tip_sites[f]] - obj_pos)
-      if f != nxt and (p[0] >= 0.0) == (x_n >= 0.0):
+  rest_min = float(1.0e9)
+  rest_max = float(-1.0e9)
+  for f in range(4):
+    p = rot @ (site_xpos[worldid, tip_sites[f]] - obj_pos)
+    if f != nxt:
+      rest_min = wp.min(rest_min, p[1])
+      rest_max = wp.max(rest_max, p[1])
+      if y_min <= y_max and (p[0] >= 0.0) == (x_n >= 0.0):
         gap = gap + wp.max(wp.max(p[1] - y_max, y_min - p[1]), 0.0)
-  return gap
+  # the object's centre (y = 0) at least SPAN_MARGIN inside the span of the fingers that stay
+  return gap + wp.max(wp.max(rest_min + SPAN_MARGIN, SPAN_MARGIN - rest_max), 0.0)
 
 
 @wp.kernel

@@ -30,7 +30,8 @@ W_YAW, YAW_TARGET = 0.0, 0.0  # our default: the heading is not paid for (the pa
 YAW_MIN_STAGE = 2.0  # our default: r_yaw, where paid, once the crossing finger is down the far side
 ROT_FROM_GRASP = 0.0  # our default: r_rot's tilt from the episode's start
 GRASP_UP = np.array([-0.1207, 0.0017, 0.9927]) / np.linalg.norm([-0.1207, 0.0017, 0.9927])  # the grasp bank's up axis
-W_LOAD, W_SPAN, NEXT_FINGER = 0.0, 0.0, -1  # our default: no finger is charged for the force it presses with
+W_LOAD, W_SPAN, NEXT_FINGER = 0.0, 0.0, -1
+SPAN_MARGIN = 0.01  # m: r_span wants the object's centre this far inside the span of the fingers that stay  # our default: no finger is charged for the force it presses with
 
 
 def table_params(row: str) -> dict[str, float]:
@@ -436,15 +437,19 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   # r_load: once F is attached, the normal force of the next primitive's finger (none where next_finger < 0)
   lf = int(P["next_finger"])
   r_load = np.where(s == 3, -finger_force[:, lf], 0.0) if lf >= 0 else np.zeros(nw)
-  # r_span: once F is attached, how far along y the fingers on L's side (but L) lie outside the other side's span
+  # r_span: once F is attached, how far along y the fingers on L's side (but L) lie outside the other side's span,
+  # and the object's centre outside the span of the fingers but L, shrunk by the margin
   r_span = np.zeros(nw)
   if lf >= 0:
     for w in range(nw):
       y = [to_object_frame(tips[w, g], obj_pos[w], obj_mat[w]) for g in range(4)]
       mine = [g for g in range(4) if (y[g][0] >= 0) == (y[lf][0] >= 0)]
       other = [y[g][1] for g in range(4) if g not in mine]
-      if s[w] == 3 and other:
-        r_span[w] = -sum(max(y[g][1] - max(other), min(other) - y[g][1], 0.0) for g in mine if g != lf)
+      stay = [y[g][1] for g in range(4) if g != lf]
+      if s[w] == 3:
+        side = sum(max(y[g][1] - max(other), min(other) - y[g][1], 0.0) for g in mine if g != lf) if other else 0.0
+        centre = max(min(stay) + SPAN_MARGIN, SPAN_MARGIN - max(stay), 0.0)
+        r_span[w] = -(side + centre)
   cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_held > P["theta1"]).astype(np.int32) * 2
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)
   terminated = (cause != 0).astype(np.int32)

@@ -232,9 +232,10 @@ def test_rot_from_grasp_pays_the_tilt_from_the_grasps_up_axis():
 
 def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span():
   """Hand-built, with I next: the thumb on I's side at y = 50 mm, M and R opposite at -7 and 21 mm:
-  g = 29 mm; the thumb within their span, or on their side: nothing; M and R at 40 and 21 mm, the
-  thumb at -30 mm: 51 mm; at s < 3, or with next_finger = -1: nothing. Random worlds (every next
-  finger, tips anywhere) against the reference."""
+  29 mm, and 3 mm for the centre, 7 mm inside the span of T, M, R where 10 mm are wanted; the thumb
+  within their span, or on their side: the 3 mm alone; M and R at 40 and 21 mm, the thumb at -30 mm:
+  51 mm; at s < 3, or with next_finger = -1: nothing. Random worlds (every next finger, tips
+  anywhere) against the reference."""
   rng = rng_for("r_span")
   k = rw.TERM_NAMES.index("span")
   inputs = list(random_reward_inputs(rng, 5))
@@ -247,7 +248,7 @@ def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span
   inputs[11] = tip_sites_around(rng, obj_pos, obj_mat, y, x)
   w = 2.0
   got = launch_reward(rw.params_abc(w_span=w, next_finger=1.0), 2, *inputs)["terms"][:, k]
-  np.testing.assert_allclose(got, -w * np.array([0.029, 0.0, 0.051, 0.0, 0.0]), atol=2e-6,
+  np.testing.assert_allclose(got, -w * np.array([0.032, 0.003, 0.051, 0.003, 0.0]), atol=2e-6,
                              err_msg=msg("hand-built r_span", got))
   off = launch_reward(rw.params_abc(w_span=w, next_finger=-1.0), 2, *inputs)["terms"][:, k]
   assert np.all(off == 0.0), msg("r_span with next_finger -1", off)

@@ -19,6 +19,9 @@ def test_a_resumed_run_keeps_its_set_changes_and_adds_new_ones_on_top():
   assert "on top" in said[-1]
   assert resumed_overrides((), ("episode_length=50",), said.append) == ("episode_length=50",)
   assert "trained without --set" in said[-1]
+  # given again on resume, a stored change adds nothing: the run says it keeps the checkpoint's
+  again = resumed_overrides(("reward.c_term=0.2", "reward.w_span=5"), ("reward.w_span=5",), said.append)
+  assert again == ("reward.c_term=0.2", "reward.w_span=5") and "on top" not in said[-1], said[-1]
   n = len(said)
   assert resumed_overrides((), (), said.append) == () and len(said) == n  # nothing to say
 

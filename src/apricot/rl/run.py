@@ -83,11 +83,11 @@ def resumed_overrides(stored, given, log=print) -> tuple[str, ...]:
   """A resumed run keeps the `--set` changes it was trained with; `--set` given on resume is
   applied on top of them (a later change of a key wins), and the run says which it uses."""
   stored, given = tuple(stored or ()), tuple(given or ())
-  if not given or given == stored:
+  extra = tuple(g for g in given if g not in stored)
+  if not extra:
     if stored:
       log(f"resuming with the checkpoint's --set {' '.join(stored)}")
     return stored
-  extra = tuple(g for g in given if g not in stored)
   if stored:
     log(f"resuming with the checkpoint's --set {' '.join(stored)}, then --set {' '.join(extra)} on top")
   else:
