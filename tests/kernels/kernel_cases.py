@@ -287,3 +287,51 @@ def tips_around_the_top(rng, nw):
                    a64[:, None, 2] + 0.03 * u[..., 2]], axis=-1)
   return a, eps, a64, e2, world_data(rng, pos, mat, tips, ref.random_rotations(rng, nw * 4).reshape(nw, 4, 3, 3))
 
+
+# ----------------------------------------------------------------------------- reward inputs
+
+def bodies(rng, obj_pos, obj_mat):
+  """[w, NBODY] pose arrays with the object at OBJECT_BODY and garbage elsewhere."""
+  nw = obj_pos.shape[0]
+  xpos = rng.normal(size=(nw, NBODY, 3))
+  xmat = ref.random_rotations(rng, nw * NBODY).reshape(nw, NBODY, 3, 3)
+  xpos[:, OBJECT_BODY], xmat[:, OBJECT_BODY] = obj_pos, obj_mat
+  return xpos.astype(np.float32), xmat.astype(np.float32)
+
+
+def random_reward_inputs(rng, nw):
+  """Random poses and contact-state outputs at every stage: (xpos, xmat, init_pos, init_mat,
+  stage, dplane, dtop, dx, theta, touch, finger_force); dplane = max(|dz| - r, 0) of random heights dz
+  and tip radii r (0 in about a third of the worlds), dtop >= |dz|; each finger touches in about half,
+  pressing with 0-20 N; site_xpos [w, NSITE, 3] with the fingertips on either side of the object's
+  mid-plane, anywhere along its length (tip_sites_around)."""
+  init_pos = rng.uniform(-0.1, 0.1, (nw, 3))
+  init_mat = ref.random_rotations(rng, nw)
+  rel = np.stack([ref.rot_z(rng.uniform(-np.pi, np.pi)) @ ref.rot_x(rng.uniform(-0.3, 0.3))
+                  @ ref.rot_y(rng.uniform(-0.3, 0.3)) @ ref.rot_z(rng.uniform(-np.pi, np.pi)) for _ in range(nw)])
+  obj_mat = np.einsum("wij,wjk->wik", init_mat, rel)
+  u = rng.normal(size=(nw, 3))
+  obj_pos = init_pos + u / np.linalg.norm(u, axis=1, keepdims=True) * rng.uniform(0, 0.05, (nw, 1))
+  xpos, xmat = bodies(rng, obj_pos, obj_mat)
+  stage = rng.integers(0, 4, nw)
+  dz = rng.uniform(-0.03, 0.03, (nw, 4))
+  dplane = np.maximum(np.abs(dz) - rng.uniform(0.006, 0.012, (1, 4)), 0.0)
+  dtop = np.hypot(dz, rng.uniform(0.0, 0.03, (nw, 4)) * (rng.random((nw, 4)) < 0.7))
+  dx = rng.uniform(-0.005, 0.03, (nw, 4))
+  theta = rng.uniform(0.0, 0.8, (nw, 4))
+  touch = (rng.random((nw, 4)) < 0.5).astype(np.int32)
+  finger_force = touch * rng.uniform(0.0, 20.0, (nw, 4))
+  site_xpos = tip_sites_around(rng, obj_pos, obj_mat, rng.uniform(-0.06, 0.06, (nw, 4)))
+  return xpos, xmat, init_pos, init_mat, stage, dplane, dtop, dx, theta, touch, finger_force, site_xpos
+
+
+def tip_sites_around(rng, obj_pos, obj_mat, y, x=None):
+  """[w, NSITE, 3] world sites, garbage but the fingertips (TIP_SITES), which sit at object-frame y
+  [w, 4] and x [w, 4] (by default a random side, 5-30 mm off the mid-plane), a random height."""
+  nw = len(y)
+  if x is None:
+    x = rng.choice([-1.0, 1.0], (nw, 4)) * rng.uniform(0.005, 0.03, (nw, 4))
+  local = np.stack([x, y, rng.uniform(-0.02, 0.04, (nw, 4))], axis=-1)
+  sites = rng.normal(size=(nw, NSITE, 3))
+  sites[:, TIP_SITES] = obj_pos[:, None] + np.einsum("wij,wfj->wfi", obj_mat, local)
+  return sites

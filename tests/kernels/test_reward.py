@@ -16,14 +16,14 @@ from apricot.kernels import reward as rw
 from kernel_cases import (
   DEVICE,
   NBODY,
-  NSITE,
   OBJECT_BODY,
-  TIP_SITES,
   Script,
   _arr,
+  bodies,
   grasp_layout,
   launch_reward,
   msg,
+  random_reward_inputs,
   reference_reward,
   reference_state,
   rng_for,
@@ -33,15 +33,6 @@ from kernel_cases import (
 ROWS = {"abc": rw.params_abc, "d": rw.params_d}
 REMOVED = ("det_far_edge", "det_potential", "dir_all_from_stage", "angle_all_from_stage")
 """RewardParams fields that are gone: a config that still sets one is refused."""
-
-
-def bodies(rng, obj_pos, obj_mat):
-  """[w, NBODY] pose arrays with the object at OBJECT_BODY and garbage elsewhere."""
-  nw = obj_pos.shape[0]
-  xpos = rng.normal(size=(nw, NBODY, 3))
-  xmat = ref.random_rotations(rng, nw * NBODY).reshape(nw, NBODY, 3, 3)
-  xpos[:, OBJECT_BODY], xmat[:, OBJECT_BODY] = obj_pos, obj_mat
-  return xpos.astype(np.float32), xmat.astype(np.float32)
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -111,44 +102,6 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
 
 # ----------------------------------------------------------------------------- random worlds
 
-def random_reward_inputs(rng, nw):
-  """Random poses and contact-state outputs at every stage: (xpos, xmat, init_pos, init_mat,
-  stage, dplane, dtop, dx, theta, touch, finger_force); dplane = max(|dz| - r, 0) of random heights dz
-  and tip radii r (0 in about a third of the worlds), dtop >= |dz|; each finger touches in about half,
-  pressing with 0-20 N; site_xpos [w, NSITE, 3] with the fingertips on either side of the object's
-  mid-plane, anywhere along its length (tip_sites_around)."""
-  init_pos = rng.uniform(-0.1, 0.1, (nw, 3))
-  init_mat = ref.random_rotations(rng, nw)
-  rel = np.stack([ref.rot_z(rng.uniform(-np.pi, np.pi)) @ ref.rot_x(rng.uniform(-0.3, 0.3))
-                  @ ref.rot_y(rng.uniform(-0.3, 0.3)) @ ref.rot_z(rng.uniform(-np.pi, np.pi)) for _ in range(nw)])
-  obj_mat = np.einsum("wij,wjk->wik", init_mat, rel)
-  u = rng.normal(size=(nw, 3))
-  obj_pos = init_pos + u / np.linalg.norm(u, axis=1, keepdims=True) * rng.uniform(0, 0.05, (nw, 1))
-  xpos, xmat = bodies(rng, obj_pos, obj_mat)
-  stage = rng.integers(0, 4, nw)
-  dz = rng.uniform(-0.03, 0.03, (nw, 4))
-  dplane = np.maximum(np.abs(dz) - rng.uniform(0.006, 0.012, (1, 4)), 0.0)
-  dtop = np.hypot(dz, rng.uniform(0.0, 0.03, (nw, 4)) * (rng.random((nw, 4)) < 0.7))
-  dx = rng.uniform(-0.005, 0.03, (nw, 4))
-  theta = rng.uniform(0.0, 0.8, (nw, 4))
-  touch = (rng.random((nw, 4)) < 0.5).astype(np.int32)
-  finger_force = touch * rng.uniform(0.0, 20.0, (nw, 4))
-  site_xpos = tip_sites_around(rng, obj_pos, obj_mat, rng.uniform(-0.06, 0.06, (nw, 4)))
-  return xpos, xmat, init_pos, init_mat, stage, dplane, dtop, dx, theta, touch, finger_force, site_xpos
-
-
-def tip_sites_around(rng, obj_pos, obj_mat, y, x=None):
-  """[w, NSITE, 3] world sites, garbage but the fingertips (TIP_SITES), which sit at object-frame y
-  [w, 4] and x [w, 4] (by default a random side, 5-30 mm off the mid-plane), a random height."""
-  nw = len(y)
-  if x is None:
-    x = rng.choice([-1.0, 1.0], (nw, 4)) * rng.uniform(0.005, 0.03, (nw, 4))
-  local = np.stack([x, y, rng.uniform(-0.02, 0.04, (nw, 4))], axis=-1)
-  sites = rng.normal(size=(nw, NSITE, 3))
-  sites[:, TIP_SITES] = obj_pos[:, None] + np.einsum("wij,wfj->wfi", obj_mat, local)
-  return sites
-
-
 def test_reward_matches_reference_on_random_worlds():
   rng = rng_for("reward_random")
   nw = 300
@@ -197,100 +150,6 @@ def test_reward_matches_reference_on_random_worlds():
   assert ambiguous < 0.01 * total, msg(f"{ambiguous} worlds at a termination threshold")
   assert np.all(causes >= 10) and 0.2 * total < alive < 0.95 * total and success >= 10, \
     msg("random worlds did not cover the termination causes / success:", causes, alive, success)
-
-
-def test_rot_from_grasp_pays_the_tilt_from_the_grasps_up_axis():
-  """With rot_from_grasp = 1, r_rot is the roll and pitch of GRASP_UP seen from the object whatever
-  the start, and the roll termination still the episode's: an object at Q Rz(c) Rx(a) or Q Rz(c) Ry(a),
-  Q taking the world's z to GRASP_UP, pays -w_rot |a| from any initial orientation; on random worlds
-  against the reference, every other term unchanged."""
-  rng = rng_for("rot_from_grasp")
-  nw = 300
-  k = rw.TERM_NAMES.index("rot")
-  for row in ("abc", "d"):
-    base, params = ROWS[row](), ROWS[row](rot_from_grasp=1.0)
-    P = {**ref.table_params(row), "rot_from_grasp": 1.0}
-    inputs = list(random_reward_inputs(rng, nw))
-    a = rng.uniform(-0.4, 0.4, nw)
-    q = ref.rotation_between(np.array([0.0, 0.0, 1.0]), np.asarray(rw.GRASP_UP, float))
-    assert np.degrees(np.arccos(q[2, 2])) == pytest.approx(6.9, abs=0.1), msg("GRASP_UP's tilt")
-    mat = np.stack([q @ ref.rot_z(rng.uniform(-np.pi, np.pi)) @ (ref.rot_x(x) if w % 2 else ref.rot_y(x))
-                    for w, x in enumerate(a)])
-    inputs[1] = inputs[1].copy()
-    inputs[1][:, OBJECT_BODY] = mat
-    got, without = launch_reward(params, 1, *inputs), launch_reward(base, 1, *inputs)
-    want = reference_reward(P, 1, *inputs)
-    np.testing.assert_allclose(got["terms"][:, k], -P["w_rot"] * np.abs(a), atol=3e-6,
-                               err_msg=msg(row, "r_rot from GRASP_UP"))
-    np.testing.assert_allclose(got["terms"][:, k], want["terms"][:, k], atol=3e-6, err_msg=msg(row, "vs reference"))
-    assert np.mean(np.abs(got["terms"][:, k] - without["terms"][:, k]) > 1e-3) > 0.9, msg(row, "same as from the start")
-    np.testing.assert_array_equal(np.delete(got["terms"], k, 1), np.delete(without["terms"], k, 1),
-                                  err_msg=msg(row, "other terms"))
-    for key in ("terminated", "cause", "success"):
-      np.testing.assert_array_equal(got[key], without[key], err_msg=msg(row, key))
-
-
-def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span():
-  """Hand-built, with I next: the thumb on I's side at y = 50 mm, M and R opposite at -7 and 21 mm:
-  29 mm, and 3 mm for the centre, 7 mm inside the span of T, M, R where 10 mm are wanted; the thumb
-  within their span, or on their side: the 3 mm alone; M and R at 40 and 21 mm, the thumb at -30 mm:
-  51 mm; at s < 3, or with next_finger = -1: nothing. Random worlds (every next finger, tips
-  anywhere) against the reference."""
-  rng = rng_for("r_span")
-  k = rw.TERM_NAMES.index("span")
-  inputs = list(random_reward_inputs(rng, 5))
-  inputs[4] = np.array([3, 3, 3, 3, 2])
-  y = np.array([[50.0, -27.0, -7.0, 21.0], [10.0, -27.0, -7.0, 21.0], [-30.0, -27.0, 40.0, 21.0],
-                [50.0, -27.0, -7.0, 21.0], [50.0, -27.0, -7.0, 21.0]]) / 1000
-  x = np.array([[15.0, 20.0, -21.0, -21.0]] * 3 + [[-15.0, 20.0, -21.0, -21.0]] + [[15.0, 20.0, -21.0, -21.0]]) / 1000
-  obj_pos = inputs[0][:, OBJECT_BODY].astype(np.float64)
-  obj_mat = inputs[1][:, OBJECT_BODY].astype(np.float64)
-  inputs[11] = tip_sites_around(rng, obj_pos, obj_mat, y, x)
-  w = 2.0
-  got = launch_reward(rw.params_abc(w_span=w, next_finger=1.0), 2, *inputs)["terms"][:, k]
-  np.testing.assert_allclose(got, -w * np.array([0.032, 0.003, 0.051, 0.003, 0.0]), atol=2e-6,
-                             err_msg=msg("hand-built r_span", got))
-  off = launch_reward(rw.params_abc(w_span=w, next_finger=-1.0), 2, *inputs)["terms"][:, k]
-  assert np.all(off == 0.0), msg("r_span with next_finger -1", off)
-  nw = 300
-  for nxt in (0, 1, 2, 3):
-    P = {**ref.table_params("abc"), "w_span": w, "next_finger": nxt}
-    for f in range(4):
-      inputs = random_reward_inputs(rng, nw)
-      got = launch_reward(rw.params_abc(w_span=w, next_finger=float(nxt)), f, *inputs)
-      want = reference_reward(P, f, *inputs)
-      np.testing.assert_allclose(got["terms"][:, k], want["terms"][:, k], atol=3e-6,
-                                 err_msg=msg(f"next finger {nxt}, crossing finger {f}"))
-      assert np.sum(got["terms"][:, k] < -1e-3) > 0.05 * nw, msg(nxt, f, "too few charged worlds")
-      assert np.all(got["terms"][inputs[4] != 3, k] == 0.0), msg(nxt, f, "charged before attaching")
-
-
-def test_r_load_charges_the_next_fingers_force_once_attached():
-  """w_load r_load = -w_load N_L at s = 3 for L = next_finger, nothing at s < 3 or with L = -1, every
-  other term unchanged; against the reference on random worlds for every L and crossing finger."""
-  rng = rng_for("r_load")
-  nw = 300
-  for row in ("abc", "d"):
-    for load in (-1, 0, 1, 2, 3):
-      w = rng.uniform(0.01, 0.2)
-      base, params = ROWS[row](), ROWS[row](w_load=w, next_finger=float(load))
-      P = {**ref.table_params(row), "w_load": w, "next_finger": load}
-      for f in range(4):
-        inputs = random_reward_inputs(rng, nw)
-        stage, force = inputs[4], np.asarray(inputs[10], np.float32).astype(np.float64)
-        tag = f"row {row}, load finger {load}, w_load {w:.3f}, crossing finger {f}"
-        got, without = launch_reward(params, f, *inputs), launch_reward(base, f, *inputs)
-        want = reference_reward(P, f, *inputs)
-        k = rw.TERM_NAMES.index("load")
-        np.testing.assert_allclose(got["terms"][:, k], want["terms"][:, k], atol=3e-6, err_msg=msg(tag, "vs reference"))
-        expect = np.where(stage == 3, -w * force[:, load], 0.0) if load >= 0 else np.zeros(nw)
-        np.testing.assert_allclose(got["terms"][:, k], expect, atol=3e-6, err_msg=msg(tag, "r_load"))
-        if load >= 0:
-          assert np.sum(got["terms"][:, k] < -1e-3) > 0.05 * nw, msg(tag, "too few charged worlds")
-        np.testing.assert_allclose(got["reward"] - got["terms"][:, k], without["reward"], atol=1e-5,
-                                   err_msg=msg(tag, "other terms changed"))
-        np.testing.assert_array_equal(np.delete(got["terms"], k, 1), np.delete(without["terms"], k, 1),
-                                      err_msg=msg(tag, "other terms"))
 
 
 @pytest.mark.parametrize("det_max_stage", [0.0, 1.0])
