@@ -2,7 +2,8 @@
 side; the other three fingers keep the grasp. Starts from the final states of primitive_c's
 successful episodes (`apricot states --from-checkpoint`).
 Reward: docs/design.md §5 with Table II row D and c_term 0.2, so that holding still from those
-starts pays (docs/training.md run D3), and r_yaw towards the half turn's end, −7° + 180° (run DY1).
+starts pays (docs/training.md run D3), r_yaw towards the half turn's end, −7° + 180° (run DY1), and
+r_rot from the grasp's up axis (point 61).
 PPO: the quiet start of primitive_b and primitive_c (the holding fingers' action std 0.1, the
 policy's mean near zero actions), which keeps a grasp of three fingers from being shaken loose,
 without the entropy bonus, as primitive_b (run DY1)."""
