@@ -137,7 +137,8 @@ class RewardParams:
   w_span: float
   """per m: the weight of r_span, how far the next finger's side-mates lie outside the other side's span."""
   next_finger: float
-  """0..3 = T, I, M, R: the finger r_load charges (the next primitive's crossing finger); -1 none."""
+  """0..3 = T, I, M, R: the finger r_load and r_span hand the grasp over to (the next primitive's
+  crossing finger); -1 none."""
   drop_distance: float
   """m: "object dropped" when ||p - p_init|| exceeds it."""
 
@@ -285,29 +286,26 @@ SPAN_MARGIN = wp.constant(0.01)
 
 @wp.func
 def span_gap(nxt: int, tip_sites: wp.array(dtype=int), obj_pos: wp.vec3, obj_mat: wp.mat33,
-             site_xpos: wp.array2d(dtype=wp.vec3), worldid: int) -> float:
+             site_xpos: wp.array2d(dtype=wp.vec3), side: wp.array2d(dtype=float), worldid: int) -> float:
   """r_span's g_L (module docstring): along the object's y, how far the tips on finger nxt's side
-  (x sign in the object frame) other than nxt lie outside the span of the tips on the other side, plus
+  (contact_state's side) other than nxt lie outside the span of the tips on the other side, plus
   how far the object's centre lies outside the span of the tips other than nxt, shrunk by SPAN_MARGIN."""
   rot = wp.transpose(obj_mat)
-  x_n = (rot @ (site_xpos[worldid, tip_sites[nxt]] - obj_pos))[0]
-  y_min = float(1.0e9)
-  y_max = float(-1.0e9)
+  y = wp.vec4()
+  y_min, y_max = float(1.0e9), float(-1.0e9)  # the other side's span
+  rest_min, rest_max = float(1.0e9), float(-1.0e9)  # the span of the fingers that stay
   for f in range(4):
-    p = rot @ (site_xpos[worldid, tip_sites[f]] - obj_pos)
-    if (p[0] >= 0.0) != (x_n >= 0.0):
-      y_min = wp.min(y_min, p[1])
-      y_max = wp.max(y_max, p[1])
-  gap = float(0.0)
-  rest_min = float(1.0e9)
-  rest_max = float(-1.0e9)
-  for f in range(4):
-    p = rot @ (site_xpos[worldid, tip_sites[f]] - obj_pos)
+    y[f] = (rot @ (site_xpos[worldid, tip_sites[f]] - obj_pos))[1]
+    if side[worldid, f] != side[worldid, nxt]:
+      y_min = wp.min(y_min, y[f])
+      y_max = wp.max(y_max, y[f])
     if f != nxt:
-      rest_min = wp.min(rest_min, p[1])
-      rest_max = wp.max(rest_max, p[1])
-      if y_min <= y_max and (p[0] >= 0.0) == (x_n >= 0.0):
-        gap = gap + wp.max(wp.max(p[1] - y_max, y_min - p[1]), 0.0)
+      rest_min = wp.min(rest_min, y[f])
+      rest_max = wp.max(rest_max, y[f])
+  gap = float(0.0)
+  for f in range(4):
+    if f != nxt and y_min <= y_max and side[worldid, f] == side[worldid, nxt]:
+      gap = gap + wp.max(wp.max(y[f] - y_max, y_min - y[f]), 0.0)
   # the object's centre (y = 0) at least SPAN_MARGIN inside the span of the fingers that stay
   return gap + wp.max(wp.max(rest_min + SPAN_MARGIN, SPAN_MARGIN - rest_max), 0.0)
 
@@ -331,6 +329,7 @@ def _reward(
   dx: wp.array2d(dtype=float),
   theta: wp.array2d(dtype=float),
   touch: wp.array2d(dtype=int),
+  side: wp.array2d(dtype=float),
   finger_force: wp.array2d(dtype=float),
   # Out:
   reward: wp.array(dtype=float),
@@ -391,7 +390,7 @@ def _reward(
   nxt = int(params.next_finger)
   if s == 3 and nxt >= 0 and nxt < 4:
     r_load = -finger_force[worldid, nxt]
-    r_span = -span_gap(nxt, tip_sites, obj_pos, xmat[worldid, object_body], site_xpos, worldid)
+    r_span = -span_gap(nxt, tip_sites, obj_pos, xmat[worldid, object_body], site_xpos, side, worldid)
 
   c = int(0)
   if disp > params.drop_distance:
@@ -454,6 +453,7 @@ def reward(
   dx: wp.array,
   theta: wp.array,
   touch: wp.array,
+  side: wp.array,
   finger_force: wp.array,
   # Out:
   reward: wp.array,
@@ -485,6 +485,7 @@ def reward(
       dx,
       theta,
       touch,
+      side,
       finger_force,
     ],
     outputs=[reward, terms, terminated, cause, success],

@@ -54,7 +54,7 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_
             init_pos=wp.array(init_pos, dtype=wp.vec3, device="cpu"),
             init_xmat=wp.array(init_xmat, dtype=wp.mat33, device="cpu"), stage_out=outs["stage_out"],
             dplane=outs["dplane"], dtop=outs["dtop"], dx=outs["dx"], theta=outs["theta"], touch=outs["touch"],
-            finger_force=s.finger_force, reward=reward, terms=terms,
+            side=outs["side"], finger_force=s.finger_force, reward=reward, terms=terms,
             terminated=term, cause=cause, success=success, device="cpu")
   np.testing.assert_array_equal(reward.numpy()[keep], env.rewards.numpy()[keep])
   np.testing.assert_array_equal(terms.numpy()[keep], env.terms.numpy()[keep])
@@ -64,3 +64,26 @@ def test_in_loop_values_equal_standalone_kernels(bank_report, test_seed, det_to_
   paid = keep & (s_now <= 1)
   dist = (outs["dtop"] if det_to_face else outs["dplane"]).numpy()[:, f]
   np.testing.assert_allclose(terms.numpy()[paid, 0], -env.params.w_det * dist[paid], rtol=1e-6, atol=1e-9)
+
+
+def test_the_fingers_forces_are_computed_in_the_step_only_where_r_load_is_paid(bank_report, test_seed):
+  """With w_load > 0 the captured step fills the per-finger normal forces (the grasp bank's fingers
+  press the object) and the load term reads them; with w_load = 0 the step skips them."""
+  n = 8
+  for w_load, charged in ((0.0, False), (0.05, True)):
+    reward = rw.params_to_dict(rw.params_abc(w_load=w_load, next_finger=1.0))
+    env = ApricotEnv(EnvConfig(sim=SimConfig(num_envs=n, device="cpu", seed=test_seed % 1000), reward=reward),
+                     bank_report.bank)
+    for _ in range(3):
+      env.step(torch.zeros(n, env.num_actions))
+    forces = env.sim.forces.numpy()
+    tag = f"APRICOT_TEST_SEED={test_seed}, w_load {w_load}"
+    assert env._charges_load == charged, tag
+    if charged:
+      assert (forces > 0).sum() >= n, f"{tag}: no finger presses the object"
+      at3 = env._stage_out.numpy() == 3
+      k = rw.TERM_NAMES.index("load")
+      np.testing.assert_allclose(env.terms.numpy()[:, k], np.where(at3, -w_load * forces[:, 1], 0.0), rtol=1e-5,
+                                 atol=1e-7, err_msg=tag)
+    else:
+      assert not forces.any(), f"{tag}: forces computed though nothing charges them"

@@ -153,10 +153,13 @@ def reference_state(data, a, eps, tip_radius, link_contact, start_side, stage, c
 def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stage_out, dplane, dtop, dx, theta,
                   touch=None, finger_force=None, site_xpos=None):
   """One reward launch (pose arrays [w, NBODY, ...]; touch [w, 4], none by default; finger_force
-  [w, 4] in N, zero by default; site_xpos [w, NSITE, 3], all at the origin by default); returns the
-  outputs as NumPy."""
+  [w, 4] in N, zero by default; site_xpos [w, NSITE, 3], all at the origin by default; the tips'
+  sides, contact_state's `side`, from site_xpos); returns the outputs as NumPy."""
   nw = len(stage_out)
   site_xpos = np.zeros((nw, NSITE, 3)) if site_xpos is None else site_xpos
+  local_x = ref.to_object_frame(np.asarray(site_xpos)[:, TIP_SITES], np.asarray(xpos)[:, None, OBJECT_BODY],
+                                np.asarray(xmat)[:, None, OBJECT_BODY])[..., 0]
+  side = np.where(local_x >= 0.0, 1.0, -1.0)
   touch = np.zeros((nw, 4), np.int32) if touch is None else np.asarray(touch, np.int32)
   finger_force = np.zeros((nw, 4)) if finger_force is None else finger_force
   out = dict(reward=wp.zeros(nw, dtype=float, device=DEVICE), terms=wp.zeros((nw, len(rw.TERM_NAMES)), dtype=float, device=DEVICE),
@@ -168,8 +171,8 @@ def launch_reward(params, crossing_finger, xpos, xmat, init_pos, init_xmat, stag
             site_xpos=_arr(f32(site_xpos), wp.vec3), init_pos=_arr(f32(init_pos), wp.vec3),
             init_xmat=_arr(f32(init_xmat), wp.mat33), stage_out=_arr(np.asarray(stage_out, np.int32), int),
             dplane=_arr(f32(dplane), float), dtop=_arr(f32(dtop), float), dx=_arr(f32(dx), float),
-            theta=_arr(f32(theta), float), touch=_arr(touch, int), finger_force=_arr(f32(finger_force), float), **out,
-            device=DEVICE)
+            theta=_arr(f32(theta), float), touch=_arr(touch, int), side=_arr(f32(side), float),
+            finger_force=_arr(f32(finger_force), float), **out, device=DEVICE)
   return {k: v.numpy() for k, v in out.items()}
 
 

@@ -77,6 +77,8 @@ class ApricotEnv:
     self.frame_dim = 2 * sim.mjm.nu + sim.nhand
     self.rotation = cfg.reward_kind == "rotation"
     self.params = brw.make_rotation_params(**cfg.reward) if self.rotation else rw.make_params(**cfg.reward)
+    # the contact forces cost a launch per step: computed only where r_load is paid
+    self._charges_load = not self.rotation and self.params.w_load != 0.0 and self.params.next_finger >= 0.0
     self.term_names = brw.BASELINE_TERM_NAMES if self.rotation else rw.TERM_NAMES
     self.penalty_term = "drop" if self.rotation else "term"
     """The term that carries the termination penalty, which an overflowing world pays too."""
@@ -228,6 +230,8 @@ class ApricotEnv:
   def task(self) -> None:
     """Phase 3: contact-state, reward and termination."""
     s, d = self.sim, self.sim.data
+    if self._charges_load:
+      s.finger_forces_step()
     cs.contact_state(object_body=s.object_body, tip_sites=self._tip_sites, tip_radius=self._tip_radius,
                      crossing_finger=self.cfg.crossing_finger, half_extents=self._half_extents, eps=self._eps,
                      xpos=d.xpos, xmat=d.xmat, site_xpos=d.site_xpos, site_xmat=d.site_xmat,
@@ -248,7 +252,7 @@ class ApricotEnv:
                 tip_sites=self._tip_sites, xpos=d.xpos, xmat=d.xmat, site_xpos=d.site_xpos, init_pos=self._init_pos,
                 init_xmat=self._init_xmat,
                 stage_out=self._stage_out, dplane=self._dplane, dtop=self._dtop, dx=self._dx, theta=self._theta,
-                touch=self._touch, finger_force=s.finger_force, **outputs, device=s.device)
+                touch=self._touch, side=self._side, finger_force=s.finger_force, **outputs, device=s.device)
 
   def episode(self) -> None:
     """Phase 4: episode clock, broken-world check and reset draws, masked resets from the bank,

@@ -230,8 +230,8 @@ class Sim:
   # -- stepping --------------------------------------------------------------------------
 
   def physics_step(self) -> None:
-    """Launch one control step (decimation physics steps, then the link contact flags and the
-    fingers' normal forces) without capturing it; callers that capture a larger step include this in their graph."""
+    """Launch one control step (decimation physics steps, then the link contact flags) without
+    capturing it; callers that capture a larger step include this in their graph."""
     for _ in range(self.cfg.decimation):
       mjw.step(self.model, self.data)
     self.link_contact.zero_()
@@ -239,6 +239,11 @@ class Sim:
     contact_flags(geom_link=self.geom_link, object_geom=self.object_geom, touch_dist=TOUCH_DIST, nacon=d.nacon,
                   contact_geom=d.contact.geom, contact_worldid=d.contact.worldid, contact_dist=d.contact.dist,
                   link_contact=self.link_contact)
+
+  def finger_forces_step(self) -> None:
+    """Launch the per-finger normal forces on the object (`finger_force`, `forces`) of the contacts
+    the last physics step solved; capturable. Only a reward that charges a finger's load needs them."""
+    d = self.data
     mjw.contact_force(self.model, d, self.contact_ids, False, self.contact_wrench)
     self.finger_force.zero_()
     finger_forces(geom_link=self.geom_link, object_geom=self.object_geom, nacon=d.nacon, contact_geom=d.contact.geom,
