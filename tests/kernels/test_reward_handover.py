@@ -60,8 +60,8 @@ def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span
   """Hand-built, with I next: the thumb on I's side at y = 50 mm, M and R opposite at -7 and 21 mm:
   29 mm, and 3 mm for the centre, 7 mm inside the span of T, M, R where 10 mm are wanted; the thumb
   within their span, or on their side: the 3 mm alone; M and R at 40 and 21 mm, the thumb at -30 mm:
-  51 mm; at s < 3, or with next_finger = -1: nothing. Random worlds (every next finger, tips
-  anywhere) against the reference."""
+  51 mm; at s < 3, or with next_finger = -1: nothing; a 2 cm margin adds 10 mm where the centre counts.
+  Random worlds (every next finger, tips anywhere, margins 0-3 cm) against the reference."""
   rng = rng_for("r_span")
   k = rw.TERM_NAMES.index("span")
   inputs = list(random_reward_inputs(rng, 5))
@@ -78,12 +78,16 @@ def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span
                              err_msg=msg("hand-built r_span", got))
   off = launch_reward(rw.params_abc(w_span=w, next_finger=-1.0), 2, *inputs)["terms"][:, k]
   assert np.all(off == 0.0), msg("r_span with next_finger -1", off)
+  wide = launch_reward(rw.params_abc(w_span=w, next_finger=1.0, span_margin=0.02), 2, *inputs)["terms"][:, k]
+  np.testing.assert_allclose(wide, -w * np.array([0.042, 0.013, 0.051, 0.013, 0.0]), atol=2e-6,
+                             err_msg=msg("hand-built r_span, 2 cm margin", wide))
   nw = 300
   for nxt in (0, 1, 2, 3):
-    P = {**ref.table_params("abc"), "w_span": w, "next_finger": nxt}
+    m = rng.uniform(0.0, 0.03)
+    P = {**ref.table_params("abc"), "w_span": w, "span_margin": m, "next_finger": nxt}
     for f in range(4):
       inputs = random_reward_inputs(rng, nw)
-      got = launch_reward(rw.params_abc(w_span=w, next_finger=float(nxt)), f, *inputs)
+      got = launch_reward(rw.params_abc(w_span=w, span_margin=m, next_finger=float(nxt)), f, *inputs)
       want = reference_reward(P, f, *inputs)
       np.testing.assert_allclose(got["terms"][:, k], want["terms"][:, k], atol=3e-6,
                                  err_msg=msg(f"next finger {nxt}, crossing finger {f}"))
