@@ -292,7 +292,7 @@ def test_time_budget_stops_after_one_iteration_and_saves(bank_file, tmp_path, ca
 
 
 @pytest.mark.slow
-def test_the_best_same_start_evaluation_is_kept_and_resumed(bank_file, tmp_path):
+def test_the_best_same_start_evaluation_is_kept_and_resumed(bank_file, tmp_path, capsys):
   lines = []
   args = RunConfig(task="primitive_c", num_envs=16, device="cpu", max_iterations=3, log_dir=str(tmp_path / "a"),
                    bank=str(bank_file), eval_interval=1, eval_from=0.0, eval_envs=8)
@@ -308,10 +308,18 @@ def test_the_best_same_start_evaluation_is_kept_and_resumed(bank_file, tmp_path)
   probe = ApricotEnv(env_cfg, load_bank(bank_file))
   actor = build_actor(best, probe)
   again = same_start_eval(env_cfg, load_bank(bank_file), actor)
-  assert again == pytest.approx({k: v for k, v in record.items() if k != "iteration"})
+  assert again == pytest.approx({k: v for k, v in record.items() if k not in ("iteration", "starts")})
   # the resumed run goes on evaluating and keeps the best so far unless its own evaluation beats it
   resumed = train(dataclasses.replace(args, max_iterations=4, log_dir=str(tmp_path / "b"), resume=str(final),
                                       eval_from=2.0), log=lambda s: None)
   after = load_checkpoint(resumed)["best_eval"]
   assert after == record or (after["iteration"] == 3 and after["success"] > record["success"])
   assert (tmp_path / "b" / "model_best.pt").exists() == (after != record)
+  # resumed on other starts, the checkpoint's best is no bar: the run's own first evaluation is its model_best.pt
+  other = load_bank(bank_file)
+  save_bank(tmp_path / "other.npz", other.select(np.arange(len(other))[::-1]))
+  capsys.readouterr()
+  train(dataclasses.replace(args, max_iterations=4, log_dir=str(tmp_path / "c"), resume=str(final),
+                            bank=str(tmp_path / "other.npz")), log=lambda s: None)
+  assert "was judged from other starts; this run keeps its own model_best.pt" in capsys.readouterr().out
+  assert load_checkpoint(tmp_path / "c" / "model_best.pt")["iteration"] == 3

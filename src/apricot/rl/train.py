@@ -4,6 +4,7 @@ policy and a wall-clock budget."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
 import time
 from collections.abc import Callable
@@ -148,7 +149,7 @@ class ApricotRunner(OnPolicyRunner):
     if self.curriculum is not None:
       ckpt["curriculum"] = self.curriculum.state_dict()
     if self.best is not None and self.best.iteration is not None:
-      ckpt["best_eval"] = {**self.best.result, "iteration": self.best.iteration}
+      ckpt["best_eval"] = {**self.best.result, "iteration": self.best.iteration, "starts": self.best.starts}
     return ckpt
 
   def save(self, path: str, infos: dict | None = None) -> None:
@@ -167,10 +168,9 @@ class ApricotRunner(OnPolicyRunner):
         print(f"curriculum: resumed with {len(self.curriculum.archive['qpos'])} archived starts", flush=True)
       else:
         print("curriculum: the checkpoint holds no curriculum state; starting a fresh archive", flush=True)
-    if self.best is not None and "best_eval" in ckpt:  # a resumed run keeps the better best
-      self.best.result = {k: float(v) for k, v in ckpt["best_eval"].items() if k != "iteration"}
-      self.best.iteration = int(ckpt["best_eval"]["iteration"])
-      self.best.started = True
+    if self.best is not None and "best_eval" in ckpt:
+      self.best.resume(ckpt["best_eval"])
+
 
 
 @dataclasses.dataclass
@@ -196,6 +196,27 @@ class BestCheckpoint:
 
   def due(self, it: int) -> bool:
     return (it + 1) % self.interval == 0
+
+  @property
+  def starts(self) -> str:
+    """A digest of the evaluation's starts (the bank, the worlds, the seed): two bests compare only
+    where it matches."""
+    h = hashlib.sha1(f"{self.env_cfg.sim.num_envs} {self.env_cfg.sim.seed}".encode())
+    for name in ("qpos", "qvel", "ctrl", "shape_id", "friction", "stage", "start_side"):
+      h.update(np.ascontiguousarray(getattr(self.bank, name)).tobytes())
+    return h.hexdigest()
+
+  def resume(self, saved: dict) -> None:
+    """A resumed run keeps the checkpoint's best where it was judged from the same starts; from
+    other starts (another bank) it is no bar to clear, and this run's first evaluation is kept."""
+    if saved.get("starts") != self.starts:
+      print(f"same-start evaluation: the checkpoint's best ({100 * float(saved['success']):.1f} % at iteration "
+            f"{int(saved['iteration'])}) was judged from other starts; this run keeps its own model_best.pt",
+            flush=True)
+      return
+    self.result = {k: float(v) for k, v in saved.items() if k not in ("iteration", "starts")}
+    self.iteration = int(saved["iteration"])
+    self.started = True
 
   @classmethod
   def of_run(cls, args: RunConfig, task: TaskSpec, env_cfg: EnvConfig, bank: Bank) -> "BestCheckpoint | None":
