@@ -22,7 +22,10 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
            hand holds the object 7° tilted, and a primitive paid from its own start carries that
            tilt round with the object's heading (after a half turn it is 14° from the grasp's),
            one paid from GRASP_UP tilts it back. The roll termination stays the episode's.
-  r_pos  = -||p - p_init||
+  r_pos  = -||p - p_init||, or with pos_from_grasp = 1 -||p - GRASP_POS||, the object's place in the
+           chain's grasp (within 3 mm of every grasp's), as r_rot from GRASP_UP: paid from its own
+           start, each primitive lets the object wander some 20 mm from the grasp and none brings it
+           back. The drop termination stays the episode's.
   r_yaw  = 0 (s < m), |e(ψ_init)| - |e(ψ)| (s >= m), e(ψ) = wrap(ψ - yaw_target): how much nearer
            the object's heading ψ (its x axis about the world vertical, yaw_heading) has come to
            yaw_target since the start, paid from stage m = yaw_min_stage on: 2 (READINGS), once F
@@ -129,6 +132,9 @@ class RewardParams:
   rot_from_grasp: float
   """0 (default): r_rot's roll and pitch from the episode's initial orientation; 1: from GRASP_UP
   (the termination's roll is the episode's either way)."""
+  pos_from_grasp: float
+  """0 (default): r_pos from the episode's initial position; 1: from GRASP_POS (the drop
+  termination is the episode's either way)."""
   yaw_min_stage: float
   """r_yaw is paid while the stage s >= yaw_min_stage: 2 (default) once F spans below the upper
   surface; 3, once it is attached."""
@@ -148,7 +154,7 @@ class RewardParams:
 PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
   "w_det", "det_to_face", "det_max_stage", "angle_term_stage", "c_release", "w_att", "w_dir", "w_rot", "w_pos",
-  "w_yaw", "yaw_target", "yaw_min_stage", "rot_from_grasp", "w_load", "w_span", "span_margin",
+  "w_yaw", "yaw_target", "yaw_min_stage", "rot_from_grasp", "pos_from_grasp", "w_load", "w_span", "span_margin",
   "next_finger", "drop_distance",
 )
 
@@ -172,6 +178,11 @@ GRASP_UP = (-0.1207, 0.0017, 0.9927)
 """The object's up axis in the world in the grasp bank the chain starts from, 6.9° from the vertical
 towards -x (the same 492 grasps; each within 3.6° of it)."""
 _GRASP_UP = wp.constant(wp.vec3(*(x / math.hypot(*GRASP_UP) for x in GRASP_UP)))
+
+GRASP_POS = (0.0061, 0.0168, -0.0373)
+"""m: the object's position in the world in the same grasps, 1.9, 1.4 and 2.0 mm standard deviation in
+x, y, z (each shape's mean within 3 mm of it)."""
+_GRASP_POS = wp.constant(wp.vec3(*GRASP_POS))
 
 
 def chain_heading(k: int) -> float:
@@ -197,7 +208,7 @@ policy that had learnt primitive_c turned the object down the far side instead o
 CF1, CF2). `--set reward.w_yaw=0` is the paper's reward."""
 
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "c_release": 0.0,
-            "w_yaw": 0.0, "yaw_target": 0.0, "yaw_min_stage": 2.0, "rot_from_grasp": 0.0,
+            "w_yaw": 0.0, "yaw_target": 0.0, "yaw_min_stage": 2.0, "rot_from_grasp": 0.0, "pos_from_grasp": 0.0,
             "w_load": 0.0, "w_span": 0.0, "span_margin": 0.01, "next_finger": -1.0,
             "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
@@ -379,6 +390,8 @@ def _reward(
     r_rot = -(wp.abs(wp.atan2(u[1], u[2])) + wp.abs(wp.atan2(-u[0], u[2])))
   disp = wp.length(obj_pos - init_pos[worldid])
   r_pos = -disp
+  if params.pos_from_grasp != 0.0:
+    r_pos = -wp.length(obj_pos - _GRASP_POS)
   r_yaw = float(0.0)
   if float(s) >= params.yaw_min_stage:
     r_yaw = (heading_error(yaw_heading(init_xmat[worldid]), params.yaw_target)

@@ -29,6 +29,8 @@ C_RELEASE = 0.0  # our default: letting go while detaching earns nothing extra
 W_YAW, YAW_TARGET = 0.0, 0.0  # our default: the heading is not paid for (the paper's reward)
 YAW_MIN_STAGE = 2.0  # our default: r_yaw, where paid, once the crossing finger is down the far side
 ROT_FROM_GRASP = 0.0  # our default: r_rot's tilt from the episode's start
+POS_FROM_GRASP = 0.0  # our default: r_pos from the episode's start
+GRASP_POS = np.array([0.0061, 0.0168, -0.0373])  # m: the grasp bank's object position
 GRASP_UP = np.array([-0.1207, 0.0017, 0.9927]) / np.linalg.norm([-0.1207, 0.0017, 0.9927])  # the grasp bank's up axis
 W_LOAD, W_SPAN, NEXT_FINGER = 0.0, 0.0, -1
 SPAN_MARGIN = 0.01  # our default, m: r_span wants the object's centre this far inside the span of the fingers that stay
@@ -36,15 +38,15 @@ SPAN_MARGIN = 0.01  # our default, m: r_span wants the object's centre this far 
 
 def table_params(row: str) -> dict[str, float]:
   """Table II as a dict with angles in radians, the default drop distance, det_to_face,
-  det_max_stage, angle_term_stage, c_release, w_yaw, yaw_target, yaw_min_stage, rot_from_grasp, w_load, w_span,
-  span_margin and next_finger."""
+  det_max_stage, angle_term_stage, c_release, w_yaw, yaw_target, yaw_min_stage, rot_from_grasp, pos_from_grasp,
+  w_load, w_span, span_margin and next_finger."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
               w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, angle_term_stage=ANGLE_TERM_STAGE,
               c_release=C_RELEASE, w_att=w_att, w_dir=w_dir, w_rot=w_rot, w_pos=w_pos,
               w_yaw=W_YAW, yaw_target=YAW_TARGET, yaw_min_stage=YAW_MIN_STAGE,
-              rot_from_grasp=ROT_FROM_GRASP, w_load=W_LOAD, w_span=W_SPAN, span_margin=SPAN_MARGIN,
-              next_finger=NEXT_FINGER, drop_distance=DROP_DISTANCE)
+              rot_from_grasp=ROT_FROM_GRASP, pos_from_grasp=POS_FROM_GRASP, w_load=W_LOAD, w_span=W_SPAN,
+              span_margin=SPAN_MARGIN, next_finger=NEXT_FINGER, drop_distance=DROP_DISTANCE)
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -426,7 +428,7 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   else:
     r_rot = -(np.abs(roll) + np.abs(pitch))
   disp = np.linalg.norm(obj_pos - init_pos, axis=1)
-  r_pos = -disp
+  r_pos = -np.linalg.norm(obj_pos - GRASP_POS, axis=1) if P["pos_from_grasp"] else -disp
   # r_yaw: from stage yaw_min_stage on, how much nearer yaw_target the heading of the object's x axis has come
   # since the start
   def heading_error(mat):

@@ -1,5 +1,5 @@
 """kernels/reward.py's hand-over to the next primitive against tests/reference.py: r_rot from the
-grasp's up axis, r_span and r_load, each on random worlds and hand-built cases.
+grasp's up axis, r_pos from the grasp's place, r_span and r_load, each on random worlds and hand-built cases.
 
 Random inputs are fresh every run: the seed is drawn per run (override with
 APRICOT_TEST_SEED) and printed in every assertion message.
@@ -54,6 +54,48 @@ def test_rot_from_grasp_pays_the_tilt_from_the_grasps_up_axis():
                                   err_msg=msg(row, "other terms"))
     for key in ("terminated", "cause", "success"):
       np.testing.assert_array_equal(got[key], without[key], err_msg=msg(row, key))
+
+
+def test_pos_from_grasp_pays_the_distance_from_the_grasps_place():
+  """With pos_from_grasp = 1, r_pos = -w_pos ||p - GRASP_POS|| whatever the start, the drop termination
+  still the episode's; against the reference, every other term unchanged."""
+  rng = rng_for("pos_from_grasp")
+  nw = 300
+  k = rw.TERM_NAMES.index("pos")
+  for row in ("abc", "d"):
+    base, params = ROWS[row](), ROWS[row](pos_from_grasp=1.0)
+    P = {**ref.table_params(row), "pos_from_grasp": 1.0}
+    inputs = list(random_reward_inputs(rng, nw))
+    u = rng.normal(size=(nw, 3))
+    dist = rng.uniform(0.0, 0.05, nw)
+    inputs[0] = inputs[0].copy()
+    inputs[0][:, OBJECT_BODY] = np.asarray(rw.GRASP_POS) + u / np.linalg.norm(u, axis=1, keepdims=True) * dist[:, None]
+    got, without = launch_reward(params, 2, *inputs), launch_reward(base, 2, *inputs)
+    want = reference_reward(P, 2, *inputs)
+    np.testing.assert_allclose(got["terms"][:, k], -P["w_pos"] * dist, atol=1e-6, err_msg=msg(row, "r_pos"))
+    np.testing.assert_allclose(got["terms"][:, k], want["terms"][:, k], atol=1e-6, err_msg=msg(row, "vs reference"))
+    assert np.mean(np.abs(got["terms"][:, k] - without["terms"][:, k]) > 1e-5) > 0.9, msg(row, "same as from the start")
+    np.testing.assert_array_equal(np.delete(got["terms"], k, 1), np.delete(without["terms"], k, 1),
+                                  err_msg=msg(row, "other terms"))
+    for key in ("terminated", "cause", "success"):
+      np.testing.assert_array_equal(got[key], without[key], err_msg=msg(row, key))
+    assert np.any(got["cause"] & 1), msg(row, "no world dropped from its own start")
+
+
+def test_grasp_up_and_pos_are_the_grasp_banks():
+  """GRASP_UP and GRASP_POS against fresh grasps of the training shapes (`apricot states`): the up
+  axis within 4°, the mean position within 3 mm, each grasp within 8 mm."""
+  from apricot.sim.bank import BankConfig, generate_bank
+
+  bank = generate_bank(BankConfig(num_envs=18, device="cpu", seed=int(rng_for("grasp").integers(1 << 16)))).bank
+  assert len(bank) >= 9, msg("too few grasps held", len(bank))
+  pos, quat = bank.qpos[:, -7:-4].astype(np.float64), bank.qpos[:, -4:].astype(np.float64)
+  w, x, y, z = quat.T / np.linalg.norm(quat, axis=1)
+  up = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)  # the body's z axis
+  angle = np.degrees(np.arccos(np.clip(up @ np.asarray(rw.GRASP_UP) / np.linalg.norm(rw.GRASP_UP), -1, 1)))
+  assert np.all(angle < 4.0), msg("up axis", angle)
+  assert np.linalg.norm(pos.mean(0) - rw.GRASP_POS) < 0.003, msg("mean position", pos.mean(0))
+  assert np.all(np.linalg.norm(pos - rw.GRASP_POS, axis=1) < 0.008), msg("positions", pos)
 
 
 def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span():
