@@ -25,6 +25,14 @@ from kernel_cases import (
 ROWS = {"abc": rw.params_abc, "d": rw.params_d}
 
 
+def assert_only_term_changed(got: dict, without: dict, k: int, row: str) -> None:
+  """Every term but term k, the termination and the success the same with the option as without."""
+  np.testing.assert_array_equal(np.delete(got["terms"], k, 1), np.delete(without["terms"], k, 1),
+                                err_msg=msg(row, "other terms"))
+  for key in ("terminated", "cause", "success"):
+    np.testing.assert_array_equal(got[key], without[key], err_msg=msg(row, key))
+
+
 def test_rot_from_grasp_pays_the_tilt_from_the_grasps_up_axis():
   """With rot_from_grasp = 1, r_rot is the roll and pitch of GRASP_UP seen from the object whatever
   the start, and the roll termination still the episode's: an object at Q Rz(c) Rx(a) or Q Rz(c) Ry(a),
@@ -50,10 +58,7 @@ def test_rot_from_grasp_pays_the_tilt_from_the_grasps_up_axis():
                                err_msg=msg(row, "r_rot from GRASP_UP"))
     np.testing.assert_allclose(got["terms"][:, k], want["terms"][:, k], atol=3e-6, err_msg=msg(row, "vs reference"))
     assert np.mean(np.abs(got["terms"][:, k] - without["terms"][:, k]) > 1e-3) > 0.9, msg(row, "same as from the start")
-    np.testing.assert_array_equal(np.delete(got["terms"], k, 1), np.delete(without["terms"], k, 1),
-                                  err_msg=msg(row, "other terms"))
-    for key in ("terminated", "cause", "success"):
-      np.testing.assert_array_equal(got[key], without[key], err_msg=msg(row, key))
+    assert_only_term_changed(got, without, k, row)
 
 
 def test_pos_from_grasp_pays_the_distance_from_the_grasps_place():
@@ -75,10 +80,7 @@ def test_pos_from_grasp_pays_the_distance_from_the_grasps_place():
     np.testing.assert_allclose(got["terms"][:, k], -P["w_pos"] * dist, atol=1e-6, err_msg=msg(row, "r_pos"))
     np.testing.assert_allclose(got["terms"][:, k], want["terms"][:, k], atol=1e-6, err_msg=msg(row, "vs reference"))
     assert np.mean(np.abs(got["terms"][:, k] - without["terms"][:, k]) > 1e-5) > 0.9, msg(row, "same as from the start")
-    np.testing.assert_array_equal(np.delete(got["terms"], k, 1), np.delete(without["terms"], k, 1),
-                                  err_msg=msg(row, "other terms"))
-    for key in ("terminated", "cause", "success"):
-      np.testing.assert_array_equal(got[key], without[key], err_msg=msg(row, key))
+    assert_only_term_changed(got, without, k, row)
     assert np.any(got["cause"] & 1), msg(row, "no world dropped from its own start")
 
 
