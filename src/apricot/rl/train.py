@@ -4,6 +4,7 @@ policy and a wall-clock budget."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import os
 import time
@@ -172,7 +173,6 @@ class ApricotRunner(OnPolicyRunner):
       self.best.resume(ckpt["best_eval"])
 
 
-
 @dataclasses.dataclass
 class BestCheckpoint:
   """The teacher's same-start evaluations (RunConfig.eval_interval) and the best one so far."""
@@ -197,10 +197,10 @@ class BestCheckpoint:
   def due(self, it: int) -> bool:
     return (it + 1) % self.interval == 0
 
-  @property
+  @functools.cached_property
   def starts(self) -> str:
-    """A digest of the evaluation's starts (the bank, the worlds, the seed): two bests compare only
-    where it matches."""
+    """A digest of the evaluation's starts (the bank, the worlds, the seed), hashed once per run:
+    two bests compare only where it matches."""
     h = hashlib.sha1(f"{self.env_cfg.sim.num_envs} {self.env_cfg.sim.seed}".encode())
     for name in ("qpos", "qvel", "ctrl", "shape_id", "friction", "stage", "start_side"):
       h.update(np.ascontiguousarray(getattr(self.bank, name)).tobytes())
