@@ -176,7 +176,7 @@ leaves it at −7.0° ± 3.2° (seed 1, 492 grasps of the training shapes)."""
 
 GRASP_UP = (-0.1207, 0.0017, 0.9927)
 """The object's up axis in the world in the grasp bank the chain starts from, 6.9° from the vertical
-towards -x (the same 492 grasps; each within 3.6° of it)."""
+towards -x (the same 492 grasps; each within 3.6° of it, and of fresh grasps within about 5°)."""
 _GRASP_UP = wp.constant(wp.vec3(*(x / math.hypot(*GRASP_UP) for x in GRASP_UP)))
 
 GRASP_POS = (0.0061, 0.0168, -0.0373)

@@ -25,6 +25,14 @@ from kernel_cases import (
 ROWS = {"abc": rw.params_abc, "d": rw.params_d}
 
 
+def with_and_without(row: str, option: str, crossing_finger: int, inputs) -> tuple[dict, dict, dict, dict]:
+  """The reward with option = 1 and without it, the reference's with it, and the reference's params."""
+  P = {**ref.table_params(row), option: 1.0}
+  got = launch_reward(ROWS[row](**{option: 1.0}), crossing_finger, *inputs)
+  without = launch_reward(ROWS[row](), crossing_finger, *inputs)
+  return got, without, reference_reward(P, crossing_finger, *inputs), P
+
+
 def assert_only_term_changed(got: dict, without: dict, k: int, row: str) -> None:
   """Every term but term k, the termination and the success the same with the option as without."""
   np.testing.assert_array_equal(np.delete(got["terms"], k, 1), np.delete(without["terms"], k, 1),
@@ -42,8 +50,6 @@ def test_rot_from_grasp_pays_the_tilt_from_the_grasps_up_axis():
   nw = 300
   k = rw.TERM_NAMES.index("rot")
   for row in ("abc", "d"):
-    base, params = ROWS[row](), ROWS[row](rot_from_grasp=1.0)
-    P = {**ref.table_params(row), "rot_from_grasp": 1.0}
     inputs = list(random_reward_inputs(rng, nw))
     a = rng.uniform(-0.4, 0.4, nw)
     q = ref.rotation_between(np.array([0.0, 0.0, 1.0]), np.asarray(rw.GRASP_UP, float))
@@ -52,8 +58,7 @@ def test_rot_from_grasp_pays_the_tilt_from_the_grasps_up_axis():
                     for w, x in enumerate(a)])
     inputs[1] = inputs[1].copy()
     inputs[1][:, OBJECT_BODY] = mat
-    got, without = launch_reward(params, 1, *inputs), launch_reward(base, 1, *inputs)
-    want = reference_reward(P, 1, *inputs)
+    got, without, want, P = with_and_without(row, "rot_from_grasp", 1, inputs)
     np.testing.assert_allclose(got["terms"][:, k], -P["w_rot"] * np.abs(a), atol=3e-6,
                                err_msg=msg(row, "r_rot from GRASP_UP"))
     np.testing.assert_allclose(got["terms"][:, k], want["terms"][:, k], atol=3e-6, err_msg=msg(row, "vs reference"))
@@ -68,15 +73,12 @@ def test_pos_from_grasp_pays_the_distance_from_the_grasps_place():
   nw = 300
   k = rw.TERM_NAMES.index("pos")
   for row in ("abc", "d"):
-    base, params = ROWS[row](), ROWS[row](pos_from_grasp=1.0)
-    P = {**ref.table_params(row), "pos_from_grasp": 1.0}
     inputs = list(random_reward_inputs(rng, nw))
     u = rng.normal(size=(nw, 3))
     dist = rng.uniform(0.0, 0.05, nw)
     inputs[0] = inputs[0].copy()
     inputs[0][:, OBJECT_BODY] = np.asarray(rw.GRASP_POS) + u / np.linalg.norm(u, axis=1, keepdims=True) * dist[:, None]
-    got, without = launch_reward(params, 2, *inputs), launch_reward(base, 2, *inputs)
-    want = reference_reward(P, 2, *inputs)
+    got, without, want, P = with_and_without(row, "pos_from_grasp", 2, inputs)
     np.testing.assert_allclose(got["terms"][:, k], -P["w_pos"] * dist, atol=1e-6, err_msg=msg(row, "r_pos"))
     np.testing.assert_allclose(got["terms"][:, k], want["terms"][:, k], atol=1e-6, err_msg=msg(row, "vs reference"))
     assert np.mean(np.abs(got["terms"][:, k] - without["terms"][:, k]) > 1e-5) > 0.9, msg(row, "same as from the start")
@@ -85,8 +87,9 @@ def test_pos_from_grasp_pays_the_distance_from_the_grasps_place():
 
 
 def test_grasp_up_and_pos_are_the_grasp_banks():
-  """GRASP_UP and GRASP_POS against fresh grasps of the training shapes (`apricot states`): the up
-  axis within 4°, the mean position within 3 mm, each grasp within 8 mm."""
+  """GRASP_UP and GRASP_POS against fresh grasps of the training shapes (`apricot states`): the mean
+  up axis within 1° and the mean position within 3 mm of them, each grasp's within 6° and 10 mm
+  (of 1,400 grasps none lay beyond 5° or 7.3 mm; the mean axis within 0.2°, the mean position 0.4 mm)."""
   from apricot.sim.bank import BankConfig, generate_bank
 
   bank = generate_bank(BankConfig(num_envs=18, device="cpu", seed=int(rng_for("grasp").integers(1 << 16)))).bank
@@ -95,9 +98,12 @@ def test_grasp_up_and_pos_are_the_grasp_banks():
   w, x, y, z = quat.T / np.linalg.norm(quat, axis=1)
   up = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)  # the body's z axis
   angle = np.degrees(np.arccos(np.clip(up @ np.asarray(rw.GRASP_UP) / np.linalg.norm(rw.GRASP_UP), -1, 1)))
-  assert np.all(angle < 4.0), msg("up axis", angle)
+  mean_up = up.mean(0) / np.linalg.norm(up.mean(0))
+  assert np.degrees(np.arccos(mean_up @ np.asarray(rw.GRASP_UP) / np.linalg.norm(rw.GRASP_UP))) < 1.0, \
+    msg("mean up axis", mean_up)
+  assert np.all(angle < 6.0), msg("up axis", angle)
   assert np.linalg.norm(pos.mean(0) - rw.GRASP_POS) < 0.003, msg("mean position", pos.mean(0))
-  assert np.all(np.linalg.norm(pos - rw.GRASP_POS, axis=1) < 0.008), msg("positions", pos)
+  assert np.all(np.linalg.norm(pos - rw.GRASP_POS, axis=1) < 0.010), msg("positions", pos)
 
 
 def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span():
