@@ -46,9 +46,9 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
            outside the span of the tips other than L shrunk by span_margin (1 cm) at each end:
            with L lifted, a thumb beyond the span of the two fingers it presses against turns the
            object about the nearer one, and fingers all on one side of the centre let it tip.
-           With span_centroid = c > 0, also max(|mean y of the tips other than L| - c, 0): on the
-           heavier objects the grasps that held without L had those tips centred some 8 mm nearer
-           the object's centre than those that rolled, the span alone the same.
+           With mates_margin = c > 0, also max(|y| - c, 0) for each of those side-mates of L: the
+           thumb left alone opposite the middle and ring fingers presses the object against the
+           nearer of the two; far from the centre, the object turns about that pinch.
            r_load and r_span are not in the paper (w_load = w_span = 0 in READINGS; next_finger
            -1 pays neither). Its primitive_c ends where the index finger cannot let go: the thumb
            on the index finger's side lies some 30 mm beyond the middle and ring fingers'
@@ -147,9 +147,9 @@ class RewardParams:
   """per m: the weight of r_span, how far the next finger's side-mates lie outside the other side's span."""
   span_margin: float
   """m: r_span wants the object's centre this far inside the span of the fingertips that stay (1 cm)."""
-  span_centroid: float
-  """m: r_span also charges how far the mean y of the fingertips that stay lies beyond this from the
-  object's centre; 0 (default) charges nothing for it."""
+  mates_margin: float
+  """m: r_span also charges how far the tips on next_finger's side but its own lie beyond this from the
+  object's centre along y; 0 (default) charges nothing for it."""
   next_finger: float
   """0..3 = T, I, M, R: the finger r_load and r_span hand the grasp over to (the next primitive's
   crossing finger); -1 none."""
@@ -161,7 +161,7 @@ PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
   "w_det", "det_to_face", "det_max_stage", "angle_term_stage", "c_release", "w_att", "w_dir", "w_rot", "w_pos",
   "w_yaw", "yaw_target", "yaw_min_stage", "rot_from_grasp", "pos_from_grasp", "w_load", "w_span", "span_margin",
-  "span_centroid", "next_finger", "drop_distance",
+  "mates_margin", "next_finger", "drop_distance",
 )
 
 DEFAULT_DROP_DISTANCE = 0.04
@@ -215,7 +215,7 @@ CF1, CF2). `--set reward.w_yaw=0` is the paper's reward."""
 
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "c_release": 0.0,
             "w_yaw": 0.0, "yaw_target": 0.0, "yaw_min_stage": 2.0, "rot_from_grasp": 0.0, "pos_from_grasp": 0.0,
-            "w_load": 0.0, "w_span": 0.0, "span_margin": 0.01, "span_centroid": 0.0, "next_finger": -1.0,
+            "w_load": 0.0, "w_span": 0.0, "span_margin": 0.01, "mates_margin": 0.0, "next_finger": -1.0,
             "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
 done; theta_F in the theta1 termination as in r_dir; no bonus for letting go while detaching;
@@ -301,17 +301,17 @@ def heading_error(heading: float, target: float) -> float:
 
 
 @wp.func
-def span_gap(nxt: int, margin: float, centroid: float, tip_sites: wp.array(dtype=int), obj_pos: wp.vec3,
-             obj_mat: wp.mat33, site_xpos: wp.array2d(dtype=wp.vec3), side: wp.array2d(dtype=float), worldid: int) -> float:
+def span_gap(nxt: int, margin: float, mates: float, tip_sites: wp.array(dtype=int), obj_pos: wp.vec3,
+             obj_mat: wp.mat33, site_xpos: wp.array2d(dtype=wp.vec3), side: wp.array2d(dtype=float),
+             worldid: int) -> float:
   """r_span's g_L (module docstring): along the object's y, how far the tips on finger nxt's side
   (contact_state's side) other than nxt lie outside the span of the tips on the other side, plus
   how far the object's centre lies outside the span of the tips other than nxt, shrunk by margin,
-  and (centroid > 0) how far their mean y lies more than centroid from the centre."""
+  and (mates > 0) how far the tips on nxt's side but nxt lie more than mates from the centre."""
   rot = wp.transpose(obj_mat)
   y = wp.vec4()
   y_min, y_max = float(1.0e9), float(-1.0e9)  # the other side's span
   rest_min, rest_max = float(1.0e9), float(-1.0e9)  # the span of the fingers that stay
-  rest_sum = float(0.0)
   for f in range(4):
     y[f] = (rot @ (site_xpos[worldid, tip_sites[f]] - obj_pos))[1]
     if side[worldid, f] != side[worldid, nxt]:
@@ -320,13 +320,13 @@ def span_gap(nxt: int, margin: float, centroid: float, tip_sites: wp.array(dtype
     if f != nxt:
       rest_min = wp.min(rest_min, y[f])
       rest_max = wp.max(rest_max, y[f])
-      rest_sum = rest_sum + y[f]
   gap = float(0.0)
   for f in range(4):
-    if f != nxt and y_min <= y_max and side[worldid, f] == side[worldid, nxt]:
-      gap = gap + wp.max(wp.max(y[f] - y_max, y_min - y[f]), 0.0)
-  if centroid > 0.0:  # the fingers that stay centred on the object's centre
-    gap = gap + wp.max(wp.abs(rest_sum / 3.0) - centroid, 0.0)
+    if f != nxt and side[worldid, f] == side[worldid, nxt]:
+      if y_min <= y_max:
+        gap = gap + wp.max(wp.max(y[f] - y_max, y_min - y[f]), 0.0)
+      if mates > 0.0:  # the lone finger opposite the other side's pair near the centre, so that both share its force
+        gap = gap + wp.max(wp.abs(y[f]) - mates, 0.0)
   # the object's centre (y = 0) at least margin inside the span of the fingers that stay
   return gap + wp.max(wp.max(rest_min + margin, margin - rest_max), 0.0)
 
@@ -413,7 +413,7 @@ def _reward(
   nxt = int(params.next_finger)
   if s == 3 and nxt >= 0 and nxt < 4:
     r_load = -finger_force[worldid, nxt]
-    r_span = -span_gap(nxt, params.span_margin, params.span_centroid, tip_sites, obj_pos, xmat[worldid, object_body],
+    r_span = -span_gap(nxt, params.span_margin, params.mates_margin, tip_sites, obj_pos, xmat[worldid, object_body],
                        site_xpos, side, worldid)
 
   c = int(0)

@@ -111,7 +111,8 @@ def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span
   29 mm, and 3 mm for the centre, 7 mm inside the span of T, M, R where 10 mm are wanted; the thumb
   within their span, or on their side: the 3 mm alone; M and R at 40 and 21 mm, the thumb at -30 mm:
   51 mm; at s < 3, or with next_finger = -1: nothing; a 2 cm margin adds 10 mm where the centre counts;
-  span_centroid 15 mm adds 6.3 mm where T, M, R average 21.3 mm, nothing where they average 8 or 10 mm.
+  mates_margin 15 mm adds how far the thumb on I's side lies beyond 15 mm of the centre (35, 0, 15 mm),
+  nothing where I is alone on its side.
   Random worlds (every next finger, tips anywhere, margins 0-3 cm) against the reference."""
   rng = rng_for("r_span")
   k = rw.TERM_NAMES.index("span")
@@ -132,16 +133,16 @@ def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span
   wide = launch_reward(rw.params_abc(w_span=w, next_finger=1.0, span_margin=0.02), 2, *inputs)["terms"][:, k]
   np.testing.assert_allclose(wide, -w * np.array([0.042, 0.013, 0.051, 0.013, 0.0]), atol=2e-6,
                              err_msg=msg("hand-built r_span, 2 cm margin", wide))
-  centred = launch_reward(rw.params_abc(w_span=w, next_finger=1.0, span_centroid=0.015), 2, *inputs)["terms"][:, k]
-  np.testing.assert_allclose(centred, -w * np.array([0.032 + 0.0063333, 0.003, 0.051, 0.003 + 0.0063333, 0.0]),
-                             atol=2e-6, err_msg=msg("hand-built r_span, centred within 15 mm", centred))
+  mates = launch_reward(rw.params_abc(w_span=w, next_finger=1.0, mates_margin=0.015), 2, *inputs)["terms"][:, k]
+  np.testing.assert_allclose(mates, -w * np.array([0.032 + 0.035, 0.003, 0.051 + 0.015, 0.003, 0.0]),
+                             atol=2e-6, err_msg=msg("hand-built r_span, the thumb within 15 mm of the centre", mates))
   nw = 300
   for nxt in (0, 1, 2, 3):
     m, c = rng.uniform(0.0, 0.03), rng.choice([0.0, rng.uniform(0.0, 0.03)])
-    P = {**ref.table_params("abc"), "w_span": w, "span_margin": m, "span_centroid": c, "next_finger": nxt}
+    P = {**ref.table_params("abc"), "w_span": w, "span_margin": m, "mates_margin": c, "next_finger": nxt}
     for f in range(4):
       inputs = random_reward_inputs(rng, nw)
-      got = launch_reward(rw.params_abc(w_span=w, span_margin=m, span_centroid=c, next_finger=float(nxt)), f, *inputs)
+      got = launch_reward(rw.params_abc(w_span=w, span_margin=m, mates_margin=c, next_finger=float(nxt)), f, *inputs)
       want = reference_reward(P, f, *inputs)
       np.testing.assert_allclose(got["terms"][:, k], want["terms"][:, k], atol=3e-6,
                                  err_msg=msg(f"next finger {nxt}, crossing finger {f}"))
