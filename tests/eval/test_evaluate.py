@@ -389,6 +389,15 @@ def test_grid_figure_prints_every_cell():
   fig = grid.grid_figure(rows, "test")
   texts = sorted(t.get_text() for t in fig.axes[0].texts)
   assert texts == sorted(["0%\n0/10", "10%\n1/10", "20%\n2/10", "n/a"])
+  from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+  names = " → ".join(f"primitive_{x} (primitive_{x}_teacher.pt)" for x in "abcd")  # what eval --grid writes
+  for cells in (rows, [{**r, "eps2": e} for r in rows for e in (0.25, 0.5, 0.75)] + rows):
+    fig = grid.grid_figure(cells, f"chain success, 1000 initial states per shape\n{names}")
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    box = fig.axes[0].title.get_window_extent(canvas.get_renderer())
+    assert box.x0 >= 0 and box.x1 <= fig.bbox.width, (box, fig.bbox.width)
 
 
 @pytest.mark.slow
