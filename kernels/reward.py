@@ -49,6 +49,9 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
            With mates_margin = c > 0, also max(|y| - c, 0) for each of those side-mates of L: the
            thumb left alone opposite the middle and ring fingers presses the object against the
            nearer of the two; far from the centre, the object turns about that pinch.
+           With span_bonus = B > 0, r_span = max(B - g_L, 0) (s = 3) instead: a bonus for the grasp
+           handed over, never a cost of being attached; as a cost large enough to move the thumb,
+           primitive_c learning from scratch stayed down the far side rather than attach (run GX1).
            r_load and r_span are not in the paper (w_load = w_span = 0 in READINGS; next_finger
            -1 pays neither). Its primitive_c ends where the index finger cannot let go: the thumb
            on the index finger's side lies some 30 mm beyond the middle and ring fingers'
@@ -147,6 +150,9 @@ class RewardParams:
   """per m: the weight of r_span, how far the next finger's side-mates lie outside the other side's span."""
   span_margin: float
   """m: r_span wants the object's centre this far inside the span of the fingertips that stay (1 cm)."""
+  span_bonus: float
+  """m: with B > 0, r_span pays w_span max(B - g_L, 0), a bonus for the grasp handed over, instead of
+  charging -w_span g_L; 0 (default): the charge."""
   mates_margin: float
   """m: r_span also charges how far the tips on next_finger's side but its own lie beyond this from the
   object's centre along y; 0 (default) charges nothing for it."""
@@ -161,7 +167,7 @@ PARAM_NAMES = (
   "c_X1", "c_X2", "c_att", "c_term", "theta1", "theta2",
   "w_det", "det_to_face", "det_max_stage", "angle_term_stage", "c_release", "w_att", "w_dir", "w_rot", "w_pos",
   "w_yaw", "yaw_target", "yaw_min_stage", "rot_from_grasp", "pos_from_grasp", "w_load", "w_span", "span_margin",
-  "mates_margin", "next_finger", "drop_distance",
+  "span_bonus", "mates_margin", "next_finger", "drop_distance",
 )
 
 DEFAULT_DROP_DISTANCE = 0.04
@@ -215,7 +221,8 @@ CF1, CF2). `--set reward.w_yaw=0` is the paper's reward."""
 
 READINGS = {"det_to_face": 0.0, "det_max_stage": 1.0, "angle_term_stage": 2.0, "c_release": 0.0,
             "w_yaw": 0.0, "yaw_target": 0.0, "yaw_min_stage": 2.0, "rot_from_grasp": 0.0, "pos_from_grasp": 0.0,
-            "w_load": 0.0, "w_span": 0.0, "span_margin": 0.01, "mates_margin": 0.0, "next_finger": -1.0,
+            "w_load": 0.0, "w_span": 0.0, "span_margin": 0.01, "span_bonus": 0.0, "mates_margin": 0.0,
+            "next_finger": -1.0,
             "drop_distance": DEFAULT_DROP_DISTANCE}
 """Our defaults where the paper gives no number: r_det on d^z_F, paid until the crossover is
 done; theta_F in the theta1 termination as in r_dir; no bonus for letting go while detaching;
@@ -415,6 +422,8 @@ def _reward(
     r_load = -finger_force[worldid, nxt]
     r_span = -span_gap(nxt, params.span_margin, params.mates_margin, tip_sites, obj_pos, xmat[worldid, object_body],
                        site_xpos, side, worldid)
+    if params.span_bonus > 0.0:
+      r_span = wp.max(params.span_bonus + r_span, 0.0)
 
   c = int(0)
   if disp > params.drop_distance:

@@ -34,20 +34,21 @@ GRASP_POS = np.array([0.0061, 0.0168, -0.0373])  # m: the grasp bank's object po
 GRASP_UP = np.array([-0.1207, 0.0017, 0.9927]) / np.linalg.norm([-0.1207, 0.0017, 0.9927])  # the grasp bank's up axis
 W_LOAD, W_SPAN, NEXT_FINGER = 0.0, 0.0, -1
 SPAN_MARGIN = 0.01  # our default, m: r_span wants the object's centre this far inside the span of the fingers that stay
+SPAN_BONUS = 0.0  # our default: r_span a charge, not a bonus
 MATES_MARGIN = 0.0  # our default: r_span leaves the next finger's side-mates' place along the object free
 
 
 def table_params(row: str) -> dict[str, float]:
   """Table II as a dict with angles in radians, the default drop distance, det_to_face,
   det_max_stage, angle_term_stage, c_release, w_yaw, yaw_target, yaw_min_stage, rot_from_grasp, pos_from_grasp,
-  w_load, w_span, span_margin, mates_margin and next_finger."""
+  w_load, w_span, span_margin, span_bonus, mates_margin and next_finger."""
   c_x1, c_x2, c_att, c_term, t1, t2, w_det, w_att, w_dir, w_rot, w_pos = TABLE_II[row]
   return dict(c_X1=c_x1, c_X2=c_x2, c_att=c_att, c_term=c_term, theta1=np.deg2rad(t1), theta2=np.deg2rad(t2),
               w_det=w_det, det_to_face=DET_TO_FACE, det_max_stage=DET_MAX_STAGE, angle_term_stage=ANGLE_TERM_STAGE,
               c_release=C_RELEASE, w_att=w_att, w_dir=w_dir, w_rot=w_rot, w_pos=w_pos,
               w_yaw=W_YAW, yaw_target=YAW_TARGET, yaw_min_stage=YAW_MIN_STAGE,
               rot_from_grasp=ROT_FROM_GRASP, pos_from_grasp=POS_FROM_GRASP, w_load=W_LOAD, w_span=W_SPAN,
-              span_margin=SPAN_MARGIN, mates_margin=MATES_MARGIN, next_finger=NEXT_FINGER,
+              span_margin=SPAN_MARGIN, span_bonus=SPAN_BONUS, mates_margin=MATES_MARGIN, next_finger=NEXT_FINGER,
               drop_distance=DROP_DISTANCE)
 
 
@@ -455,7 +456,9 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
         centre = max(min(stay) + P["span_margin"], P["span_margin"] - max(stay), 0.0)
         c = P.get("mates_margin", 0.0)
         mates = sum(max(abs(y[g][1]) - c, 0.0) for g in mine if g != lf) if c > 0.0 else 0.0
-        r_span[w] = -(side + centre + mates)
+        gap = side + centre + mates
+        bonus = P.get("span_bonus", 0.0)
+        r_span[w] = max(bonus - gap, 0.0) if bonus > 0.0 else -gap
   cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_held > P["theta1"]).astype(np.int32) * 2
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)
   terminated = (cause != 0).astype(np.int32)

@@ -116,7 +116,7 @@ def test_reward_configs_without_the_readings_load_with_their_defaults(task_name)
   task = get_task(task_name)
   assert set(rw.READINGS) == {"det_to_face", "det_max_stage", "angle_term_stage", "c_release", "w_yaw", "yaw_target",
                               "yaw_min_stage", "rot_from_grasp", "pos_from_grasp", "w_load", "w_span", "span_margin",
-                              "mates_margin", "next_finger", "drop_distance"}, rw.READINGS
+                              "span_bonus", "mates_margin", "next_finger", "drop_distance"}, rw.READINGS
   readings = tuple(key for key in rw.READINGS if task.reward[key] == rw.READINGS[key])
   assert len(readings) >= 4, readings
   for k in range(1, len(readings) + 1):

@@ -75,7 +75,7 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
                          "w_yaw": ref.W_YAW, "yaw_target": ref.YAW_TARGET, "yaw_min_stage": ref.YAW_MIN_STAGE,
                          "rot_from_grasp": ref.ROT_FROM_GRASP,
                          "pos_from_grasp": ref.POS_FROM_GRASP, "w_load": ref.W_LOAD, "w_span": ref.W_SPAN,
-                         "span_margin": ref.SPAN_MARGIN, "mates_margin": ref.MATES_MARGIN,
+                         "span_margin": ref.SPAN_MARGIN, "span_bonus": ref.SPAN_BONUS, "mates_margin": ref.MATES_MARGIN,
                          "next_finger": ref.NEXT_FINGER,
                          "drop_distance": ref.DROP_DISTANCE}, \
     msg(rw.READINGS)
@@ -89,7 +89,7 @@ def test_make_params_fills_in_the_readings_and_refuses_removed_fields():
     # given ones win over the defaults
     other = dict(det_to_face=0.25, det_max_stage=0.0, angle_term_stage=3.0, c_release=0.05, w_yaw=0.5,
                  yaw_target=0.75, yaw_min_stage=3.0, rot_from_grasp=1.0, pos_from_grasp=1.0, w_load=0.05, w_span=2.0,
-                 span_margin=0.02, mates_margin=0.015, next_finger=1.0, drop_distance=0.03)
+                 span_margin=0.02, span_bonus=0.03, mates_margin=0.015, next_finger=1.0, drop_distance=0.03)
     assert rw.params_to_dict(rw.make_params(**{**rw.TABLE_II[row], **other})) == {**full, **other}, msg(row)
   fields = re.escape("fields are " + ", ".join(rw.PARAM_NAMES))
   full = rw.params_to_dict(rw.params_abc())
@@ -118,7 +118,7 @@ def test_reward_matches_reference_on_random_worlds():
                 yaw_min_stage=float(rng.integers(2, 4)), w_load=rng.uniform(0.01, 0.2),
                 next_finger=float(rng.integers(-1, 4)), w_span=rng.uniform(0.5, 5.0),
                 span_margin=rng.uniform(0.0, 0.03), mates_margin=rng.uniform(0.005, 0.03),
-                rot_from_grasp=float(rng.integers(0, 2)),
+                span_bonus=rng.uniform(0.01, 0.05), rot_from_grasp=float(rng.integers(0, 2)),
                 pos_from_grasp=float(rng.integers(0, 2)),
                 drop_distance=rng.uniform(0.02, 0.045))
   rows.append(("custom", rw.params_abc(**custom), custom))

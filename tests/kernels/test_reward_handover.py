@@ -112,7 +112,7 @@ def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span
   within their span, or on their side: the 3 mm alone; M and R at 40 and 21 mm, the thumb at -30 mm:
   51 mm; at s < 3, or with next_finger = -1: nothing; a 2 cm margin adds 10 mm where the centre counts;
   mates_margin 15 mm adds how far the thumb on I's side lies beyond 15 mm of the centre (35, 0, 15 mm),
-  nothing where I is alone on its side.
+  nothing where I is alone on its side; span_bonus 4 cm pays 4 cm less each gap, never below zero.
   Random worlds (every next finger, tips anywhere, margins 0-3 cm) against the reference."""
   rng = rng_for("r_span")
   k = rw.TERM_NAMES.index("span")
@@ -136,17 +136,23 @@ def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span
   mates = launch_reward(rw.params_abc(w_span=w, next_finger=1.0, mates_margin=0.015), 2, *inputs)["terms"][:, k]
   np.testing.assert_allclose(mates, -w * np.array([0.032 + 0.035, 0.003, 0.051 + 0.015, 0.003, 0.0]),
                              atol=2e-6, err_msg=msg("hand-built r_span, the thumb within 15 mm of the centre", mates))
+  bonus = launch_reward(rw.params_abc(w_span=w, next_finger=1.0, span_bonus=0.04), 2, *inputs)["terms"][:, k]
+  np.testing.assert_allclose(bonus, w * np.array([0.008, 0.037, 0.0, 0.037, 0.0]), atol=2e-6,
+                             err_msg=msg("hand-built r_span as a 4 cm bonus", bonus))
   nw = 300
   for nxt in (0, 1, 2, 3):
-    m, c = rng.uniform(0.0, 0.03), rng.choice([0.0, rng.uniform(0.0, 0.03)])
-    P = {**ref.table_params("abc"), "w_span": w, "span_margin": m, "mates_margin": c, "next_finger": nxt}
+    m, c, b = rng.uniform(0.0, 0.03), rng.choice([0.0, rng.uniform(0.0, 0.03)]), rng.choice([0.0, 0.08])
+    P = {**ref.table_params("abc"), "w_span": w, "span_margin": m, "mates_margin": c, "span_bonus": b,
+         "next_finger": nxt}
     for f in range(4):
       inputs = random_reward_inputs(rng, nw)
-      got = launch_reward(rw.params_abc(w_span=w, span_margin=m, mates_margin=c, next_finger=float(nxt)), f, *inputs)
+      got = launch_reward(rw.params_abc(w_span=w, span_margin=m, mates_margin=c, span_bonus=b,
+                                        next_finger=float(nxt)), f, *inputs)
       want = reference_reward(P, f, *inputs)
       np.testing.assert_allclose(got["terms"][:, k], want["terms"][:, k], atol=3e-6,
                                  err_msg=msg(f"next finger {nxt}, crossing finger {f}"))
-      assert np.sum(got["terms"][:, k] < -1e-3) > 0.05 * nw, msg(nxt, f, "too few charged worlds")
+      paid = -got["terms"][:, k] if b == 0.0 else got["terms"][:, k]
+      assert np.sum(paid > 1e-3) > 0.05 * nw, msg(nxt, f, "too few charged (or paid) worlds")
       assert np.all(got["terms"][inputs[4] != 3, k] == 0.0), msg(nxt, f, "charged before attaching")
 
 

@@ -168,6 +168,7 @@ APRICOT_REWARD_RANGES = {
   "yaw_min_stage": (0.0, 3.0, False), "drop_distance": (0.0, 1.0, True),
   "c_release": (0.0, 10.0, False), "w_load": (0.0, 10.0, False), "w_span": (0.0, 1e3, False),
   "span_margin": (0.0, 0.1, False), "mates_margin": (0.0, 0.1, False),
+  "span_bonus": (0.0, 0.2, False),
   "rot_from_grasp": (0.0, 1.0, False), "pos_from_grasp": (0.0, 1.0, False),
 }
 """(low, high, low open) of the reward fields with a range; every other field: finite (next_finger:
