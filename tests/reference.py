@@ -454,10 +454,9 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
       if s[w] == 3:
         side = sum(max(y[g][1] - max(other), min(other) - y[g][1], 0.0) for g in mine if g != lf) if other else 0.0
         centre = max(min(stay) + P["span_margin"], P["span_margin"] - max(stay), 0.0)
-        c = P.get("mates_margin", 0.0)
+        c, bonus = P["mates_margin"], P["span_bonus"]
         mates = sum(max(abs(y[g][1]) - c, 0.0) for g in mine if g != lf) if c > 0.0 else 0.0
         gap = side + centre + mates
-        bonus = P.get("span_bonus", 0.0)
         r_span[w] = max(bonus - gap, 0.0) if bonus > 0.0 else -gap
   cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_held > P["theta1"]).astype(np.int32) * 2
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)

@@ -40,7 +40,7 @@ def grid_figure(rows: list[dict], title: str):
   ax.set_yticks(range(len(depths)), [f"{1000 * d:g}" for d in depths])
   ax.set_xlabel("ε2 (top-surface shape: 0.1 ≈ rectangle, 1 = ellipse)")
   ax.set_ylabel("depth [mm]")
-  width = int(11 * (1.3 * len(eps) + 2.5))  # characters of a 9-point title across the figure
+  width = int(11 * fig.get_figwidth())  # characters of a 9-point title across the figure
   ax.set_title("\n".join(textwrap.fill(line, width) for line in title.splitlines()), fontsize=9)
   fig.colorbar(im, ax=ax, label="success rate")
   fig.tight_layout()
