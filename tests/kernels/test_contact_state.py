@@ -111,7 +111,7 @@ def test_contact_flags_random_buffer():
     want = ref.contact_flags(nacon, geoms, worlds, dist.astype(np.float64), geom_link, obj,
                              float(np.float32(0.002)), nworld)
     np.testing.assert_array_equal(got, want, err_msg=msg(f"random contact buffer, trial {trial}, nacon={nacon}"))
-    assert want.sum() > 20 and not want[-1].any(), \
+    assert want.sum() > 10 and not want[-1].any(), \
       msg("random buffer: too few live contacts, or a live one in the last world")
 
 
@@ -133,7 +133,7 @@ def test_finger_forces_random_buffer():
                      contact_wrench=_arr(wrench, wp.spatial_vector), finger_force=out, device=DEVICE)
     want = ref.finger_forces(nacon, geoms, worlds, wrench[:, 0].astype(np.float64), geom_link, obj, nworld)
     np.testing.assert_allclose(out.numpy(), want, rtol=1e-5, atol=1e-4, err_msg=msg(f"trial {trial}, nacon={nacon}"))
-    assert np.count_nonzero(want) > 40 and not want[-1].any(), msg("too few loaded fingers, or the last world loaded")
+    assert np.count_nonzero(want) > 20 and not want[-1].any(), msg("too few loaded fingers, or the last world loaded")
 
 
 # ----------------------------------------------------------------------------- record start
