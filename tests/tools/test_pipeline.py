@@ -135,6 +135,7 @@ def test_the_whole_flow_to_the_tsne_with_chained_banks_faked(stopped, tmp_path, 
     path = Path(args.log_dir) / "model_final.pt"
     path.parent.mkdir(parents=True)
     save_checkpoint(path, _retasked(args.resume or teacher_a, args.task, at))
+    shutil.copy(path, path.parent / f"model_{at}.pt")  # the periodic checkpoint a run writes on its way
     if args.task == "primitive_b":  # a teacher whose training kept a best checkpoint
       save_checkpoint(path.parent / "model_best.pt", _retasked(teacher_a, args.task, at))
     return path
@@ -175,6 +176,11 @@ def test_the_whole_flow_to_the_tsne_with_chained_banks_faked(stopped, tmp_path, 
   assert [r["status"] for r in summary["stages"]] == ["done"] * 15 and summary["stopped"] is None
   md = (out / "summary.md").read_text()
   assert md.count("| done |") == 15
+  # a done stage keeps what is read again, not the periodic checkpoints
+  assert not [p.relative_to(out) for p in out.glob("*/run_*/model_*.pt") if p.stem[6:].isdigit()]
+  assert "teacher_b: removed 1 periodic checkpoint (" in text
+  assert (out / "teacher_b" / "run_1" / "model_best.pt").is_file()
+  assert all((out / f"{kind}_{x}" / "run_1" / "model_final.pt").is_file() for kind in ("teacher", "student") for x in "bcd")
 
   a = _marker(out, "teacher_a")  # two budgets: run_1 (iteration 0), then run_2 resumed from it
   assert a["iterations"] == 2 and a["outputs"]["checkpoint"] == "teacher_a/run_2/model_final.pt"

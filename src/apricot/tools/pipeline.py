@@ -302,6 +302,7 @@ def _training(ctx: Context, stage: Stage) -> dict:
     if any(r["ended"] == "budget" for r in this):
       raise ApricotError(f"{stage.name}: its training ended without writing a checkpoint into {folder}")
     _train_once(ctx, stage, folder, runs, budget, latest, at, cap, left)
+  _prune_checkpoints(folder, runs, ctx)
   bank = ctx.output(f"bank_{stage.name[-1]}", "bank")
   t0 = time.time()
   # a resumed run writes a model_best.pt only where it beats the best before it
@@ -323,6 +324,20 @@ def _training(ctx: Context, stage: Stage) -> dict:
           "commands": [r["command"] for r in runs] + [
             ctx.command("apricot", "eval", "--checkpoint", chosen, "--bank", bank, "--num-envs", cfg.eval_envs,
                         "--seed", cfg.seed, "--json", json_path)]}
+
+
+def _prune_checkpoints(folder: Path, runs: list[dict], ctx: Context) -> None:
+  """Once a stage has its budget, only model_best.pt and model_final.pt are read again (by the
+  stages after it and by --more-minutes); the periodic model_<iteration>.pt files go, so that a
+  pipeline's folder stays small enough to carry between machines (each holds the curriculum's
+  archive: some 17 MB at 4,096 worlds)."""
+  old = [p for r in runs for p in (folder / r["dir"]).glob("model_*.pt") if p.stem[6:].isdigit()]
+  if old:
+    size = sum(p.stat().st_size for p in old)
+    for path in old:
+      path.unlink()
+    ctx.log(f"{folder.name}: removed {len(old)} periodic checkpoint{'s' * (len(old) > 1)} ({size / 1e6:.0f} MB); "
+            "model_best.pt and model_final.pt stay")
 
 
 def _last_written(folder: Path, runs: list[dict], name: str) -> Path | None:
