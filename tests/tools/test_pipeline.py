@@ -180,7 +180,8 @@ def test_the_whole_flow_to_the_tsne_with_chained_banks_faked(stopped, tmp_path, 
   assert not [p.relative_to(out) for p in out.glob("*/run_*/model_*.pt") if p.stem[6:].isdigit()]
   assert "teacher_b: removed 1 periodic checkpoint (" in text
   assert (out / "teacher_b" / "run_1" / "model_best.pt").is_file()
-  assert all((out / f"{kind}_{x}" / "run_1" / "model_final.pt").is_file() for kind in ("teacher", "student") for x in "bcd")
+  assert all((out / f"{kind}_{x}" / "run_1" / "model_final.pt").is_file()
+             for kind in ("teacher", "student") for x in "bcd")
 
   a = _marker(out, "teacher_a")  # two budgets: run_1 (iteration 0), then run_2 resumed from it
   assert a["iterations"] == 2 and a["outputs"]["checkpoint"] == "teacher_a/run_2/model_final.pt"
