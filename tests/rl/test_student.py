@@ -19,7 +19,7 @@ from apricot.env.vec_env import ApricotEnv
 from apricot.errors import ApricotError
 from apricot.rl.models import TeacherActor
 from apricot.rl.student import (StudentRunConfig, StudentConfig, StudentPolicy, TemporalEncoder, build_runner, build_teacher,
-                             load_student, student_env_config)
+                             load_student, student_env_config, train_student)
 from apricot.rl.same_start import same_start_eval
 from apricot.rl.checkpoint import inference_weights, load_checkpoint, save_checkpoint
 from apricot.rl.run import PersistentOverflow, RunConfig
@@ -380,3 +380,24 @@ def test_export_of_a_teacher_from_a_real_process(teacher_file, tmp_path):
   lines = proc.stderr.strip().splitlines()
   assert len(lines) == 1 and "teacher checkpoint" in lines[0], proc.stderr
   assert not (tmp_path / "t.onnx").exists()
+
+
+def test_stop_at_ends_the_distillation_at_its_share_of_the_teacher(teacher_file, bank_file, tmp_path, monkeypatch):
+  """Scripted evaluations: the teacher 80 %, then the student 50 %, 79 % (≥ 0.98 × 80 %), ...; the
+  run stops after the second and says so; without --stop-at it runs its iterations."""
+  import apricot.rl.student as student_module
+
+  figures = []
+  monkeypatch.setattr(student_module, "same_start_eval",
+                      lambda cfg, bank, policy: {"success": figures.pop(0), "stage": 1.0, "return": 0.0})
+  args = StudentRunConfig(task="primitive_a", teacher=str(teacher_file), num_envs=4, device="cpu", max_iterations=4,
+                          log_dir=str(tmp_path / "a"), bank=str(bank_file), stop_at=0.98,
+                          config=StudentConfig(eval_interval=1, save_interval=0))
+  lines, figures[:] = [], [0.8, 0.5, 0.79, 0.9, 0.9]
+  final = train_student(args, log=lines.append)
+  assert load_checkpoint(final)["iteration"] == 1 and figures == [0.9, 0.9]
+  assert any("--stop-at 98 % reached after iteration 1: the student 79.0 %, the teacher 80.0 % from the same starts "
+             "(ratio 0.99)" in s for s in lines), lines
+  figures[:] = [0.8, 0.5, 0.79, 0.9, 0.9]
+  whole = train_student(dataclasses.replace(args, log_dir=str(tmp_path / "b"), stop_at=None), log=lambda s: None)
+  assert load_checkpoint(whole)["iteration"] == 3 and not figures

@@ -323,3 +323,30 @@ def test_the_best_same_start_evaluation_is_kept_and_resumed(bank_file, tmp_path,
                             bank=str(tmp_path / "other.npz")), log=lambda s: None)
   assert "was judged from other starts; this run keeps its own model_best.pt" in capsys.readouterr().out
   assert load_checkpoint(tmp_path / "c" / "model_best.pt")["iteration"] == 3
+
+
+@pytest.mark.slow
+def test_stop_at_ends_the_run_after_the_evaluation_that_reaches_it(bank_file, tmp_path, monkeypatch):
+  """The evaluations' figures are scripted (a 16-world run from scratch succeeds nowhere): the
+  run stops after the one that reaches --stop-at and saves it; a resumed run whose checkpoint
+  holds that best goes on until its own evaluation reaches it; without --stop-at, the budget."""
+  import apricot.rl.train as train_module
+
+  figures = []
+  monkeypatch.setattr(train_module, "same_start_eval",
+                      lambda cfg, bank, policy: {"success": figures.pop(0), "stage": 1.0, "return": 0.0})
+  args = RunConfig(task="primitive_c", num_envs=16, device="cpu", max_iterations=5, log_dir=str(tmp_path / "a"),
+                   bank=str(bank_file), eval_interval=1, eval_from=0.0, eval_envs=8, stop_at=0.6)
+  lines, figures[:] = [], [0.2, 0.6, 0.9, 0.9, 0.9]
+  final = train(args, log=lines.append)
+  ckpt = load_checkpoint(final)
+  assert ckpt["iteration"] == 1 and ckpt["best_eval"]["success"] == 0.6 and len(figures) == 3
+  assert any("--stop-at 60 % reached after iteration 1: 60.0 % from 8 of the task's own starts" in s
+             for s in lines), lines
+  assert load_checkpoint(tmp_path / "a" / "model_best.pt")["iteration"] == 1
+  figures[:] = [0.1, 0.65, 0.9]
+  resumed = train(dataclasses.replace(args, log_dir=str(tmp_path / "b"), resume=str(final)), log=lambda s: None)
+  assert load_checkpoint(resumed)["iteration"] == 3 and figures == [0.9]
+  figures[:] = [0.2, 0.6, 0.9, 0.9, 0.9]
+  whole = train(dataclasses.replace(args, log_dir=str(tmp_path / "c"), stop_at=None), log=lambda s: None)
+  assert load_checkpoint(whole)["iteration"] == 4 and not figures

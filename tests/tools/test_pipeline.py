@@ -19,6 +19,7 @@ import pytest
 import torch
 
 from apricot.cli import main
+from apricot.errors import ApricotError
 from apricot.eval import grid
 from apricot.files import save_figure, save_text
 from apricot.rl.checkpoint import load_checkpoint, save_checkpoint
@@ -248,6 +249,7 @@ def test_another_configuration_is_refused_naming_every_differing_key(tmp_path, c
   (["--more-minutes", "bank_b"], "invalid choice: 'bank_b'", True),
   (["--set-teacher", "algorithm.no_such_key=1"], "no_such_key", False),
   (["--set-student", "learning_rate=fast"], "learning_rate", False),
+  (["--stop-at", "1.5"], "expected a share in (0, 1], got 1.5", False),
 ])
 def test_bad_input_is_one_line_and_changes_nothing(tmp_path, capsys, args, message, stored):
   """Checked before the folder is created or touched."""
@@ -259,6 +261,18 @@ def test_bad_input_is_one_line_and_changes_nothing(tmp_path, capsys, args, messa
   err = capsys.readouterr().err.strip().splitlines()
   assert len(err) == 1 and message in err[0], err
   assert sorted(p.name for p in out.iterdir()) == ["pipeline.json"] if stored else not out.exists()
+
+
+def test_a_pipeline_stored_before_stop_at_resumes_without_it(tmp_path):
+  out = tmp_path / "skill"
+  _stored(out)
+  stored = json.loads((out / "pipeline.json").read_text())
+  del stored["config"]["stop_at"]  # a folder written before the option existed
+  (out / "pipeline.json").write_text(json.dumps(stored))
+  cfg, was_stored = pipeline.resolve_config(out, {"num_envs": 8}, {})
+  assert was_stored and cfg.stop_at is None and cfg.num_envs == 8
+  with pytest.raises(ApricotError, match=r"--stop-at \(stored none, given 0.9\)"):
+    pipeline.resolve_config(out, {"stop_at": 0.9}, {})
 
 
 def test_a_folder_that_is_no_pipeline_is_refused(tmp_path, capsys):

@@ -50,6 +50,17 @@ def positive_float(text: str) -> float:
   return value
 
 
+def share(text: str) -> float:
+  """A share: a number in (0, 1]."""
+  try:
+    value = float(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a share in (0, 1], got {text!r}") from None
+  if not 0.0 < value <= 1.0:
+    raise argparse.ArgumentTypeError(f"expected a share in (0, 1], got {text}")
+  return value
+
+
 def seed(text: str) -> int:
   """A seed in [0, 2**31 - 1]."""
   try:

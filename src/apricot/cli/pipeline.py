@@ -3,7 +3,7 @@ chain evaluation, the robustness grid and a t-SNE, in one resumable command (apr
 
 from __future__ import annotations
 
-from apricot.cli.args import add_device, non_negative_int, positive_float, positive_int, seed
+from apricot.cli.args import add_device, non_negative_int, positive_float, positive_int, seed, share
 from apricot.rl import interrupts
 from apricot.sim.worlds import DEFAULT_NUM_ENVS, resolve_device
 from apricot.tools.pipeline import STAGES, TRAINED, PipelineConfig, run_pipeline
@@ -13,7 +13,7 @@ def run(args) -> None:
   resolve_device(args.device)  # fail fast on --device cuda without a GPU
   interrupts.install()  # SIGTERM ends a stage's training as Ctrl-C does: saved, then exit 143
   given = dict(num_envs=args.num_envs, eval_envs=args.eval_envs, seed=args.seed,
-               minutes_per_stage=args.minutes_per_stage, max_iterations=args.max_iterations,
+               minutes_per_stage=args.minutes_per_stage, max_iterations=args.max_iterations, stop_at=args.stop_at,
                per_shape=args.per_shape, crossing_seeds=args.crossing_seeds,
                set_teacher=tuple(args.set_teacher) if args.set_teacher is not None else None,
                set_student=tuple(args.set_student) if args.set_student is not None else None)
@@ -25,8 +25,8 @@ def register(sub) -> None:
     "pipeline", help="the whole skill in one resumable command: banks, teachers, students, evaluation",
     description=f"Stages, in order: {', '.join(s.name for s in STAGES)}. Each writes into OUT/STAGE/ and, once "
                 "done, OUT/STAGE/done.json; a later call skips the done stages and resumes at the first other one. "
-                "A teacher or student stage is done when its training has reached its budget once; it then keeps "
-                "model_best.pt and model_final.pt, not the periodic model_<iteration>.pt. OUT/pipeline.json "
+                "A teacher or student stage is done when its training has reached its budget once (or --stop-at); "
+                "it then keeps model_best.pt and model_final.pt, not the periodic model_<iteration>.pt. OUT/pipeline.json "
                 "holds the configuration (every option below but --device and --more-minutes): a later call with "
                 "other values is refused, options left out take the stored ones. OUT/summary.md and summary.json "
                 "hold the table printed after each stage.")
@@ -40,6 +40,10 @@ def register(sub) -> None:
   p.add_argument("--max-iterations", type=positive_int, default=None,
                  help="also end a teacher or student stage's budget after this many iterations (default: the "
                       "minutes alone)")
+  p.add_argument("--stop-at", type=share, default=None, metavar="F",
+                 help="also end a teacher or student stage's budget after the same-start evaluation that reaches F "
+                      "in (0, 1] (as for apricot train: a teacher's success, a student's share of its teacher's; "
+                      "default: the budget alone)")
   p.add_argument("--eval-envs", type=positive_int, default=None,
                  help="worlds of each evaluation: a policy from its own bank, the chains, the grid's batches "
                       f"(default {DEFAULT_NUM_ENVS['cuda']} on a GPU, {DEFAULT_NUM_ENVS['cpu']} on the CPU)")

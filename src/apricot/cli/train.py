@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 
 import torch
 from torch.distributed.run import main as torchrun
 
 from apricot.cli.args import (add_device, add_matmul, add_set, input_file, non_negative_int, positive_float,
-                              positive_int, seed)
+                              positive_int, seed, share)
 from apricot.env.overrides import apply_to_task
 from apricot.errors import ApricotError
 from apricot.rl import interrupts
@@ -23,17 +22,6 @@ from apricot.tasks import get_task
 from apricot.eval.rollout import shipped_chain_starts
 from apricot.rl.shipped import shipped_chain
 from apricot.tools.crossing import crossing_seeder
-
-
-def share(text: str) -> float:
-  """A share of episodes: a number in (0, 1]."""
-  try:
-    value = float(text)
-  except ValueError:
-    raise argparse.ArgumentTypeError(f"expected a share in (0, 1], got {text!r}") from None
-  if not 0.0 < value <= 1.0:
-    raise argparse.ArgumentTypeError(f"expected a share in (0, 1], got {text}")
-  return value
 
 
 def run(args) -> None:
@@ -58,7 +46,7 @@ def run(args) -> None:
   fields = dict(task=args.task, num_envs=num_envs, device=args.device, max_iterations=args.max_iterations,
                 seed=args.seed, log_dir=args.log_dir, resume=args.resume, bank=args.bank,
                 max_minutes=args.max_minutes, nconmax=args.nconmax, njmax=args.njmax, overrides=overrides,
-                matmul=args.matmul)
+                matmul=args.matmul, stop_at=args.stop_at)
   log = lambda s: print(s, flush=True)  # noqa: E731
   if args.stage == "student":
     if args.curriculum == "on" and (args.own_share != RunConfig.own_share
@@ -70,6 +58,8 @@ def run(args) -> None:
     train_student(StudentRunConfig(**fields, teacher=args.teacher, config=student_cfg), log=log,
                   overwrite=args.overwrite)
     return
+  if args.stop_at is not None and not args.eval_interval:
+    raise ApricotError("--stop-at is judged by the same-start evaluations, which --eval-interval 0 turns off")
   run_cfg = RunConfig(**fields, curriculum=args.curriculum == "on", own_share=args.own_share,
                       crossing_seeds=args.crossing_seeds, eval_interval=args.eval_interval)
   pose = crossing_seeder(get_task(args.task).crossing_finger, args.seed, args.device)
@@ -152,6 +142,10 @@ def register(sub) -> None:
                  help="a teacher: every N iterations, from its first success in training on, evaluate its deterministic policy "
                       "from the same starts of the task's own bank and keep the best as model_best.pt (default "
                       f"{RunConfig.eval_interval}; 0: never)")
+  p.add_argument("--stop-at", type=share, default=None, metavar="F",
+                 help="stop (and save) after the same-start evaluation that reaches F in (0, 1]: a teacher's success "
+                      "from its own starts, a student's success as a share of its teacher's from the same starts "
+                      "(default: the budget alone)")
   add_matmul(p)
   add_device(p)
   p.set_defaults(run=run)

@@ -66,6 +66,10 @@ class RunConfig:
 
   eval_envs: int | None = None
   """Worlds of a teacher's same-start evaluation; None: half the training worlds, 64 to 4,096."""
+  stop_at: float | None = None
+  """Stop (and save) after the same-start evaluation that reaches this: a teacher's success from
+  its own starts, or a student's as a share of its teacher's from the same starts; a policy that
+  is done need not spend the rest of the budget. None: the budget alone ends the run."""
 
   def eval_worlds(self) -> int:
     return self.eval_envs or min(4096, max(64, self.num_envs // 2))
@@ -97,6 +101,10 @@ def resumed_overrides(stored, given, log=print) -> tuple[str, ...]:
 
 class StopTraining(Exception):
   """Raised after a finished iteration when the wall-clock budget is spent."""
+
+
+class TargetReached(StopTraining):
+  """Raised after the same-start evaluation that reached RunConfig.stop_at."""
 
 
 class PersistentOverflow(StopTraining):

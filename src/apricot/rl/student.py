@@ -279,6 +279,8 @@ class StudentRunner:
     self.teacher_eval: dict[str, float] | None = None
     self.best_success = -1.0
     """the highest same-start student success so far (model_best.pt holds that φ)."""
+    self.reached: tuple[int, float, float] | None = None
+    """(iteration, student success, teacher success) of the evaluation that reached stop_at."""
     self.faults = FaultMonitor(env, cfg.num_steps_per_env)
 
   def rollout(self) -> None:
@@ -337,20 +339,23 @@ class StudentRunner:
     return {**{f"Eval/student_{k}": v for k, v in student.items()},
             **{f"Eval/teacher_{k}": v for k, v in self.teacher_eval.items()}}
 
-  def learn(self, num_iterations: int, deadline: float | None = None) -> list[dict]:
-    """Run iterations; returns each one's losses (and evaluation, when there was one)."""
+  def learn(self, num_iterations: int, deadline: float | None = None, stop_at: float | None = None) -> list[dict]:
+    """Run iterations until `num_iterations`, the deadline or an evaluation whose student
+    success reaches `stop_at` × the teacher's; returns each one's losses (and evaluation, when
+    there was one)."""
     if self.logger.writer is None:
       self.logger.init_logging_writer()
     records = []
     start_it = self.current_learning_iteration
     total_it = start_it + num_iterations
     try:
-      self._iterations(start_it, total_it, deadline, records)
+      self._iterations(start_it, total_it, deadline, stop_at, records)
     finally:
       self.logger.writer.flush()
     return records
 
-  def _iterations(self, start_it: int, total_it: int, deadline: float | None, records: list) -> None:
+  def _iterations(self, start_it: int, total_it: int, deadline: float | None, stop_at: float | None,
+                  records: list) -> None:
     for it in range(start_it, total_it):
       start = time.time()
       self.rollout()
@@ -365,6 +370,9 @@ class StudentRunner:
         if record["Eval/student_success"] > self.best_success:
           self.best_success = record["Eval/student_success"]
           self.save(os.path.join(self.log_dir, "model_best.pt"))
+        student, teacher = record["Eval/student_success"], record["Eval/teacher_success"]
+        if stop_at is not None and teacher > 0 and student >= stop_at * teacher:
+          self.reached = (it, student, teacher)
       records.append(record)
       self.logger.log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time, learn_time=learn_time,
                       loss_dict=losses, learning_rate=self.cfg.learning_rate, action_std=torch.zeros(1),
@@ -373,6 +381,8 @@ class StudentRunner:
       if self.cfg.save_interval and it % self.cfg.save_interval == 0:
         self.save(os.path.join(self.log_dir, f"model_{it}.pt"))
       self.faults.check()
+      if self.reached is not None:
+        break
       if deadline is not None:
         if time.time() > deadline:
           break
@@ -516,7 +526,7 @@ def train_student(args: StudentRunConfig, log=print, overwrite: bool = False) ->
     deadline = args.deadline()
     stopped = None
     try:
-      runner.learn(args.max_iterations - runner.current_learning_iteration, deadline)
+      runner.learn(args.max_iterations - runner.current_learning_iteration, deadline, args.stop_at)
     except PersistentOverflow as exc:
       stopped = str(exc)
     except KeyboardInterrupt as exc:
@@ -526,7 +536,11 @@ def train_student(args: StudentRunConfig, log=print, overwrite: bool = False) ->
           f"{runner.completed}")
     if runner.completed is None:
       raise ApricotError("training stopped before finishing an iteration; nothing to save")
-    if runner.completed < args.max_iterations - 1 and deadline is not None and time.time() > deadline:
+    if runner.reached is not None:
+      it, student, teacher = runner.reached
+      log(f"--stop-at {100 * args.stop_at:g} % reached after iteration {it}: the student {100 * student:.1f} %, "
+          f"the teacher {100 * teacher:.1f} % from the same starts (ratio {student / teacher:.2f})")
+    elif runner.completed < args.max_iterations - 1 and deadline is not None and time.time() > deadline:
       log(f"time budget of {args.max_minutes} min spent after iteration {runner.completed}")
     runner.current_learning_iteration = runner.completed
     final = Path(runner.log_dir) / "model_final.pt"

@@ -24,8 +24,9 @@ from apricot.rl import interrupts
 from apricot.rl.checkpoint import checkpoint_meta, load_checkpoint, run_state, restore_run_state, save_checkpoint
 from apricot.rl.curriculum import Curriculum, CurriculumConfig
 from apricot.rl.precision import set_matmul
-from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, StopTraining, budget_line, distributed_rank,
-                            end_run, obtain_bank, report_holding_reward, resumed_overrides, save_final)
+from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, StopTraining, TargetReached, budget_line,
+                            distributed_rank, end_run, obtain_bank, report_holding_reward, resumed_overrides,
+                            save_final)
 from apricot.rl.run_folder import RunFolder, claim_run_folder, create_folder
 from apricot.rl.same_start import same_start_eval
 from apricot.rl.validate import validate_distributed_env, validate_task
@@ -62,6 +63,8 @@ class ApricotRunner(OnPolicyRunner):
       self.refresh_curriculum(kwargs["it"])
       if judge and self.best.started and self.best.due(kwargs["it"]):
         self.evaluate(kwargs["it"])
+      if self.target_reached():
+        raise TargetReached()
       if self.deadline is not None:
         if time.time() > self.deadline:
           raise StopTraining()
@@ -72,6 +75,18 @@ class ApricotRunner(OnPolicyRunner):
 
   def check_faults(self) -> None:
     self.faults.check()
+
+  def target_reached(self) -> bool:
+    """Has this run's same-start evaluation reached RunConfig.stop_at? Rank 0 judges; with
+    several ranks its answer is broadcast, so that all of them stop after the same iteration."""
+    if self.best is None or self.best.stop_at is None:
+      return False
+    reached = self.best.reached
+    if self.is_distributed:
+      flag = torch.tensor([int(reached)], device=self.device)
+      torch.distributed.broadcast(flag, src=0)
+      reached = bool(flag.item())
+    return reached
 
   def refresh_curriculum(self, it: int) -> None:
     if self.curriculum is None:
@@ -105,6 +120,7 @@ class ApricotRunner(OnPolicyRunner):
       for key, value in result.items():
         self.logger.writer.add_scalar(f"Eval/{key}", value, it)
     improved = result["success"] > self.best.success
+    self.best.reached = self.best.stop_at is not None and result["success"] >= self.best.stop_at
     if improved:
       self.best.iteration, self.best.result = it, result
       if self.logger.log_dir is not None:
@@ -184,6 +200,10 @@ class BestCheckpoint:
   interval: int
   start_at: float
   """Evaluations run once the training success from the task's own starts has reached this."""
+  stop_at: float | None = None
+  """RunConfig.stop_at."""
+  reached: bool = False
+  """Whether an evaluation of this run (not a resumed checkpoint's best) reached stop_at."""
   started: bool = False
   iteration: int | None = None
   result: dict = dataclasses.field(default_factory=dict)
@@ -225,7 +245,7 @@ class BestCheckpoint:
     rules = get_task(task.name)
     cfg = dataclasses.replace(env_cfg.with_sim(num_envs=args.eval_worlds()), reward=dict(rules.reward),
                               episode_length=rules.episode_length)
-    return cls(cfg, bank, args.eval_interval, args.eval_from)
+    return cls(cfg, bank, args.eval_interval, args.eval_from, args.stop_at)
 
 
 def _posed_seeds(pose_crossings, bank: Bank, count: int, log) -> Bank | None:
@@ -352,6 +372,9 @@ def train(args: RunConfig, log=print, overwrite: bool = False,
       runner.learn(num_learning_iterations=remaining)
     except PersistentOverflow as exc:
       stopped = str(exc)
+    except TargetReached:
+      log(f"--stop-at {100 * args.stop_at:g} % reached after iteration {runner.current_learning_iteration}: "
+          f"{100 * best.success:.1f} % from {best.env_cfg.sim.num_envs} of the task's own starts")
     except StopTraining:
       log(f"time budget of {args.max_minutes} min spent after iteration {runner.current_learning_iteration}")
     except KeyboardInterrupt as exc:

@@ -7,7 +7,7 @@ Every stage writes into DIR/<stage>/ and, once done, DIR/<stage>/done.json (iter
 wall seconds, success, the equivalent commands); a later call skips every stage that has one, so
 a killed or preempted pipeline loses at most the stage it was in. A teacher or student stage is
 done once its training has reached its budget (--minutes-per-stage, or --max-iterations more
-iterations); an interrupted one resumes from its last checkpoint with what is left of that
+iterations, or an evaluation that reaches --stop-at); an interrupted one resumes from its last checkpoint with what is left of that
 budget, and --more-minutes STAGE gives a done one another budget while nothing built on it is
 done yet. DIR/pipeline.json holds the configuration, so that one folder never mixes the results
 of two configurations: a call with other options is refused."""
@@ -88,6 +88,9 @@ class PipelineConfig:
   minutes_per_stage: float = 60.0
   max_iterations: int | None = None
   """Iterations per budget of a teacher or student stage; None: the minutes alone."""
+  stop_at: float | None = None
+  """A teacher or student stage also ends its budget after the same-start evaluation that reaches
+  this (RunConfig.stop_at); None: the budget alone."""
   per_shape: int = 1000
   crossing_seeds: int = RunConfig.crossing_seeds
   set_teacher: tuple[str, ...] = ()
@@ -136,6 +139,8 @@ def resolve_config(out: Path, given: dict, defaults: dict) -> tuple[PipelineConf
     return PipelineConfig(**{k: tuple(v) if k.startswith("set_") else v for k, v in values.items()}), False
   if not isinstance(stored, dict) or stored.get("format") != FORMAT or not isinstance(stored.get("config"), dict):
     raise ApricotError(f"{out / PIPELINE_FILE} is not an apricot pipeline configuration")
+  optional = {"stop_at": None}  # options added since version 1: absent means their default
+  stored["config"] = {**{k: v for k, v in optional.items() if k not in stored["config"]}, **stored["config"]}
   if stored.get("version") != VERSION or set(stored["config"]) != set(fields):
     raise ApricotError(f"{out / PIPELINE_FILE} is of another pipeline version; resume it with that apricot, or "
                        "choose another --out")
@@ -357,9 +362,12 @@ def _train_once(ctx: Context, stage: Stage, folder: Path, runs: list, budget: in
   n = 1 + max((int(p.name[4:]) for p in folder.glob("run_*") if p.name[4:].isdigit()), default=0)
   run_dir, bank = folder / f"run_{n}", ctx.output(f"bank_{stage.name[-1]}", "bank")
   fields = dict(task=stage.task, num_envs=cfg.num_envs, device=ctx.device, max_iterations=cap, seed=cfg.seed,
-                log_dir=str(run_dir), resume=str(latest) if latest else None, bank=str(bank), max_minutes=left)
+                log_dir=str(run_dir), resume=str(latest) if latest else None, bank=str(bank), max_minutes=left,
+                stop_at=cfg.stop_at)
   words = ["apricot", "train", "--task", stage.task, "--num-envs", cfg.num_envs, "--max-iterations", cap,
            "--max-minutes", f"{left:g}", "--seed", cfg.seed, "--log-dir", run_dir, "--bank", bank]
+  if cfg.stop_at is not None:
+    words += ["--stop-at", f"{cfg.stop_at:g}"]
   if stage.kind == "teacher":
     task = get_task(stage.task)
     pose = crossing_seeder(task.crossing_finger, cfg.seed, ctx.device)
