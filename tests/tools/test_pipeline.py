@@ -80,7 +80,9 @@ def test_a_policy_that_never_succeeds_stops_the_pipeline_and_a_second_call_resum
   assert teacher["iterations"] == 1 and teacher["samples"] == 1 * 8 * 8 and teacher["success"] == 0.0
   assert teacher["outputs"]["checkpoint"] == "teacher_a/run_1/model_final.pt"
   assert teacher["commands"][0].startswith("apricot train --task primitive_a --num-envs 8 --max-iterations 1")
-  assert "--set num_steps_per_env=8" in teacher["commands"][0] and teacher["commands"][1].startswith("apricot eval")
+  assert "--set num_steps_per_env=8" in teacher["commands"][0] and teacher["commands"][2].startswith("apricot eval")
+  assert teacher["commands"][1] == (f"apricot export --checkpoint {out}/teacher_a/run_1/model_final.pt --policy "
+                                    f"{out}/teacher_a/policy.pt")
   assert json.loads((out / "teacher_a" / "eval.json").read_text())["worlds"] == 8
   bank = _marker(out, "bank_a")
   assert len(load_bank(out / bank["outputs"]["bank"])) >= 1 and bank["iterations"] is None
@@ -181,6 +183,12 @@ def test_the_whole_flow_to_the_tsne_with_chained_banks_faked(stopped, tmp_path, 
   assert not [p.relative_to(out) for p in out.glob("*/run_*/model_*.pt") if p.stem[6:].isdigit()]
   assert "teacher_b: removed 1 periodic checkpoint (" in text
   assert (out / "teacher_b" / "run_1" / "model_best.pt").is_file()
+  for kind, x in [("teacher", "b"), ("student", "d")]:  # the inference weights of what each stage hands on
+    marker, kept = _marker(out, f"{kind}_{x}"), torch.load(out / f"{kind}_{x}" / "policy.pt", weights_only=True)
+    assert marker["outputs"]["policy"] == f"{kind}_{x}/policy.pt" and "--policy" in marker["commands"][-2]
+    handed = load_checkpoint(out / marker["outputs"]["checkpoint"])
+    assert (kept["stage"], kept["task"], kept["iteration"]) == (kind, f"primitive_{x}", handed["iteration"])
+    assert "critic_state_dict" not in kept and "optimizer_state_dict" not in kept and "curriculum" not in kept
   assert all((out / f"{kind}_{x}" / "run_1" / "model_final.pt").is_file()
              for kind in ("teacher", "student") for x in "bcd")
 

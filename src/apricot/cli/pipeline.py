@@ -26,7 +26,8 @@ def register(sub) -> None:
     description=f"Stages, in order: {', '.join(s.name for s in STAGES)}. Each writes into OUT/STAGE/ and, once "
                 "done, OUT/STAGE/done.json; a later call skips the done stages and resumes at the first other one. "
                 "A teacher or student stage is done when its training has reached its budget once (or --stop-at); "
-                "it then keeps model_best.pt and model_final.pt, not the periodic model_<iteration>.pt. OUT/pipeline.json "
+                "it then keeps model_best.pt and model_final.pt, not the periodic model_<iteration>.pt, and writes "
+                "the inference weights of the one it hands on as OUT/STAGE/policy.pt. OUT/pipeline.json "
                 "holds the configuration (every option below but --device and --more-minutes): a later call with "
                 "other values is refused, options left out take the stored ones. OUT/summary.md and summary.json "
                 "hold the table printed after each stage.")

@@ -7,10 +7,11 @@ Every stage writes into DIR/<stage>/ and, once done, DIR/<stage>/done.json (iter
 wall seconds, success, the equivalent commands); a later call skips every stage that has one, so
 a killed or preempted pipeline loses at most the stage it was in. A teacher or student stage is
 done once its training has reached its budget (--minutes-per-stage, or --max-iterations more
-iterations, or an evaluation that reaches --stop-at); an interrupted one resumes from its last checkpoint with what is left of that
-budget, and --more-minutes STAGE gives a done one another budget while nothing built on it is
-done yet. DIR/pipeline.json holds the configuration, so that one folder never mixes the results
-of two configurations: a call with other options is refused."""
+iterations, or an evaluation that reaches --stop-at), and then writes its policy's inference
+weights as DIR/<stage>/policy.pt; an interrupted one resumes from its last checkpoint with what
+is left of that budget, and --more-minutes STAGE gives a done one another budget while nothing
+built on it is done yet. DIR/pipeline.json holds the configuration, so that one folder never
+mixes the results of two configurations: a call with other options is refused."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ from apricot.errors import ApricotError
 from apricot.eval.halfturn import HalfTurnConfig
 from apricot.eval.starts import bank_worlds, grasp_states
 from apricot.files import describe, save_text
-from apricot.rl.checkpoint import checkpoint_meta, load_checkpoint
+from apricot.rl.checkpoint import checkpoint_meta, inference_weights, load_checkpoint, save_checkpoint
 from apricot.rl.policy import PolicyFile, load_policy
 from apricot.rl.run import RunConfig
 from apricot.rl.run_folder import LOCK_NAME, claim_run_folder
@@ -69,7 +70,7 @@ def _stages() -> tuple[Stage, ...]:
 
 STAGES = _stages()
 TRAINED = tuple(s.name for s in STAGES if s.kind in ("teacher", "student"))
-PIPELINE_FILE, MARKER, RUNS_FILE = "pipeline.json", "done.json", "runs.json"
+PIPELINE_FILE, MARKER, RUNS_FILE, POLICY_FILE = "pipeline.json", "done.json", "runs.json", "policy.pt"
 FORMAT, VERSION = "apricot-pipeline", 1
 NO_ITERATION_CAP = 1_000_000
 """Iterations per budget without --max-iterations: the minutes alone end a stage's training."""
@@ -191,9 +192,9 @@ class Context:
   def rel(self, path: Path) -> str:
     return str(Path(path).relative_to(self.out))
 
-  def command(self, *words) -> str:
-    """A shell line of the command this step is the equivalent of."""
-    extra = ["--device", self.device] if self.device else []
+  def command(self, *words, device: bool = True) -> str:
+    """A shell line of the command this step is the equivalent of (`device`: it takes --device)."""
+    extra = ["--device", self.device] if self.device and device else []
     return shlex.join(str(w) for w in (*words, *extra))
 
 
@@ -313,6 +314,8 @@ def _training(ctx: Context, stage: Stage) -> dict:
   # a resumed run writes a model_best.pt only where it beats the best before it
   chosen = _last_written(folder, runs, "model_best.pt") or latest
   policy = load_policy(chosen)
+  weights = folder / POLICY_FILE  # what `apricot export --policy` writes: small enough to carry off the machine
+  save_checkpoint(weights, inference_weights(policy.ckpt))
   worlds = bank_worlds(str(bank), cfg.eval_envs, cfg.seed, ctx.log)
   json_path = folder / "eval.json"
   report = chain_report([policy], worlds, "bank", ctx.device, cfg.seed, "primitive", YAW_TOLERANCE, json_path, ctx.log)
@@ -325,8 +328,9 @@ def _training(ctx: Context, stage: Stage) -> dict:
           "wall_seconds": sum(r["seconds"] for r in runs) + time.time() - t0,
           "success": report["primitives"][0]["success_rate"],
           "notes": f"{len(runs)} run{'s' * (len(runs) > 1)}" + (f", {rounds} budgets" if rounds > 1 else "") + picked,
-          "outputs": {"checkpoint": ctx.rel(chosen), "eval": ctx.rel(json_path)},
+          "outputs": {"checkpoint": ctx.rel(chosen), "policy": ctx.rel(weights), "eval": ctx.rel(json_path)},
           "commands": [r["command"] for r in runs] + [
+            ctx.command("apricot", "export", "--checkpoint", chosen, "--policy", weights, device=False),
             ctx.command("apricot", "eval", "--checkpoint", chosen, "--bank", bank, "--num-envs", cfg.eval_envs,
                         "--seed", cfg.seed, "--json", json_path)]}
 
