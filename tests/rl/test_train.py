@@ -243,6 +243,8 @@ def test_chain_refuses_the_wrong_order(teacher, tmp_path, bank_file):
   (["--task", "primitive_a", "--set", "reward.c_term=high"], "expected a float (now 0.1), got 'high'"),
   (["--task", "primitive_a", "--set", "num_steps_per_env"], "--set expects KEY=VALUE"),
   (["--task", "primitive_a", "--matmul", "bf16"], "invalid choice: 'bf16'"),
+  (["--task", "primitive_a", "--stop-at", "0.9", "--eval-interval", "0"],
+   "--stop-at is judged by the same-start evaluations, which --eval-interval 0 turns off"),
   (["--task", "primitive_a", "--stage", "student", "--teacher", __file__, "--set", "history=2.5"],
    "expected a int (now 30), got 2.5"),
 ])

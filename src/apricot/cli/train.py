@@ -58,8 +58,6 @@ def run(args) -> None:
     train_student(StudentRunConfig(**fields, teacher=args.teacher, config=student_cfg), log=log,
                   overwrite=args.overwrite)
     return
-  if args.stop_at is not None and not args.eval_interval:
-    raise ApricotError("--stop-at is judged by the same-start evaluations, which --eval-interval 0 turns off")
   run_cfg = RunConfig(**fields, curriculum=args.curriculum == "on", own_share=args.own_share,
                       crossing_seeds=args.crossing_seeds, eval_interval=args.eval_interval)
   pose = crossing_seeder(get_task(args.task).crossing_finger, args.seed, args.device)

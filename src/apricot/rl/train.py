@@ -297,6 +297,8 @@ def train(args: RunConfig, log=print, overwrite: bool = False,
   `make_starts()` makes the task's starts when no bank file is given (B–D: chained from the
   shipped policies); they are saved in the log dir as bank_TASK.npz."""
   validate_distributed_env()
+  if args.stop_at is not None and not args.eval_interval:
+    raise ApricotError("--stop-at is judged by the same-start evaluations, which --eval-interval 0 turns off")
   rank, local_rank, world = distributed_rank()
   if world > 1:
     if args.device is not None and args.device.startswith("cuda"):
