@@ -28,7 +28,9 @@ Per world:
   desired    the primitive's desired contact-state (desired_contact_state): the crossing
              finger F touches with its middle or distal link, its tip is past the mid-plane
              (side_F · start_side_F < 0) and below the upper surface, measured from the tip's
-             surface (dz_F > r_F); the three other fingers touch; order_ok.
+             surface (dz_F > r_F); the three other fingers touch, each still on its start side
+             (the graph's next node is an arrangement of sides: a finger walked around the
+             object's end reaches another); order_ok.
 
 The crossing finger's stage, from where it is now (stage_out, 0..3):
   over_top  = dz_F < 0 and the tip's (x, y) is inside the top outline,
@@ -165,12 +167,13 @@ def clockwise_order_ok(p_t: wp.vec3, p_i: wp.vec3, p_m: wp.vec3, p_r: wp.vec3) -
 
 
 @wp.func
-def desired_contact_state(others_touch: int, f_touch: int, order_ok: int, side_f: float, start_side_f: float,
-                          dz_f: float, radius_f: float) -> int:
+def desired_contact_state(others_touch: int, others_home: int, f_touch: int, order_ok: int, side_f: float,
+                          start_side_f: float, dz_f: float, radius_f: float) -> int:
   """The primitive's goal: F touches with its middle or distal link, its tip is past the
-  mid-plane and wholly below the upper surface, the three other fingers touch, and the
-  fingers are in clockwise order."""
-  if others_touch != 0 and f_touch != 0 and order_ok != 0 and side_f * start_side_f < 0.0 and dz_f > radius_f:
+  mid-plane and wholly below the upper surface, the three other fingers touch on their start
+  sides, and the fingers are in clockwise order."""
+  if (others_touch != 0 and others_home != 0 and f_touch != 0 and order_ok != 0 and side_f * start_side_f < 0.0
+      and dz_f > radius_f):
     return 1
   return 0
 
@@ -471,13 +474,17 @@ def _contact_state(
   stage[worldid] = progress
 
   others = int(1)
+  home = int(1)
   for f in range(NUM_FINGERS):
-    if f != fing and touch[worldid, f] == 0:
-      others = 0
+    if f != fing:
+      if touch[worldid, f] == 0:
+        others = 0
+      if side[worldid, f] * start_side[worldid, f] < 0.0:
+        home = 0
   f_touch = int(0)
   if link_contact[worldid, LINKS_PER_FINGER * fing + 1] != 0 or link_contact[worldid, LINKS_PER_FINGER * fing + 2] != 0:
     f_touch = 1
-  want = desired_contact_state(others, f_touch, ok, side_f, start_f, dz_f, tip_radius[fing])
+  want = desired_contact_state(others, home, f_touch, ok, side_f, start_f, dz_f, tip_radius[fing])
   desired[worldid] = want
   stage_out[worldid] = stage_now(progress, over_top, far_side, want)
 

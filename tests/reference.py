@@ -383,9 +383,10 @@ def contact_state(object_body, tip_sites, tip_radius, crossing_finger, half_exte
   highest[(highest == 1) & far_side] = 2
   out["stage"] = highest
   others = np.delete(touch, f, axis=1).all(axis=1)
+  home = (np.delete(out["side"] * np.asarray(start_side, np.float64), f, axis=1) > 0).all(axis=1)
   f_touch = links[:, f, 1] | links[:, f, 2]  # the middle or distal link, not the proximal one
   below = dz_f > radius[0, f]  # the tip's surface below the upper surface
-  desired = (others & (f_touch != 0) & (out["order_ok"] == 1) & opposite & below).astype(np.int32)
+  desired = (others & home & (f_touch != 0) & (out["order_ok"] == 1) & opposite & below).astype(np.int32)
   out["desired"] = desired
   now = np.where(over_top, 1, np.where(far_side & (highest >= 1), np.where(desired == 1, 3, 2), 0))
   out["stage_out"] = now.astype(np.int32)

@@ -1,7 +1,7 @@
 """The crossing finger's stage now and the desired contact-state (kernels/contact_state.py) on
 hand-built worlds: a finger lying across the top face, one that comes back to its start side,
 one down the far side touching with one link or another, its tip's surface below the top or
-not, and one that reaches the far side without ever going over the top. Every world is also
+not, or with another finger walked around to the far side, and one that reaches the far side without ever going over the top. Every world is also
 checked against tests/reference.py, and the reward (kernels/reward.py) is launched on the
 contact-state's outputs where the stage decides what it pays.
 
@@ -173,6 +173,30 @@ def test_down_the_far_side_is_attached_only_with_the_middle_or_distal_link_below
         msg(label, "the tip sphere cuts the plane of the top")
 
 
+@pytest.mark.parametrize("f", [3, 1])
+def test_another_finger_on_the_far_side_is_not_desired(f):
+  """F attached down the far side, the others touching, in clockwise order, but the thumb walked
+  around the object's end to the other side of the mid-plane: the contact-state is another node
+  of the graph, so stage 2, not desired; at the same end on its own side it stays desired."""
+  rng = rng_for(f"thumb_around{f}")
+  s, tips, s0, g, z0 = _start(rng, f)
+  a = s.a.astype(np.float64)
+  y = tips[:, f, 1].copy()
+  _place(tips, f, -s0 * 0.3 * a[:, 0], y, a[:, 2] + 0.01)
+  assert np.all(s.step(tips, 0.1, (1, 1, 1, 1))[2]["stage_out"] == 1), msg("over the top")
+  _place(tips, f, -s0 * g, y, z0)
+  thumb_home = np.sign(tips[:, 0, 0])
+  for label, side, now in (("the thumb at the end, its own side", thumb_home, 3),
+                           ("the thumb around the end, the other side", -thumb_home, 2)):
+    _place(tips, 0, side * 0.3 * a[:, 0], a[:, 1] + s.tip_radius[0], z0)
+    d, links, got = s.step(tips, 0.1, EVERYONE)
+    assert np.all(got["all_touch"] == 1) and np.all(got["order_ok"] == 1), msg(label, "touching, in order")
+    assert np.all(got["side"][:, 0] == side), msg(label, "the thumb's side", got["side"][:, 0])
+    assert np.all(got["stage_out"] == now) and np.all(got["desired"] == int(now == 3)), \
+      msg(label, "stage now", got["stage_out"], "desired", got["desired"])
+    _reference(s, d, links, np.full(s.nw, 2), got)
+
+
 def test_tip_surface_level_with_the_top_is_not_desired():
   """Identity pose, exact floats: down the far side with dz_F == r_F exactly is stage 2 (the
   tip's surface touches the plane, not below it); one float32 step lower it is stage 3."""
@@ -192,7 +216,7 @@ def test_tip_surface_level_with_the_top_is_not_desired():
   radius = np.array([0.009, 0.008, 0.0085, r_f])
   links = np.ones((nw, 12), np.int32)
   links[:, 3 * f:3 * f + 2] = 0  # F: the distal link only
-  start_side = np.ones((nw, 4), np.float32)
+  start_side = np.tile(np.array([-1.0, 1.0, 1.0, 1.0], np.float32), (nw, 1))  # the others where they are; F from +x
   got = launch_contact_state(data, a, eps, radius, links, start_side, _arr(np.ones(nw, np.int32), int), f)
   assert got["dz"][0, f] == r_f and got["dz"][1, f] > r_f, msg("dz_F", got["dz"][:, f])
   np.testing.assert_array_equal(got["order_ok"], 1, err_msg=msg("order"))
