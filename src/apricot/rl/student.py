@@ -483,6 +483,8 @@ def build_runner(args: StudentRunConfig, log=print, overwrite: bool = False) -> 
       raise ApricotError(f"the checkpoint is at iteration {resume['iteration']}; --max-iterations "
                          f"{args.max_iterations} leaves nothing to train")
   validate_student_config(dataclasses.asdict(cfg))
+  if args.stop_at is not None and not cfg.eval_interval:
+    raise ApricotError("--stop-at is judged by the same-start evaluations, which eval_interval=0 turns off")
   bank = obtain_bank(task, args.bank, args.num_envs, args.device, args.seed, log) if args.bank else None
   log_dir = Path(args.log_dir or f"runs/{task.name}_student/{time.strftime('%Y%m%d-%H%M%S')}")
   folder = claim_run_folder(log_dir, overwrite, {"--resume": args.resume, "--teacher": args.teacher,
