@@ -1,9 +1,10 @@
 """The crossing finger's stage now and the desired contact-state (kernels/contact_state.py) on
 hand-built worlds: a finger lying across the top face, one that comes back to its start side,
-one down the far side touching with one link or another, its tip's surface below the top or
-not, or with another finger walked around to the far side, and one that reaches the far side
-without ever going over the top. Every world is also checked against tests/reference.py, and the reward (kernels/reward.py) is launched on the
-contact-state's outputs where the stage decides what it pays.
+one down the far side touching with one link or another, its tip's surface below the top or not,
+or with another finger walked around to the far side, and one that reaches the far side without
+ever going over the top. Every world is also checked against tests/reference.py, and the reward
+(kernels/reward.py) is launched on the contact-state's outputs where the stage decides what it
+pays.
 
 Random shapes and poses are fresh every run: the seed is drawn per run (override with
 APRICOT_TEST_SEED) and printed in every assertion message.
