@@ -40,15 +40,18 @@ finger is at this step: 0 not crossing, 1 over the top, 2 down the far side, 3 a
   r_load = -N_L (s = 3), else 0: the normal force [N] the finger L = next_finger (the one the next
            primitive lifts first) presses the object with (contact_state's finger_forces),
            charged once F is attached.
-  r_span = -g_L (s = 3), else 0: how far [m], along the object's long axis y, the fingers on L's
-           side of the mid-plane other than L lie outside the span of the tips on the other side
-           (sum of max(y - y_max, y_min - y, 0)), plus how far the object's centre (y = 0) lies
-           outside the span of the tips other than L shrunk by span_margin (1 cm) at each end:
-           with L lifted, a thumb beyond the span of the two fingers it presses against turns the
-           object about the nearer one, and fingers all on one side of the centre let it tip.
-           With mates_margin = c > 0, also max(|y| - c, 0) for each of those side-mates of L: the
-           thumb left alone opposite the middle and ring fingers presses the object against the
-           nearer of the two; far from the centre, the object turns about that pinch.
+  r_span = -g_L (s = 3), else 0: with L lifted, two of the three fingers that stay are on one side
+           of the mid-plane and one, the lone finger, on the other (L's side-mate where L shares
+           its side with one of them, as the thumb after primitive_c; the finger opposite L and
+           its two side-mates, as the ring finger after primitive_b): how far [m], along the
+           object's long axis y, the lone finger lies outside the span of the two opposite it
+           (max(y - y_max, y_min - y, 0)), plus how far the object's centre (y = 0) lies outside
+           the span of the three shrunk by span_margin (1 cm) at each end: a lone finger beyond
+           the span of the two it presses against turns the object about the nearer one, and
+           fingers all on one side of the centre let it tip; three on one side: the centre alone.
+           With mates_margin = c > 0, also max(|y| - c, 0) for the lone finger: alone opposite
+           the middle and ring fingers, the thumb presses the object against the nearer of the
+           two; far from the centre, the object turns about that pinch.
            With span_bonus = B > 0, r_span = max(B - g_L, 0) (s = 3) instead: a bonus for the grasp
            handed over, never a cost of being attached; as a cost large enough to move the thumb,
            primitive_c learning from scratch stayed down the far side rather than attach (run GX1).
@@ -311,29 +314,37 @@ def heading_error(heading: float, target: float) -> float:
 def span_gap(nxt: int, margin: float, mates: float, tip_sites: wp.array(dtype=int), obj_pos: wp.vec3,
              obj_mat: wp.mat33, site_xpos: wp.array2d(dtype=wp.vec3), side: wp.array2d(dtype=float),
              worldid: int) -> float:
-  """r_span's g_L (module docstring): along the object's y, how far the tips on finger nxt's side
-  (contact_state's side) other than nxt lie outside the span of the tips on the other side, plus
-  how far the object's centre lies outside the span of the tips other than nxt, shrunk by margin,
-  and (mates > 0) how far the tips on nxt's side but nxt lie more than mates from the centre."""
+  """r_span's g_L (module docstring): along the object's y, with finger nxt lifted, how far the
+  lone finger (the one of the three that stay alone on its side of the mid-plane, contact_state's
+  side) lies outside the span of the two opposite it, plus how far the object's centre lies
+  outside the span of the three, shrunk by margin, and (mates > 0) how far the lone finger lies
+  more than mates from the centre."""
   rot = wp.transpose(obj_mat)
   y = wp.vec4()
-  y_min, y_max = float(1.0e9), float(-1.0e9)  # the other side's span
+  mine = int(0)  # the fingers that stay on nxt's side
   rest_min, rest_max = float(1.0e9), float(-1.0e9)  # the span of the fingers that stay
   for f in range(4):
     y[f] = (rot @ (site_xpos[worldid, tip_sites[f]] - obj_pos))[1]
-    if side[worldid, f] != side[worldid, nxt]:
-      y_min = wp.min(y_min, y[f])
-      y_max = wp.max(y_max, y[f])
     if f != nxt:
       rest_min = wp.min(rest_min, y[f])
       rest_max = wp.max(rest_max, y[f])
-  gap = float(0.0)
+      if side[worldid, f] == side[worldid, nxt]:
+        mine = mine + 1
+  lone = int(-1)
+  pair_min, pair_max = float(1.0e9), float(-1.0e9)
   for f in range(4):
-    if f != nxt and side[worldid, f] == side[worldid, nxt]:
-      if y_min <= y_max:
-        gap = gap + wp.max(wp.max(y[f] - y_max, y_min - y[f]), 0.0)
-      if mates > 0.0:  # the lone finger opposite the other side's pair near the centre, so that both share its force
-        gap = gap + wp.max(wp.abs(y[f]) - mates, 0.0)
+    if f != nxt:
+      on_mine = side[worldid, f] == side[worldid, nxt]
+      if (mine == 1 and on_mine) or (mine == 2 and not on_mine):
+        lone = f
+      else:
+        pair_min = wp.min(pair_min, y[f])
+        pair_max = wp.max(pair_max, y[f])
+  gap = float(0.0)
+  if lone >= 0:  # three on one side hold nothing against each other: no lone finger to place
+    gap = wp.max(wp.max(y[lone] - pair_max, pair_min - y[lone]), 0.0)
+    if mates > 0.0:  # near the centre, so that the pair shares its force
+      gap = gap + wp.max(wp.abs(y[lone]) - mates, 0.0)
   # the object's centre (y = 0) at least margin inside the span of the fingers that stay
   return gap + wp.max(wp.max(rest_min + margin, margin - rest_max), 0.0)
 

@@ -443,21 +443,26 @@ def reward(params: dict, crossing_finger, obj_pos, obj_mat, init_pos, init_mat, 
   # r_load: once F is attached, the normal force of the next primitive's finger (none where next_finger < 0)
   lf = int(P["next_finger"])
   r_load = np.where(s == 3, -finger_force[:, lf], 0.0) if lf >= 0 else np.zeros(nw)
-  # r_span: once F is attached, how far along y the fingers on L's side (but L) lie outside the other side's span,
-  # and the object's centre outside the span of the fingers but L, shrunk by the margin
+  # r_span: once F is attached, with L lifted, how far along y the lone finger of the three that stay (alone on
+  # its side) lies outside the span of the two opposite it, and the object's centre outside the span of the
+  # three, shrunk by the margin
   r_span = np.zeros(nw)
   if lf >= 0:
     for w in range(nw):
       y = [to_object_frame(tips[w, g], obj_pos[w], obj_mat[w]) for g in range(4)]
-      mine = [g for g in range(4) if (y[g][0] >= 0) == (y[lf][0] >= 0)]
-      other = [y[g][1] for g in range(4) if g not in mine]
-      stay = [y[g][1] for g in range(4) if g != lf]
+      stay = [g for g in range(4) if g != lf]
+      mine = [g for g in stay if (y[g][0] >= 0) == (y[lf][0] >= 0)]
+      theirs = [g for g in stay if g not in mine]
+      lone = mine if len(mine) == 1 else theirs if len(theirs) == 1 else []
       if s[w] == 3:
-        side = sum(max(y[g][1] - max(other), min(other) - y[g][1], 0.0) for g in mine if g != lf) if other else 0.0
-        centre = max(min(stay) + P["span_margin"], P["span_margin"] - max(stay), 0.0)
-        c, bonus = P["mates_margin"], P["span_bonus"]
-        mates = sum(max(abs(y[g][1]) - c, 0.0) for g in mine if g != lf) if c > 0.0 else 0.0
-        gap = side + centre + mates
+        side, mates, c = 0.0, 0.0, P["mates_margin"]
+        for g in lone:
+          pair = [y[h][1] for h in stay if h != g]
+          side = max(y[g][1] - max(pair), min(pair) - y[g][1], 0.0)
+          mates = max(abs(y[g][1]) - c, 0.0) if c > 0.0 else 0.0
+        ys = [y[g][1] for g in stay]
+        centre = max(min(ys) + P["span_margin"], P["span_margin"] - max(ys), 0.0)
+        gap, bonus = side + centre + mates, P["span_bonus"]
         r_span[w] = max(bonus - gap, 0.0) if bonus > 0.0 else -gap
   cause = ((disp > P["drop_distance"]).astype(np.int32) * 1 + (theta_held > P["theta1"]).astype(np.int32) * 2
            + (np.abs(roll) > P["theta2"]).astype(np.int32) * 4)

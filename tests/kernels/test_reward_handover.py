@@ -156,6 +156,32 @@ def test_r_span_charges_the_next_fingers_side_mates_outside_the_other_sides_span
       assert np.all(got["terms"][inputs[4] != 3, k] == 0.0), msg(nxt, f, "charged before attaching")
 
 
+def test_r_span_places_the_lone_finger_opposite_the_next_fingers_side():
+  """Hand-built, with M next after primitive_b (T, I and M on one side, R alone on the other): the
+  lone ring finger is placed within the span of T and I, not T and I at the ring finger. R at
+  -12 mm, I and T at 18 and 62 mm: 30 mm (the old reading, T and I from R: 104 mm); R at 5 mm
+  between I at -15 and T at 40 mm: nothing; R at 30 mm inside I 18 and T 62 mm: the centre's
+  28 mm alone; mates_margin 15 mm adds how far R lies beyond 15 mm of the centre (0, 0, 15 mm)."""
+  rng = rng_for("r_span_lone")
+  k = rw.TERM_NAMES.index("span")
+  inputs = list(random_reward_inputs(rng, 3))
+  inputs[4] = np.array([3, 3, 3])
+  y = np.array([[62.0, 18.0, -20.0, -12.0], [40.0, -15.0, -20.0, 5.0], [62.0, 18.0, -20.0, 30.0]]) / 1000
+  x = np.array([[15.0, 20.0, 18.0, -21.0]] * 3) / 1000
+  obj_pos = inputs[0][:, OBJECT_BODY].astype(np.float64)
+  obj_mat = inputs[1][:, OBJECT_BODY].astype(np.float64)
+  inputs[11] = tip_sites_around(rng, obj_pos, obj_mat, y, x)
+  w = 2.0
+  got = launch_reward(rw.params_abc(w_span=w, next_finger=2.0), 0, *inputs)["terms"][:, k]
+  np.testing.assert_allclose(got, -w * np.array([0.030, 0.0, 0.028]), atol=2e-6,
+                             err_msg=msg("hand-built r_span after primitive_b", got))
+  mates = launch_reward(rw.params_abc(w_span=w, next_finger=2.0, mates_margin=0.015), 0, *inputs)["terms"][:, k]
+  np.testing.assert_allclose(mates, -w * np.array([0.030, 0.0, 0.028 + 0.015]), atol=2e-6,
+                             err_msg=msg("hand-built r_span after primitive_b, R within 15 mm of the centre", mates))
+  P = {**ref.table_params("abc"), "w_span": w, "next_finger": 2}
+  np.testing.assert_allclose(reference_reward(P, 0, *inputs)["terms"][:, k], got, atol=2e-6, err_msg=msg("reference"))
+
+
 def test_r_load_charges_the_next_fingers_force_once_attached():
   """w_load r_load = -w_load N_L at s = 3 for L = next_finger, nothing at s < 3 or with L = -1, every
   other term unchanged; against the reference on random worlds for every L and crossing finger."""
