@@ -258,6 +258,9 @@ def test_another_configuration_is_refused_naming_every_differing_key(tmp_path, c
   (["--set-teacher", "algorithm.no_such_key=1"], "no_such_key", False),
   (["--set-student", "learning_rate=fast"], "learning_rate", False),
   (["--stop-at", "1.5"], "expected a share in (0, 1], got 1.5", False),
+  (["--set-teacher", "e:reward.w_span=2"], "a prefix names the primitive it is for", False),
+  (["--set-teacher", "b:reward.no_such_key=2"], "no_such_key", False),
+  (["--set-student", "d:loss=neither"], "loss", False),
 ])
 def test_bad_input_is_one_line_and_changes_nothing(tmp_path, capsys, args, message, stored):
   """Checked before the folder is created or touched."""
@@ -269,6 +272,15 @@ def test_bad_input_is_one_line_and_changes_nothing(tmp_path, capsys, args, messa
   err = capsys.readouterr().err.strip().splitlines()
   assert len(err) == 1 and message in err[0], err
   assert sorted(p.name for p in out.iterdir()) == ["pipeline.json"] if stored else not out.exists()
+
+
+def test_a_prefixed_set_reaches_its_primitive_alone():
+  cfg = pipeline.PipelineConfig(num_envs=8, eval_envs=8, set_teacher=("reward.w_det=10.0", "b:reward.w_span=2.0"),
+                                set_student=("c:loss=both", "learning_rate=1e-3"))
+  assert cfg.teacher_overrides("primitive_b") == ("reward.w_det=10.0", "reward.w_span=2.0")
+  assert cfg.teacher_overrides("primitive_c") == ("reward.w_det=10.0",)
+  assert cfg.student_config("primitive_c").loss == "both" and cfg.student_config("primitive_c").learning_rate == 1e-3
+  assert cfg.student_config("primitive_d").loss == "latent"
 
 
 def test_a_pipeline_stored_before_stop_at_resumes_without_it(tmp_path):

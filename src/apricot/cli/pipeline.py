@@ -55,11 +55,11 @@ def register(sub) -> None:
                       f"{PipelineConfig.crossing_seeds})")
   p.add_argument("--seed", type=seed, default=None, help="seed of every stage (default 0)")
   p.add_argument("--set-teacher", action="append", metavar="KEY=VALUE", default=None,
-                 help="a --set of apricot train for every teacher (repeatable; reward.w_det=10.0, "
-                      "num_steps_per_env=32 ...)")
+                 help="a --set of apricot train for every teacher, or for one primitive's with a prefix "
+                      "(repeatable; reward.w_det=10.0, num_steps_per_env=32, b:reward.w_span=2 ...)")
   p.add_argument("--set-student", action="append", metavar="KEY=VALUE", default=None,
-                 help="a StudentConfig field for every student, over each task's defaults (repeatable; "
-                      "learning_rate=1e-3 ...)")
+                 help="a StudentConfig field for every student, over each task's defaults, or for one "
+                      "primitive's with a prefix (repeatable; learning_rate=1e-3, c:loss=both ...)")
   p.add_argument("--more-minutes", choices=TRAINED, default=None, metavar="STAGE",
                  help="give a done teacher or student stage another budget (resuming its last checkpoint), "
                       "then run the stages after it; refused once a stage built on it is done")

@@ -95,17 +95,42 @@ class PipelineConfig:
   per_shape: int = 1000
   crossing_seeds: int = RunConfig.crossing_seeds
   set_teacher: tuple[str, ...] = ()
+  """--set of every teacher, or of primitive_X's alone where prefixed "X:" (b:reward.w_span=2)."""
   set_student: tuple[str, ...] = ()
+  """--set of every student, or of primitive_X's alone where prefixed "X:"."""
+
+  def teacher_overrides(self, task: str) -> tuple[str, ...]:
+    """The --set-teacher entries that apply to task's teacher, prefixes removed."""
+    return for_primitive(self.set_teacher, task, "--set-teacher")
+
+  def student_overrides(self, task: str) -> tuple[str, ...]:
+    return for_primitive(self.set_student, task, "--set-student")
 
   def student_config(self, task: str) -> StudentConfig:
     """The task's student defaults with --set-student applied, checked."""
-    return task_student_config(task, self.set_student)
+    return task_student_config(task, self.student_overrides(task))
 
   def check(self) -> None:
     """Every --set of every teacher and student, before anything is simulated."""
     for x in "abcd":
-      validate_task(apply_to_task(get_task(f"primitive_{x}"), self.set_teacher), self.num_envs)
+      validate_task(apply_to_task(get_task(f"primitive_{x}"), self.teacher_overrides(f"primitive_{x}")),
+                    self.num_envs)
       self.student_config(f"primitive_{x}")  # checks the values
+
+
+def for_primitive(overrides: tuple[str, ...], task: str, option: str) -> tuple[str, ...]:
+  """The entries of a --set-teacher or --set-student list that apply to task: the plain ones, and
+  those prefixed with its letter ("c:KEY=VALUE" for primitive_c), without the prefix."""
+  picked = []
+  for kv in overrides:
+    if len(kv) > 1 and kv[1] == ":":
+      if kv[0] not in ("a", "b", "c", "d"):
+        raise ApricotError(f"{option} {kv}: a prefix names the primitive it is for, a:, b:, c: or d:")
+      if task == f"primitive_{kv[0]}":
+        picked.append(kv[2:])
+    else:
+      picked.append(kv)
+  return tuple(picked)
 
 
 def flag(key: str) -> str:
@@ -375,9 +400,10 @@ def _train_once(ctx: Context, stage: Stage, folder: Path, runs: list, budget: in
   if stage.kind == "teacher":
     task = get_task(stage.task)
     pose = crossing_seeder(task.crossing_finger, cfg.seed, ctx.device)
-    teacher_cfg = RunConfig(**fields, overrides=cfg.set_teacher, crossing_seeds=cfg.crossing_seeds)
+    overrides = cfg.teacher_overrides(stage.task)
+    teacher_cfg = RunConfig(**fields, overrides=overrides, crossing_seeds=cfg.crossing_seeds)
     work = lambda: train(teacher_cfg, log=ctx.log, pose_crossings=pose)  # noqa: E731
-    words += [w for kv in cfg.set_teacher for w in ("--set", kv)]
+    words += [w for kv in overrides for w in ("--set", kv)]
     if cfg.crossing_seeds != RunConfig.crossing_seeds:
       words += ["--crossing-seeds", cfg.crossing_seeds]
   else:
@@ -386,7 +412,7 @@ def _train_once(ctx: Context, stage: Stage, folder: Path, runs: list, budget: in
     work = lambda: train_student(student_cfg, log=ctx.log)  # noqa: E731
     words[4:4] = ["--stage", "student", "--teacher", teacher]
     if latest is None:  # a resumed student keeps its checkpoint's hyperparameters
-      words += [w for kv in cfg.set_student for w in ("--set", kv)]
+      words += [w for kv in cfg.student_overrides(stage.task) for w in ("--set", kv)]
   if latest:
     words += ["--resume", latest]
   record = {"dir": run_dir.name, "round": budget, "from_iteration": at, "seconds": 0.0, "ended": "running",
