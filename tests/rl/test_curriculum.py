@@ -28,7 +28,8 @@ def fake_env(n: int = 8, capacity: int = 16):
                         qpos=torch.arange(n * 5, dtype=torch.float32).reshape(n, 5), qvel=torch.ones(n, 4),
                         ctrl=torch.full((n, 3), 2.0), contacts=torch.zeros(n, 12, dtype=torch.int32)),
     dones=torch.zeros(n, dtype=torch.int32), terminated=torch.zeros(n, dtype=torch.int32),
-    touch=torch.ones(n, 4, dtype=torch.int32), side=torch.ones(n, 4), start_side=-torch.ones(n, 4),
+    touch=torch.ones(n, 4, dtype=torch.int32), side=torch.full((n, 4), -1.0).index_fill_(1, torch.tensor([R]), 1.0),
+    start_side=-torch.ones(n, 4),  # the crossing finger R past the mid-plane, the others on their start sides
     stage=torch.zeros(n, dtype=torch.int32), order_ok=torch.ones(n, dtype=torch.int32),
     dz=torch.linspace(0.001, 0.008, n).unsqueeze(1).repeat(1, 4),
     episode_stats=SimpleNamespace(row_episodes=torch.zeros(10 + capacity), row_successes=torch.zeros(10 + capacity)),
@@ -37,11 +38,12 @@ def fake_env(n: int = 8, capacity: int = 16):
 
 
 def test_harvest_keeps_only_held_crossing_states_of_the_right_stage_and_side():
-  env, calls = fake_env(9)
+  env, calls = fake_env(10)
   cur = Curriculum(env, CurriculumConfig(capacity=16, refresh_every=1, harvest_probability=1.0, own_share=0.4,
                                          intake=1.0))
   assert env.step_hooks == [cur.harvest]
-  env.stage[:] = torch.tensor([1, 1, 2, 2, 2, 2, 0, 2, 2], dtype=torch.int32)
+  env.stage[:] = torch.tensor([1, 1, 2, 2, 2, 2, 0, 2, 2, 2], dtype=torch.int32)
+  env.side[9, 0] = 1.0  # the thumb walked around the object's end to the far side: a dead end
   env.order_ok[8] = 0  # down the far side past a neighbour (out of clockwise order): a dead end
   env.side[1, R] = -1.0  # world 1: over the top, but still on its start side (not past the mid-plane)
   env.dones[3] = 1  # ended this step: its state is already the next episode's start

@@ -130,12 +130,14 @@ class Curriculum:
 
   def harvest(self, env: ApricotEnv) -> None:
     """Keep this step's crossing states with the object held: not ended this step, not
-    terminated, the three other fingers touching; over the top past the mid-plane, or down the
-    far side with the tips clockwise T, I, M, R (out of that order no attach ends the primitive).
-    (Done worlds already hold their next start; their state is not this step's.) The tip's depth
-    below the upper surface goes with the state."""
+    terminated, the three other fingers touching, each on its start side (one walked around the
+    object's end leaves no attach that ends the primitive); over the top past the mid-plane, or
+    down the far side with the tips clockwise T, I, M, R (out of that order neither). (Done worlds
+    already hold their next start; their state is not this step's.) The tip's depth below the
+    upper surface goes with the state."""
     f = self.finger
-    held = (env.dones == 0) & (env.terminated == 0) & (env.touch[:, self.others] != 0).all(dim=1)
+    home = (env.side[:, self.others] * env.start_side[:, self.others] > 0).all(dim=1)
+    held = (env.dones == 0) & (env.terminated == 0) & (env.touch[:, self.others] != 0).all(dim=1) & home
     past = env.side[:, f] * env.start_side[:, f] < 0
     kinds = torch.stack([held & (env.stage == 1) & past, held & (env.stage == 2) & (env.order_ok != 0)], dim=1)
     draw = torch.rand(kinds.shape, generator=self.generator, device=env.device) < self.cfg.harvest_probability
