@@ -5,6 +5,7 @@ end to end with 1-iteration checkpoints, plus bad input (one line, exit 2, no fi
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import subprocess
@@ -13,6 +14,7 @@ import sys
 import mujoco
 import numpy as np
 import pytest
+import torch
 import warp as wp
 
 from apricot.cli import main
@@ -207,6 +209,9 @@ def test_host_fingertips_match_the_batched_simulator(bank_report):
   mjm, sites, oq = ev.model_info()
   got = ht.tips_in_object_frame(mjm, sites, oq, s.qpos.numpy().astype(np.float64))
   assert np.allclose(got, want, atol=2e-5)
+  env.step(torch.zeros(4, env.num_actions))  # the contact-state kernel's sides, after a step that resets no world
+  assert not env.dones.any() and np.array_equal(ev.tip_sides(s.qpos.numpy()), env.side.numpy())
+  assert set(np.unique(env.side.numpy())) == {-1.0, 1.0}
 
 
 # -- the chain carries each world on -------------------------------------------------------
@@ -264,6 +269,15 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
   assert report["chain"]["survived"] == 1  # world 0; 2 fails in B (2nd of 0, 2, 4, 6), 4 in C (2nd of 0, 4)
   assert report["per_world"]["failed_at"][:5] == [None, "primitive_a", "primitive_b", "primitive_a", "primitive_c"]
   assert [p["started"] for p in report["primitives"]] == [8, 4, 2, 1]
+  # world 2 missed primitive_b's contact-state with the ring finger gone round to its other side
+  alt = dataclasses.replace(run, moved=np.zeros_like(run.moved), terminated=run.terminated.copy(),
+                            broken=run.broken.copy())
+  alt.terminated[1, 2] = alt.broken[1, 2] = False
+  alt.moved[1, 2, 3] = alt.moved[1, 2, 0] = True  # the thumb, primitive_b's own crossing finger, does not count
+  summary = ev.summarize(alt, "chain", ht.HalfTurnConfig(), policies)
+  assert summary["primitives"][1]["not_reached_moved"] == {"I": 0, "M": 0, "R": 1}
+  assert "on the other side of the mid-plane than they began (not the desired contact-state): R 1" in \
+    ev.format_report(summary)
 
 
 @pytest.mark.slow

@@ -24,6 +24,7 @@ from apricot.errors import ApricotError
 from apricot.eval import rollout
 from apricot.eval.halfturn import (HALF_TURN_CHECKS, HalfTurnConfig, finger_touch, half_turn_checks, passes_all,
                                    tilt_between, tips_in_object_frame, yaw_between)
+from apricot.kernels.contact_state import FINGER_NAMES
 from apricot.rl.policy import Actor, PolicyFile
 from apricot.sim.bank import Bank
 from apricot.sim.scene import OBJECT_BODY, TIP_SITES, compile_scene
@@ -52,6 +53,7 @@ class ChainRun:
   cause: np.ndarray  # (k, n) bits
   broken: np.ndarray  # (k, n)
   highest_stage: np.ndarray  # (k, n): the crossing finger's highest stage over the episode
+  moved: np.ndarray  # (k, n, 4): the finger ended the episode on the other side of the mid-plane than it began
   pointing: np.ndarray  # (k, n, 4): mean pointing angles [rad] of T, I, M, R over the episode
   tilt: np.ndarray  # (k, n): the object's tilt [rad] from the chain's start at the end of the episode
   shift: np.ndarray  # (k, n): the object's distance [m] from where it was at the chain's start, then
@@ -73,8 +75,8 @@ class ChainRun:
     return ChainRun(tasks=first.tasks, require_success=first.require_success, **cat)
 
 
-_STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken", "highest_stage", "pointing", "tilt", "shift",
-                 "turn")
+_STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken", "highest_stage", "moved", "pointing", "tilt",
+                 "shift", "turn")
 
 
 def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step=None, log=None) -> ChainRun:
@@ -82,7 +84,7 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
   docstring. on_step(env, world_ids, ended_now) after every step; True stops the run."""
   n, k = len(bank), len(policies)
   stage = {f: np.zeros((k, n), dtype=np.int32 if f in ("cause", "highest_stage") else bool) for f in _STAGE_FIELDS}
-  stage["pointing"] = np.full((k, n, 4), np.nan)
+  stage["pointing"], stage["moved"] = np.full((k, n, 4), np.nan), np.zeros((k, n, 4), dtype=bool)
   for f in ("tilt", "shift", "turn"):
     stage[f] = np.full((k, n), np.nan)
   oq = model_info()[2]
@@ -109,6 +111,7 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
     stage["tilt"][i, ids] = tilt_between(start[:, oq + 3:oq + 7], ep.qpos[:, oq + 3:oq + 7])
     stage["shift"][i, ids] = np.linalg.norm(ep.qpos[:, oq:oq + 3] - start[:, oq:oq + 3], axis=1)
     stage["turn"][i, ids] = yaw_between(current.qpos[:, oq + 3:oq + 7].astype(np.float64), ep.qpos[:, oq + 3:oq + 7])
+    stage["moved"][i, ids] = tip_sides(current.qpos) != tip_sides(ep.qpos)
     keep = ep.success
     ids = ids[keep]
     current = Bank(qpos=ep.qpos[keep], qvel=ep.qvel[keep], ctrl=ep.ctrl[keep], shape_id=current.shape_id[keep],
@@ -142,6 +145,14 @@ def model_info():
   return mjm, np.array([mjm.site(s).id for s in TIP_SITES]), int(mjm.jnt_qposadr[mjm.body_jntadr[body]])
 
 
+def tip_sides(qpos: np.ndarray) -> np.ndarray:
+  """(n, 4) the side of the object's mid-plane each fingertip is on, +1 or -1 (contact_state's side;
+  0 for a state that blew up)."""
+  mjm, tip_sites, oq = model_info()
+  x = tips_in_object_frame(mjm, tip_sites, oq, np.asarray(qpos, np.float64))[..., 0]
+  return np.where(np.isfinite(x), np.where(x >= 0.0, 1, -1), 0)
+
+
 def chain_metric(run: ChainRun, cfg: HalfTurnConfig) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
   """(success, yaw error [rad], {check: passed}) per world: the half-turn test at the state it
   stopped in, and no termination (nor primitive failure, in a chain) on the way."""
@@ -167,11 +178,17 @@ def summarize(run: ChainRun, metric: str, cfg: HalfTurnConfig, policies: list[Po
     causes = {c: int(((run.cause[i] & (1 << b)) != 0)[st].sum()) for b, c in enumerate(CAUSES)}
     causes["broken"] = int(run.broken[i][st].sum())
     causes["not_reached"] = int((st & ~run.terminated[i] & ~run.broken[i] & ~run.success[i]).sum())
-    crossing = get_task(p.task).crossing_finger is not None
+    crossing_finger = get_task(p.task).crossing_finger
+    crossing = crossing_finger is not None
+    missed = st & ~run.terminated[i] & ~run.broken[i] & ~run.success[i]
+    # where the desired contact-state was missed because another finger went round to the other side
+    moved = ({FINGER_NAMES[g]: int((missed & run.moved[i][:, g]).sum()) for g in range(4) if g != crossing_finger}
+             if crossing else None)
     prims.append({"task": p.task, "checkpoint": str(p.path), "policy": p.stage, "started": int(st.sum()),
                   "succeeded": int(run.success[i][st].sum()), "success_rate": _rate(run.success[i][st].sum(), st.sum()),
                   "terminated": int(run.terminated[i][st].sum()), "causes": causes,
                   "mean_highest_stage": float(run.highest_stage[i][st].mean()) if crossing and st.any() else None,
+                  "not_reached_moved": moved,
                   "pointing_deg": ({f: float(np.degrees(np.nanmean(run.pointing[i][st, j])))
                                     for j, f in enumerate("TIMR")} if st.any() else None),
                   **_drift(run, i, run.success[i] & st)})
@@ -235,6 +252,10 @@ def format_report(report: dict) -> str:
     if p.get("mean_highest_stage") is not None:
       extra.append(f"mean highest stage {p['mean_highest_stage']:.2f} (0 not crossed, 1 over the top, 2 far side, "
                    "3 attached)")
+    if p.get("not_reached_moved") and any(p["not_reached_moved"].values()):
+      extra.append(f"of the {p['causes']['not_reached']} not reached, on the other side of the mid-plane than they "
+                   "began (not the desired contact-state): "
+                   + ", ".join(f"{f} {k}" for f, k in p["not_reached_moved"].items() if k))
     if p.get("mean_tilt_deg") is not None:
       extra.append(f"its successes turn the object {p['mean_turn_deg']:+.1f}° about the vertical and end with it "
                    f"{p['mean_tilt_deg']:.1f}° tilted and {p['mean_shift_mm']:.1f} mm shifted from the worlds' "
