@@ -260,12 +260,37 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
     # each primitive's turn, from its own start (the previous one's end)
     np.testing.assert_allclose(run.turn[i, rows], ht.yaw_between(start["qpos"][:, oq + 3:oq + 7],
                                                                  ep.qpos[:, oq + 3:oq + 7]), atol=1e-5)
+  mjm, sites, _ = ev.model_info()
+  for i, (start, ep) in enumerate(seen[:3]):  # the lone finger once the next primitive's finger lifts
+    rows, lifted = np.flatnonzero(run.started[i]), (0, 2, 1)[i]
+    tips = ht.tips_in_object_frame(mjm, sites, oq, ep.qpos.astype(np.float64))
+    for w, t in zip(rows, tips):
+      side = np.where(t[:, 0] >= 0, 1, -1)
+      stay = [f for f in range(4) if f != lifted]
+      lone = [f for f in stay if all(side[f] != side[g] for g in stay if g != f)]  # differs from the other two
+      want = np.nan
+      if lone:
+        pair = t[[g for g in stay if g != lone[0]], 1]
+        want = max(t[lone[0], 1] - pair.max(), pair.min() - t[lone[0], 1], 0.0)
+      np.testing.assert_allclose(run.handover_gap[i, w], want, atol=1e-9, err_msg=f"primitive {i}, world {w}")
+  assert np.isnan(run.handover_gap[3]).all()  # nothing follows primitive_d
   report = ev.summarize(run, "chain", ht.HalfTurnConfig(), policies)
   assert report["primitives"][0]["mean_tilt_deg"] == pytest.approx(
     math.degrees(run.tilt[0, run.success[0]].mean()))
   assert report["primitives"][1]["mean_turn_deg"] == pytest.approx(
     math.degrees(run.turn[1, run.success[1] & run.started[1]].mean()))
   assert "turn the object" in ev.format_report(report)
+  for i, p in enumerate(report["primitives"][:3]):  # untrained, the three others may all be on one side: NaN
+    gaps = run.handover_gap[i][run.success[i] & run.started[i]]
+    assert (p["handover_gap_mm"] is None) == bool(np.isnan(gaps).all())
+    if p["handover_gap_mm"] is not None:
+      assert p["handover_gap_mm"] == pytest.approx(1000 * np.nanmean(gaps))
+  assert report["primitives"][3]["handover_gap_mm"] is None
+  placed = dataclasses.replace(run, handover_gap=run.handover_gap.copy())
+  placed.handover_gap[0] = np.where(np.arange(8) % 2 == 0, 0.012, 0.030)  # the even worlds succeeded: 12 mm
+  a = ev.summarize(placed, "chain", ht.HalfTurnConfig(), policies)
+  assert a["primitives"][0]["handover_finger"] == "T" and a["primitives"][0]["handover_gap_mm"] == pytest.approx(12.0)
+  assert "with T lifted, the lone finger of their ends lies 12.0 mm outside the span" in ev.format_report(a)
   assert report["chain"]["survived"] == 1  # world 0; 2 fails in B (2nd of 0, 2, 4, 6), 4 in C (2nd of 0, 4)
   assert report["per_world"]["failed_at"][:5] == [None, "primitive_a", "primitive_b", "primitive_a", "primitive_c"]
   assert [p["started"] for p in report["primitives"]] == [8, 4, 2, 1]

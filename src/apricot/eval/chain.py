@@ -29,7 +29,7 @@ from apricot.rl.policy import Actor, PolicyFile
 from apricot.sim.bank import Bank
 from apricot.sim.scene import OBJECT_BODY, TIP_SITES, compile_scene
 from apricot.sim.shapes import ALL_SHAPES
-from apricot.tasks import get_task
+from apricot.tasks import get_task, tasks
 
 
 FAILURES = (*CAUSES, "broken", "not_reached")
@@ -54,6 +54,7 @@ class ChainRun:
   broken: np.ndarray  # (k, n)
   highest_stage: np.ndarray  # (k, n): the crossing finger's highest stage over the episode
   moved: np.ndarray  # (k, n, 4): the finger ended the episode on the other side of the mid-plane than it began
+  handover_gap: np.ndarray  # (k, n): at the episode's end, lone_finger_gap for the next primitive's finger [m]
   pointing: np.ndarray  # (k, n, 4): mean pointing angles [rad] of T, I, M, R over the episode
   tilt: np.ndarray  # (k, n): the object's tilt [rad] from the chain's start at the end of the episode
   shift: np.ndarray  # (k, n): the object's distance [m] from where it was at the chain's start, then
@@ -75,8 +76,8 @@ class ChainRun:
     return ChainRun(tasks=first.tasks, require_success=first.require_success, **cat)
 
 
-_STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken", "highest_stage", "moved", "pointing", "tilt",
-                 "shift", "turn")
+_STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken", "highest_stage", "moved", "handover_gap",
+                 "pointing", "tilt", "shift", "turn")
 
 
 def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step=None, log=None) -> ChainRun:
@@ -85,9 +86,9 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
   n, k = len(bank), len(policies)
   stage = {f: np.zeros((k, n), dtype=np.int32 if f in ("cause", "highest_stage") else bool) for f in _STAGE_FIELDS}
   stage["pointing"], stage["moved"] = np.full((k, n, 4), np.nan), np.zeros((k, n, 4), dtype=bool)
-  for f in ("tilt", "shift", "turn"):
+  for f in ("tilt", "shift", "turn", "handover_gap"):
     stage[f] = np.full((k, n), np.nan)
-  oq = model_info()[2]
+  mjm, tip_sites, oq = model_info()
   last_qpos, last_contacts = bank.qpos.astype(np.float64).copy(), bank.contacts.astype(np.int32).copy()
   ids, current, stopped = np.arange(n), bank, False
   for i, policy in enumerate(policies):
@@ -111,7 +112,11 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
     stage["tilt"][i, ids] = tilt_between(start[:, oq + 3:oq + 7], ep.qpos[:, oq + 3:oq + 7])
     stage["shift"][i, ids] = np.linalg.norm(ep.qpos[:, oq:oq + 3] - start[:, oq:oq + 3], axis=1)
     stage["turn"][i, ids] = yaw_between(current.qpos[:, oq + 3:oq + 7].astype(np.float64), ep.qpos[:, oq + 3:oq + 7])
-    stage["moved"][i, ids] = tip_sides(current.qpos) != tip_sides(ep.qpos)
+    end_tips = tips_in_object_frame(mjm, tip_sites, oq, ep.qpos.astype(np.float64))
+    stage["moved"][i, ids] = tip_sides(current.qpos) != _sides(end_tips)
+    nxt = next_crossing_finger(policy.task)
+    if nxt is not None:
+      stage["handover_gap"][i, ids] = lone_finger_gap(end_tips, nxt)
     keep = ep.success
     ids = ids[keep]
     current = Bank(qpos=ep.qpos[keep], qvel=ep.qvel[keep], ctrl=ep.ctrl[keep], shape_id=current.shape_id[keep],
@@ -149,8 +154,35 @@ def tip_sides(qpos: np.ndarray) -> np.ndarray:
   """(n, 4) the side of the object's mid-plane each fingertip is on, +1 or -1 (contact_state's side;
   0 for a state that blew up)."""
   mjm, tip_sites, oq = model_info()
-  x = tips_in_object_frame(mjm, tip_sites, oq, np.asarray(qpos, np.float64))[..., 0]
+  return _sides(tips_in_object_frame(mjm, tip_sites, oq, np.asarray(qpos, np.float64)))
+
+
+def _sides(tips: np.ndarray) -> np.ndarray:
+  x = tips[..., 0]
   return np.where(np.isfinite(x), np.where(x >= 0.0, 1, -1), 0)
+
+
+def next_crossing_finger(task: str) -> int | None:
+  """The crossing finger of the primitive that starts from task's final states (None: none does)."""
+  return next((t.crossing_finger for t in tasks().values() if t.initial_states == task), None)
+
+
+def lone_finger_gap(tips: np.ndarray, lifted: int) -> np.ndarray:
+  """(n,) [m] with finger `lifted` off the object (object-frame tips (n, 4, 3)): how far, along the
+  object's long axis, the one of the three others alone on its side of the mid-plane lies outside
+  the span of the two opposite it (r_span's g_L without its centre term); NaN where the three are
+  on one side. A lone finger beyond that span turns the object about the nearer of the two."""
+  stay = [f for f in range(4) if f != lifted]
+  sides, y = _sides(tips), tips[..., 1]
+  out = np.full(len(tips), np.nan)
+  for w in range(len(tips)):
+    mine = [f for f in stay if sides[w, f] == sides[w, lifted]]
+    theirs = [f for f in stay if f not in mine]
+    lone = mine if len(mine) == 1 else theirs if len(theirs) == 1 else []
+    if lone and sides[w, lifted] != 0:
+      pair = y[w, [f for f in stay if f != lone[0]]]
+      out[w] = max(y[w, lone[0]] - pair.max(), pair.min() - y[w, lone[0]], 0.0)
+  return out
 
 
 def chain_metric(run: ChainRun, cfg: HalfTurnConfig) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
@@ -191,7 +223,7 @@ def summarize(run: ChainRun, metric: str, cfg: HalfTurnConfig, policies: list[Po
                   "not_reached_moved": moved,
                   "pointing_deg": ({f: float(np.degrees(np.nanmean(run.pointing[i][st, j])))
                                     for j, f in enumerate("TIMR")} if st.any() else None),
-                  **_drift(run, i, run.success[i] & st)})
+                  **_drift(run, i, run.success[i] & st), **_handover(run, i, run.success[i] & st, p.task)})
   report = {"tasks": run.tasks, "metric": metric, "worlds": n, "primitives": prims}
   if metric == "chain":
     ok, err, checks = chain_metric(run, cfg)
@@ -229,6 +261,20 @@ def _drift(run: ChainRun, i: int, sel: np.ndarray) -> dict:
           "mean_turn_deg": float(np.degrees(run.turn[i][sel].mean()))}
 
 
+def _handover(run: ChainRun, i: int, sel: np.ndarray, task: str) -> dict:
+  """Over `sel`, at the end of primitive i, the lone finger's mean gap [mm] (lone_finger_gap) once
+  the next primitive's finger lifts, and per object depth [mm]."""
+  nxt = next_crossing_finger(task)
+  gap = run.handover_gap[i]
+  sel = sel & np.isfinite(gap)
+  if nxt is None or not sel.any():
+    return {"handover_finger": None, "handover_gap_mm": None, "handover_gap_mm_by_depth": None}
+  depth = np.array([round(1000 * ALL_SHAPES[s].depth, 1) for s in run.shape_id])
+  return {"handover_finger": FINGER_NAMES[nxt], "handover_gap_mm": float(1000 * gap[sel].mean()),
+          "handover_gap_mm_by_depth": {f"{d:g}": float(1000 * gap[sel & (depth == d)].mean())
+                                       for d in np.unique(depth[sel])}}
+
+
 def per_shape_table(shape_id: np.ndarray, success: np.ndarray, ids=None) -> list[dict]:
   """Trials and successes per shape: the shapes present, or every shape of `ids` (0 trials: rate None)."""
   rows = []
@@ -260,6 +306,10 @@ def format_report(report: dict) -> str:
       extra.append(f"its successes turn the object {p['mean_turn_deg']:+.1f}° about the vertical and end with it "
                    f"{p['mean_tilt_deg']:.1f}° tilted and {p['mean_shift_mm']:.1f} mm shifted from the worlds' "
                    "first start")
+    if p.get("handover_gap_mm") is not None:
+      extra.append(f"with {p['handover_finger']} lifted, the lone finger of their ends lies {p['handover_gap_mm']:.1f} "
+                   "mm outside the span of the two opposite it (mean; by depth "
+                   + ", ".join(f"{d} mm {g:.1f}" for d, g in p["handover_gap_mm_by_depth"].items()) + ")")
     if p.get("pointing_deg"):
       extra.append("mean pointing angles from the object's −z over the episodes: "
                    + ", ".join(f"{f} {v:.1f}°" for f, v in p["pointing_deg"].items()))
