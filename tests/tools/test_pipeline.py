@@ -178,7 +178,11 @@ def test_the_whole_flow_to_the_tsne_with_chained_banks_faked(stopped, tmp_path, 
   summary = json.loads((out / "summary.json").read_text())
   assert [r["status"] for r in summary["stages"]] == ["done"] * 15 and summary["stopped"] is None
   md = (out / "summary.md").read_text()
-  assert md.count("| done |") == 15
+  assert md.count("| done |") == 15 and "| all done | 15 of 15 |" in md
+  total = summary["total"]
+  walls = [r["wall_seconds"] for r in summary["stages"]]
+  assert total["done"] == 15 and total["wall_seconds"] == pytest.approx(sum(walls))
+  assert total["samples"] == sum(r["samples"] or 0 for r in summary["stages"]) > 0
   # a done stage keeps what is read again, not the periodic checkpoints
   assert not [p.relative_to(out) for p in out.glob("*/run_*/model_*.pt") if p.stem[6:].isdigit()]
   assert "teacher_b: removed 1 periodic checkpoint (" in text
@@ -319,3 +323,4 @@ def test_stages_and_what_each_is_built_on():
   assert lines[2] == "| teacher_a | done | 1,200 | 117,964,800 | 1:02:03 | 12.5 % | 1 run |"
   assert lines[3] == "| chain_eval | done | — | — | — | teachers 50.0 %, students n/a |  |"
   assert lines[4] == "| grid | pending | — | — | — | — |  |"
+  assert lines[5] == "| all done | 2 of 3 | 1,200 | 117,964,800 | 1:02:03 | | the sum of the done stages |"

@@ -30,7 +30,7 @@ def register(sub) -> None:
                 "the inference weights of the one it hands on as OUT/STAGE/policy.pt. OUT/pipeline.json "
                 "holds the configuration (every option below but --device and --more-minutes): a later call with "
                 "other values is refused, options left out take the stored ones. OUT/summary.md and summary.json "
-                "hold the table printed after each stage.")
+                "hold the table printed after each stage, with the done stages' sum.")
   p.add_argument("--out", required=True, help="the pipeline's folder (created; a later call resumes it)")
   p.add_argument("--num-envs", type=positive_int, default=None,
                  help=f"worlds of every bank and training stage (default {DEFAULT_NUM_ENVS['cuda']} on a GPU, "

@@ -500,14 +500,25 @@ def write_summary(ctx: Context, stopped: dict | None = None) -> dict:
     marker = ctx.marker(s.name)
     status = "done" if marker else "stopped" if stopped and stopped["stage"] == s.name else "pending"
     rows.append({"stage": s.name, "status": status, **(marker or {})})
-  summary = {"out": str(ctx.out), "config": dataclasses.asdict(ctx.cfg), "stages": rows, "stopped": stopped}
+  summary = {"out": str(ctx.out), "config": dataclasses.asdict(ctx.cfg), "stages": rows, "total": totals(rows),
+             "stopped": stopped}
   _write_json(ctx.out / "summary.json", summary)
   save_text(ctx.out / "summary.md", f"# apricot pipeline: {ctx.out}\n\n{format_summary(summary)}\n")
   return summary
 
 
+def totals(rows: list[dict]) -> dict:
+  """The done stages together: how many, their iterations, samples and wall seconds summed (the
+  pipeline's own time, however many calls and machines it took)."""
+  done = [r for r in rows if r["status"] == "done"]
+  add = lambda key: sum(r.get(key) or 0 for r in done)  # noqa: E731
+  return {"done": len(done), "stages": len(rows), "iterations": add("iterations"), "samples": add("samples"),
+          "wall_seconds": add("wall_seconds")}
+
+
 def format_summary(summary: dict) -> str:
-  """A Markdown table: stage, status, iterations, samples, wall time, success, notes."""
+  """A Markdown table: stage, status, iterations, samples, wall time, success, notes; then the
+  done stages' sums."""
   lines = ["| stage | status | iterations | samples | wall | success | notes |",
            "| --- | --- | --: | --: | --: | --- | --- |"]
   for r in summary["stages"]:
@@ -515,6 +526,9 @@ def format_summary(summary: dict) -> str:
     lines.append(f"| {r['stage']} | {r['status']} | {'—' if it is None else f'{it:,}'} | "
                  f"{'—' if samples is None else f'{samples:,}'} | {'—' if wall is None else _clock(wall)} | "
                  f"{_success(r.get('success'))} | {r.get('notes', '')} |")
+  t = summary.get("total") or totals(summary["stages"])
+  lines.append(f"| all done | {t['done']} of {t['stages']} | {t['iterations']:,} | {t['samples']:,} | "
+               f"{_clock(t['wall_seconds'])} | | the sum of the done stages |")
   if summary.get("stopped"):
     lines.append(f"\nstopped: {summary['stopped']['reason']}")
   return "\n".join(lines)
