@@ -91,6 +91,7 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
   mjm, tip_sites, oq = model_info()
   last_qpos, last_contacts = bank.qpos.astype(np.float64).copy(), bank.contacts.astype(np.int32).copy()
   ids, current, stopped = np.arange(n), bank, False
+  start_tips = tips_in_object_frame(mjm, tip_sites, oq, bank.qpos.astype(np.float64))  # then each primitive's ends
   for i, policy in enumerate(policies):
     if len(ids) == 0 or stopped:
       break
@@ -113,12 +114,12 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
     stage["shift"][i, ids] = np.linalg.norm(ep.qpos[:, oq:oq + 3] - start[:, oq:oq + 3], axis=1)
     stage["turn"][i, ids] = yaw_between(current.qpos[:, oq + 3:oq + 7].astype(np.float64), ep.qpos[:, oq + 3:oq + 7])
     end_tips = tips_in_object_frame(mjm, tip_sites, oq, ep.qpos.astype(np.float64))
-    stage["moved"][i, ids] = tip_sides(current.qpos) != _sides(end_tips)
+    stage["moved"][i, ids] = _sides(start_tips) != _sides(end_tips)
     nxt = next_crossing_finger(policy.task)
     if nxt is not None:
       stage["handover_gap"][i, ids] = lone_finger_gap(end_tips, nxt)
     keep = ep.success
-    ids = ids[keep]
+    ids, start_tips = ids[keep], end_tips[keep]
     current = Bank(qpos=ep.qpos[keep], qvel=ep.qvel[keep], ctrl=ep.ctrl[keep], shape_id=current.shape_id[keep],
                    friction=ep.friction[keep], contacts=ep.contacts[keep].astype(np.int8),
                    source=f"{policy.task}@{policy.path.name}")
@@ -209,10 +210,10 @@ def summarize(run: ChainRun, metric: str, cfg: HalfTurnConfig, policies: list[Po
     st = run.started[i]
     causes = {c: int(((run.cause[i] & (1 << b)) != 0)[st].sum()) for b, c in enumerate(CAUSES)}
     causes["broken"] = int(run.broken[i][st].sum())
-    causes["not_reached"] = int((st & ~run.terminated[i] & ~run.broken[i] & ~run.success[i]).sum())
+    missed = st & ~run.terminated[i] & ~run.broken[i] & ~run.success[i]
+    causes["not_reached"] = int(missed.sum())
     crossing_finger = get_task(p.task).crossing_finger
     crossing = crossing_finger is not None
-    missed = st & ~run.terminated[i] & ~run.broken[i] & ~run.success[i]
     # where the desired contact-state was missed because another finger went round to the other side
     moved = ({FINGER_NAMES[g]: int((missed & run.moved[i][:, g]).sum()) for g in range(4) if g != crossing_finger}
              if crossing else None)

@@ -526,7 +526,7 @@ def format_summary(summary: dict) -> str:
     lines.append(f"| {r['stage']} | {r['status']} | {'—' if it is None else f'{it:,}'} | "
                  f"{'—' if samples is None else f'{samples:,}'} | {'—' if wall is None else _clock(wall)} | "
                  f"{_success(r.get('success'))} | {r.get('notes', '')} |")
-  t = summary.get("total") or totals(summary["stages"])
+  t = totals(summary["stages"])
   lines.append(f"| all done | {t['done']} of {t['stages']} | {t['iterations']:,} | {t['samples']:,} | "
                f"{_clock(t['wall_seconds'])} | | the sum of the done stages |")
   if summary.get("stopped"):
