@@ -265,6 +265,11 @@ def random_state_inputs(rng, nw):
   touch = np.where(rng.random((nw, 1)) < 0.5, True, rng.random((nw, 4)) < 0.6)
   links = touching_links(rng, touch)
   start_side = rng.choice([-1.0, 1.0], (nw, 4)).astype(np.float32)
+  # the grasp-layout worlds start where their tips are, one finger each from the other side: where
+  # that finger is the crossing one, the others are on their start sides, as desired asks
+  start_side[grasp] = np.sign(tips[grasp, :, 0])
+  flip = rng.integers(0, 4, grasp.sum())
+  start_side[np.flatnonzero(grasp), flip] *= -1.0
   stage = rng.integers(0, 3, nw).astype(np.int32)
   return data, a, eps, tip_radius, links, start_side, stage
 
