@@ -232,10 +232,23 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
     seen.append((start, ep))
     return ep
 
+  lifts = []
+
+  def lifted(task, ends, device, seed):  # the hand-over test on the first lift_worlds successful ends
+    lifts.append((task, ends.qpos.copy()))
+    return np.array([1.0, 0.0, 1.0])[:len(ends)]
+
   monkeypatch.setattr(rollout, "first_episode", forced)
+  monkeypatch.setattr(ev, "lifted_hold", lifted)
   bank = bank_report.bank.select(np.arange(8))
   policies = [load_policy(ckpts[n]) for n in "ABCD"]
-  run = ev.run_chain(policies, bank, "cpu", 0)
+  run = ev.run_chain(policies, bank, "cpu", 0, lift_worlds=3)
+  assert [(t, len(q)) for t, q in lifts] == [("primitive_a", 3), ("primitive_b", 2), ("primitive_c", 1)]
+  for (_, q), (_, ep) in zip(lifts, seen):
+    assert np.array_equal(q, ep.qpos[ep.success][:len(q)])
+  assert np.array_equal(run.lift_ended[0], [1, np.nan, 0, np.nan, 1, np.nan, np.nan, np.nan], equal_nan=True)
+  assert np.array_equal(run.lift_ended[1], [1, np.nan, np.nan, np.nan, 0, np.nan, np.nan, np.nan], equal_nan=True)
+  assert np.isnan(run.lift_ended[3]).all()  # nothing follows primitive_d
   assert [len(start["qpos"]) for start, _ in seen] == [8, 4, 2, 1]
   assert [start["finger"] for start, _ in seen] == [3, 0, 2, 1]  # R, T, M, I cross in turn
   assert np.allclose(seen[0][0]["qpos"], bank.qpos)
@@ -291,6 +304,13 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
   a = ev.summarize(placed, "chain", ht.HalfTurnConfig(), policies)
   assert a["primitives"][0]["handover_finger"] == "T" and a["primitives"][0]["handover_gap_mm"] == pytest.approx(12.0)
   assert "with T lifted, the lone finger of their ends lies 12.0 mm outside the span" in ev.format_report(a)
+  lift = a["primitives"][0]["handover_lift"]
+  depth = f"{1000 * ALL_SHAPES[bank.shape_id[0]].depth:g}"
+  assert lift["tested"] == 3 and lift["ended"] == 2 and sum(e for e, _ in lift["by_depth"].values()) == 2
+  assert sum(n for _, n in lift["by_depth"].values()) == 3 and lift["by_depth"][depth][0] >= 1
+  assert "held with T lifted (zero actions, colliding with nothing), 2 of 3 of their ends end early" in \
+    ev.format_report(a)
+  assert a["primitives"][3]["handover_lift"] is None
   assert report["chain"]["survived"] == 1  # world 0; 2 fails in B (2nd of 0, 2, 4, 6), 4 in C (2nd of 0, 4)
   assert report["per_world"]["failed_at"][:5] == [None, "primitive_a", "primitive_b", "primitive_a", "primitive_c"]
   assert [p["started"] for p in report["primitives"]] == [8, 4, 2, 1]
@@ -303,6 +323,17 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
   assert summary["primitives"][1]["not_reached_moved"] == {"I": 0, "M": 0, "R": 1}
   assert "on the other side of the mid-plane than they began (not the desired contact-state): R 1" in \
     ev.format_report(summary)
+
+
+def test_the_hand_over_test_drops_a_grasp_whose_lone_finger_lifts(bank_report):
+  """From the grasp (T alone on its face against I, M, R), the thumb lifted leaves nothing to hold the
+  object against the other three, so every world ends early; the middle or the index finger lifted
+  leaves T against two, which hold most (the next primitives' fingers after primitive_a, _b, _c; the
+  grasp's thumb sits nearer the index finger's end of the face, so that without it some turn)."""
+  ends = bank_report.bank.select(np.arange(8))
+  assert ev.lifted_hold("primitive_a", ends, "cpu", 0).tolist() == [1.0] * 8
+  assert ev.lifted_hold("primitive_b", ends, "cpu", 0).sum() <= 1
+  assert ev.lifted_hold("primitive_c", ends, "cpu", 0).sum() <= 3
 
 
 @pytest.mark.slow

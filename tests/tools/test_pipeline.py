@@ -308,6 +308,12 @@ def test_a_folder_that_is_no_pipeline_is_refused(tmp_path, capsys):
   assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
 
 
+def test_a_teacher_stage_notes_its_hand_over_test():
+  held = {"handover_finger": "T", "handover_lift": {"tested": 64, "ended": 55, "by_depth": {"20": [22, 22]}}}
+  assert pipeline.handover_note(held) == "; T lifted: 55 of 64 ends end early"
+  assert pipeline.handover_note({"handover_finger": None, "handover_lift": None}) == ""  # primitive_d: none follows
+
+
 def test_stages_and_what_each_is_built_on():
   names = [s.name for s in pipeline.STAGES]
   assert names == ["bank_a", "teacher_a", "bank_b", "teacher_b", "bank_c", "teacher_c", "bank_d", "teacher_d",

@@ -9,6 +9,11 @@ terminates, blows up, or ends its episode without its primitive's desired contac
 the chain there and is NOT simulated further; the surviving worlds go on. One policy alone
 (`--checkpoint`, e.g. a baseline) under `--metric chain` runs one episode and is judged by the
 same half-turn test, without any per-primitive success.
+
+The hand-over: after each primitive that another starts from, up to LIFT_WORLDS of its successful
+ends are held for one episode of the next primitive with zero actions and the next crossing finger
+colliding with nothing (`SceneConfig.lifted_finger`): the ones that end early are ends the three
+other fingers cannot hold while that finger crosses.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import dataclasses
 import functools
 
 import numpy as np
+import torch
 
 from apricot.env.stats import CAUSES
 from apricot.env.vec_env import ApricotEnv
@@ -27,12 +33,15 @@ from apricot.eval.halfturn import (HALF_TURN_CHECKS, HalfTurnConfig, finger_touc
 from apricot.kernels.contact_state import FINGER_NAMES
 from apricot.rl.policy import Actor, PolicyFile
 from apricot.sim.bank import Bank
-from apricot.sim.scene import OBJECT_BODY, TIP_SITES, compile_scene
+from apricot.sim.scene import OBJECT_BODY, TIP_SITES, SceneConfig, compile_scene
 from apricot.sim.shapes import ALL_SHAPES
+from apricot.sim.worlds import SimConfig
 from apricot.tasks import get_task, tasks
 
 
 FAILURES = (*CAUSES, "broken", "not_reached")
+LIFT_WORLDS = 64
+"""Successful ends of each primitive held with the next crossing finger lifted (the hand-over test)."""
 
 
 # -- one episode per world, then the chain ---------------------------------------------------
@@ -55,6 +64,7 @@ class ChainRun:
   highest_stage: np.ndarray  # (k, n): the crossing finger's highest stage over the episode
   moved: np.ndarray  # (k, n, 4): the finger ended the episode on the other side of the mid-plane than it began
   handover_gap: np.ndarray  # (k, n): at the episode's end, lone_finger_gap for the next primitive's finger [m]
+  lift_ended: np.ndarray  # (k, n): the hand-over test, 1 ended early, 0 held, NaN not tested
   pointing: np.ndarray  # (k, n, 4): mean pointing angles [rad] of T, I, M, R over the episode
   tilt: np.ndarray  # (k, n): the object's tilt [rad] from the chain's start at the end of the episode
   shift: np.ndarray  # (k, n): the object's distance [m] from where it was at the chain's start, then
@@ -77,16 +87,18 @@ class ChainRun:
 
 
 _STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken", "highest_stage", "moved", "handover_gap",
-                 "pointing", "tilt", "shift", "turn")
+                 "lift_ended", "pointing", "tilt", "shift", "turn")
 
 
-def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step=None, log=None) -> ChainRun:
+def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step=None, log=None,
+              lift_worlds: int = LIFT_WORLDS) -> ChainRun:
   """Run the policies in sequence over the worlds of `bank` (world w = row w); see the module
-  docstring. on_step(env, world_ids, ended_now) after every step; True stops the run."""
+  docstring. on_step(env, world_ids, ended_now) after every step; True stops the run.
+  lift_worlds: successful ends of each primitive given the hand-over test (0: none)."""
   n, k = len(bank), len(policies)
   stage = {f: np.zeros((k, n), dtype=np.int32 if f in ("cause", "highest_stage") else bool) for f in _STAGE_FIELDS}
   stage["pointing"], stage["moved"] = np.full((k, n, 4), np.nan), np.zeros((k, n, 4), dtype=bool)
-  for f in ("tilt", "shift", "turn", "handover_gap"):
+  for f in ("tilt", "shift", "turn", "handover_gap", "lift_ended"):
     stage[f] = np.full((k, n), np.nan)
   mjm, tip_sites, oq = model_info()
   last_qpos, last_contacts = bank.qpos.astype(np.float64).copy(), bank.contacts.astype(np.int32).copy()
@@ -123,8 +135,23 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
     current = Bank(qpos=ep.qpos[keep], qvel=ep.qvel[keep], ctrl=ep.ctrl[keep], shape_id=current.shape_id[keep],
                    friction=ep.friction[keep], contacts=ep.contacts[keep].astype(np.int8),
                    source=f"{policy.task}@{policy.path.name}")
+    if nxt is not None and len(ids) and lift_worlds > 0 and not stopped:
+      m = min(lift_worlds, len(ids))
+      stage["lift_ended"][i, ids[:m]] = lifted_hold(policy.task, current.select(np.arange(m)), device, seed)
   return ChainRun(tasks=[p.task for p in policies], shape_id=bank.shape_id.copy(), start_qpos=bank.qpos.copy(),
                   last_qpos=last_qpos, last_contacts=last_contacts, require_success=k > 1, **stage)
+
+
+def lifted_hold(task: str, ends: Bank, device, seed: int) -> np.ndarray:
+  """(n,) 1.0 where a world of `ends` (task's final states) ends early in one episode of the next
+  primitive under zero actions with that primitive's crossing finger lifted (colliding with nothing),
+  else 0.0: the hand-over test of the module docstring."""
+  nxt = next(t for t in tasks().values() if t.initial_states == task)
+  sim = SimConfig(num_envs=len(ends), device=device, seed=seed, scene=SceneConfig(lifted_finger=nxt.crossing_finger))
+  env = ApricotEnv(nxt.env_config(sim), ends, start_rows=np.arange(len(ends)))
+  zeros = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+  ep = rollout.first_episode(env, lambda obs: zeros)
+  return (ep.terminated | ep.broken).astype(np.float64)
 
 
 def check_chain(policies: list[PolicyFile], has_bank: bool) -> None:
@@ -264,16 +291,33 @@ def _drift(run: ChainRun, i: int, sel: np.ndarray) -> dict:
 
 def _handover(run: ChainRun, i: int, sel: np.ndarray, task: str) -> dict:
   """Over `sel`, at the end of primitive i, the lone finger's mean gap [mm] (lone_finger_gap) once
-  the next primitive's finger lifts, and per object depth [mm]."""
+  the next primitive's finger lifts, and per object depth [mm]; the hand-over test's counts."""
   nxt = next_crossing_finger(task)
-  gap = run.handover_gap[i]
-  sel = sel & np.isfinite(gap)
+  none = {"handover_finger": None, "handover_gap_mm": None, "handover_gap_mm_by_depth": None, "handover_lift": None}
   if nxt is None or not sel.any():
-    return {"handover_finger": None, "handover_gap_mm": None, "handover_gap_mm_by_depth": None}
+    return none
   depth = np.array([round(1000 * ALL_SHAPES[s].depth, 1) for s in run.shape_id])
-  return {"handover_finger": FINGER_NAMES[nxt], "handover_gap_mm": float(1000 * gap[sel].mean()),
-          "handover_gap_mm_by_depth": {f"{d:g}": float(1000 * gap[sel & (depth == d)].mean())
-                                       for d in np.unique(depth[sel])}}
+  gap, lift = run.handover_gap[i], run.lift_ended[i]
+  placed, tested = sel & np.isfinite(gap), sel & np.isfinite(lift)
+  out = {**none, "handover_finger": FINGER_NAMES[nxt]}
+  if placed.any():
+    out["handover_gap_mm"] = float(1000 * gap[placed].mean())
+    out["handover_gap_mm_by_depth"] = {f"{d:g}": float(1000 * gap[placed & (depth == d)].mean())
+                                       for d in np.unique(depth[placed])}
+  if tested.any():
+    out["handover_lift"] = {"tested": int(tested.sum()), "ended": int((lift[tested] > 0).sum()),
+                            "by_depth": {f"{d:g}": [int((lift[tested & (depth == d)] > 0).sum()),
+                                                    int((tested & (depth == d)).sum())]
+                                         for d in np.unique(depth[tested])}}
+  return out
+
+
+def handover_words(p: dict) -> str:
+  """The hand-over test of a primitive's report, in words."""
+  h = p["handover_lift"]
+  return (f"held with {p['handover_finger']} lifted (zero actions, colliding with nothing), {h['ended']} of "
+          f"{h['tested']} of their ends end early (by depth "
+          + ", ".join(f"{d} mm {e}/{n}" for d, (e, n) in h["by_depth"].items()) + ")")
 
 
 def per_shape_table(shape_id: np.ndarray, success: np.ndarray, ids=None) -> list[dict]:
@@ -311,6 +355,8 @@ def format_report(report: dict) -> str:
       extra.append(f"with {p['handover_finger']} lifted, the lone finger of their ends lies {p['handover_gap_mm']:.1f} "
                    "mm outside the span of the two opposite it (mean; by depth "
                    + ", ".join(f"{d} mm {g:.1f}" for d, g in p["handover_gap_mm_by_depth"].items()) + ")")
+    if p.get("handover_lift"):
+      extra.append(handover_words(p))
     if p.get("pointing_deg"):
       extra.append("mean pointing angles from the object's −z over the episodes: "
                    + ", ".join(f"{f} {v:.1f}°" for f, v in p["pointing_deg"].items()))

@@ -93,14 +93,15 @@ def chain_report(policies: list[PolicyFile], bank, source: str, device, seed: in
 def grid_report(policies: list[PolicyFile], per_shape: int, batch: int, device, seed: int, metric: str,
                 yaw_tolerance: float, csv_path, png_path, json_path=None, log=print) -> dict:
   """`apricot eval --grid`: per_shape held grasps of every grid shape, in batches of `batch`
-  worlds; the success table (CSV) and the depth × ε2 heat map (PNG)."""
+  worlds; the success table (CSV) and the depth × ε2 heat map (PNG), without the hand-over test
+  (apricot eval's chains give it)."""
   log(f"apricot eval --grid: {per_shape} initial states for each of the {len(SHAPE_SETS['grid'])} grid shapes ...")
   bank = grasp_states("grid", per_shape, device, seed, batch, log)
   runs = []
   for c, start in enumerate(range(0, len(bank), batch)):
     rows = np.arange(start, min(start + batch, len(bank)))
     log(f"batch {c + 1}/{math.ceil(len(bank) / batch)}: worlds {rows[0]}..{rows[-1]}")
-    runs.append(run_chain(policies, bank.select(rows), device, seed + c, log=log))
+    runs.append(run_chain(policies, bank.select(rows), device, seed + c, log=log, lift_worlds=0))
   cfg = HalfTurnConfig(yaw_tolerance_deg=yaw_tolerance)
   report = summarize(ChainRun.concat(runs), metric, cfg, policies, shape_ids("grid"))
   report.update({"source": "grid", "seed": seed, "per_shape_requested": per_shape})

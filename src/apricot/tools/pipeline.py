@@ -349,6 +349,7 @@ def _training(ctx: Context, stage: Stage) -> dict:
   iterations = int(load_checkpoint(latest)["iteration"]) + 1
   rounds = len({r["round"] for r in runs})
   picked = f", {chosen.name} of iteration {policy.ckpt['iteration']}" if chosen != latest else ""
+  picked += handover_note(report["primitives"][0])
   return {"iterations": iterations, "samples": iterations * int(meta["args"]["num_envs"]) * int(steps),
           "wall_seconds": sum(r["seconds"] for r in runs) + time.time() - t0,
           "success": report["primitives"][0]["success_rate"],
@@ -358,6 +359,13 @@ def _training(ctx: Context, stage: Stage) -> dict:
             ctx.command("apricot", "export", "--checkpoint", chosen, "--policy", weights, device=False),
             ctx.command("apricot", "eval", "--checkpoint", chosen, "--bank", bank, "--num-envs", cfg.eval_envs,
                         "--seed", cfg.seed, "--json", json_path)]}
+
+
+def handover_note(primitive: dict) -> str:
+  """A teacher stage's note on the hand-over test of its ends (apricot eval's `handover_lift`):
+  whether the next primitive's three holding fingers keep the object while its finger crosses."""
+  h = primitive.get("handover_lift")
+  return f"; {primitive['handover_finger']} lifted: {h['ended']} of {h['tested']} ends end early" if h else ""
 
 
 def _prune_checkpoints(folder: Path, runs: list[dict], ctx: Context) -> None:

@@ -149,7 +149,7 @@ def play(policies, bank, worlds, path: Path, device, seed: int, steps: int | Non
   """Run the policies in sequence over the worlds of `bank`, record `worlds`, write the stage.
   Returns (the recorder, whose trajectory went into the stage; the ChainRun)."""
   rec = Recorder(worlds, bank.qpos, steps)
-  run = run_chain(policies, bank, device, seed, on_step=rec)
+  run = run_chain(policies, bank, device, seed, on_step=rec, lift_worlds=0)
   info = {"checkpoints": [str(p.path) for p in policies], "source": source, "seed": seed,
           "primitive_start_frames": {p.task: f for p, f in zip(policies, rec.stage_starts)}}
   write_usd(path, model_info()[0], worlds, bank.shape_id[worlds], rec.trajectory, 1.0 / rec.dt, info)

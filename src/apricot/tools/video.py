@@ -364,7 +364,7 @@ def record(policies, bank, worlds, device, seed: int, steps: int | None = None):
   """Run the policies in sequence over the worlds of `bank`, recording `worlds`.
   Returns (the CaptionRecorder, the ChainRun)."""
   rec = CaptionRecorder(worlds, bank.qpos, [p.task for p in policies], steps)
-  return rec, run_chain(policies, bank, device, seed, on_step=rec)
+  return rec, run_chain(policies, bank, device, seed, on_step=rec, lift_worlds=0)
 
 
 def render_video(path: Path, rec: CaptionRecorder, worlds, shape_ids, size=DEFAULT_SIZE, fps: float | None = None,
