@@ -235,8 +235,7 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
   lifts = []
 
   def lifted(task, ends, device, seed):  # the hand-over test on the first lift_worlds successful ends
-    lifts.append((task, ends.qpos.copy()))
-    return np.array([1.0, 0.0, 1.0])[:len(ends)]
+    return lifts.append((task, ends.qpos.copy())) or np.array([1.0, 0.0, 1.0])[:len(ends)]
 
   monkeypatch.setattr(rollout, "first_episode", forced)
   monkeypatch.setattr(ev, "lifted_hold", lifted)
@@ -304,10 +303,9 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
   a = ev.summarize(placed, "chain", ht.HalfTurnConfig(), policies)
   assert a["primitives"][0]["handover_finger"] == "T" and a["primitives"][0]["handover_gap_mm"] == pytest.approx(12.0)
   assert "with T lifted, the lone finger of their ends lies 12.0 mm outside the span" in ev.format_report(a)
-  lift = a["primitives"][0]["handover_lift"]
-  depth = f"{1000 * ALL_SHAPES[bank.shape_id[0]].depth:g}"
-  assert lift["tested"] == 3 and lift["ended"] == 2 and sum(e for e, _ in lift["by_depth"].values()) == 2
-  assert sum(n for _, n in lift["by_depth"].values()) == 3 and lift["by_depth"][depth][0] >= 1
+  lift, depth = a["primitives"][0]["handover_lift"], f"{1000 * ALL_SHAPES[bank.shape_id[0]].depth:g}"
+  assert (lift["tested"], lift["ended"], lift["by_depth"][depth][0] >= 1) == (3, 2, True)
+  assert [sum(c) for c in zip(*lift["by_depth"].values())] == [2, 3]
   assert "held with T lifted (zero actions, colliding with nothing), 2 of 3 of their ends end early" in \
     ev.format_report(a)
   assert a["primitives"][3]["handover_lift"] is None
@@ -323,17 +321,6 @@ def test_chain_continues_each_surviving_world_where_it_stopped(ckpts, bank_repor
   assert summary["primitives"][1]["not_reached_moved"] == {"I": 0, "M": 0, "R": 1}
   assert "on the other side of the mid-plane than they began (not the desired contact-state): R 1" in \
     ev.format_report(summary)
-
-
-def test_the_hand_over_test_drops_a_grasp_whose_lone_finger_lifts(bank_report):
-  """From the grasp (T alone on its face against I, M, R), the thumb lifted leaves nothing to hold the
-  object against the other three, so every world ends early; the middle or the index finger lifted
-  leaves T against two, which hold most (the next primitives' fingers after primitive_a, _b, _c; the
-  grasp's thumb sits nearer the index finger's end of the face, so that without it some turn)."""
-  ends = bank_report.bank.select(np.arange(8))
-  assert ev.lifted_hold("primitive_a", ends, "cpu", 0).tolist() == [1.0] * 8
-  assert ev.lifted_hold("primitive_b", ends, "cpu", 0).sum() <= 1
-  assert ev.lifted_hold("primitive_c", ends, "cpu", 0).sum() <= 3
 
 
 @pytest.mark.slow

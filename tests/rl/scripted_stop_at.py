@@ -11,9 +11,10 @@ from apricot.rl.run import RunConfig
 FIGURES = [0.2, 0.6, 0.9, 0.9, 0.9]
 
 
-def scripted(cfg, bank, policy):
+def scripted(cfg, bank, policy, handover=None):
   assert os.environ["RANK"] == "0", "only rank 0 evaluates"
-  return {"success": FIGURES.pop(0), "stage": 1.0, "return": 0.0}
+  success = FIGURES.pop(0)  # primitive_a hands on: every successful end holds
+  return {"success": success, "stage": 1.0, "return": 0.0, "held": 1.0, "tested": 4.0, "handed_over": success}
 
 
 if __name__ == "__main__":

@@ -309,13 +309,14 @@ def test_the_best_same_start_evaluation_is_kept_and_resumed(bank_file, tmp_path,
                                 episode_length=task.episode_length)
   probe = ApricotEnv(env_cfg, load_bank(bank_file))
   actor = build_actor(best, probe)
-  again = same_start_eval(env_cfg, load_bank(bank_file), actor)
+  again = same_start_eval(env_cfg, load_bank(bank_file), actor, handover="primitive_c")
   assert again == pytest.approx({k: v for k, v in record.items() if k not in ("iteration", "starts")})
+  assert set(again) == {"success", "stage", "return", "held", "tested", "handed_over"}
   # the resumed run goes on evaluating and keeps the best so far unless its own evaluation beats it
   resumed = train(dataclasses.replace(args, max_iterations=4, log_dir=str(tmp_path / "b"), resume=str(final),
                                       eval_from=2.0), log=lambda s: None)
   after = load_checkpoint(resumed)["best_eval"]
-  assert after == record or (after["iteration"] == 3 and after["success"] > record["success"])
+  assert after == record or (after["iteration"] == 3 and after["handed_over"] > record["handed_over"])
   assert (tmp_path / "b" / "model_best.pt").exists() == (after != record)
   # resumed on other starts, the checkpoint's best is no bar: the run's own first evaluation is its model_best.pt
   other = load_bank(bank_file)
@@ -335,16 +336,21 @@ def test_stop_at_ends_the_run_after_the_evaluation_that_reaches_it(bank_file, tm
   import apricot.rl.train as train_module
 
   figures = []
-  monkeypatch.setattr(train_module, "same_start_eval",
-                      lambda cfg, bank, policy: {"success": figures.pop(0), "stage": 1.0, "return": 0.0})
+
+  def scripted(cfg, bank, policy, handover=None):  # every successful end holds: handed over = success
+    assert handover == "primitive_c"
+    success = figures.pop(0)
+    return {"success": success, "stage": 1.0, "return": 0.0, "held": 1.0, "tested": 8.0, "handed_over": success}
+
+  monkeypatch.setattr(train_module, "same_start_eval", scripted)
   args = RunConfig(task="primitive_c", num_envs=16, device="cpu", max_iterations=5, log_dir=str(tmp_path / "a"),
                    bank=str(bank_file), eval_interval=1, eval_from=0.0, eval_envs=8, stop_at=0.6)
   lines, figures[:] = [], [0.2, 0.6, 0.9, 0.9, 0.9]
   final = train(args, log=lines.append)
   ckpt = load_checkpoint(final)
   assert ckpt["iteration"] == 1 and ckpt["best_eval"]["success"] == 0.6 and len(figures) == 3
-  assert any("--stop-at 60 % reached after iteration 1: 60.0 % from 8 of the task's own starts" in s
-             for s in lines), lines
+  assert any("--stop-at 60 % reached after iteration 1: 60.0 %, handed over 60.0 % from 8 of the task's own starts"
+             in s for s in lines), lines
   assert load_checkpoint(tmp_path / "a" / "model_best.pt")["iteration"] == 1
   figures[:] = [0.1, 0.65, 0.9]
   resumed = train(dataclasses.replace(args, log_dir=str(tmp_path / "b"), resume=str(final)), log=lambda s: None)
@@ -352,3 +358,39 @@ def test_stop_at_ends_the_run_after_the_evaluation_that_reaches_it(bank_file, tm
   figures[:] = [0.2, 0.6, 0.9, 0.9, 0.9]
   whole = train(dataclasses.replace(args, log_dir=str(tmp_path / "c"), stop_at=None), log=lambda s: None)
   assert load_checkpoint(whole)["iteration"] == 4 and not figures
+
+
+@pytest.mark.slow
+def test_a_teacher_keeps_the_checkpoint_that_hands_on_most(bank_file, tmp_path, monkeypatch):
+  """Scripted evaluations of a primitive_c run (primitive_d starts from its ends): model_best.pt
+  follows success × the share of its ends that hold with the index finger lifted, not success,
+  and --stop-at judges that figure; primitive_d, which hands nothing on, ranks by success."""
+  import apricot.rl.train as train_module
+
+  figures, asked = [], []
+
+  def scripted(cfg, bank, policy, handover=None):
+    asked.append(handover)
+    success, held = figures.pop(0)
+    out = {"success": success, "stage": 2.0, "return": 0.0}
+    return out if handover is None else {**out, "held": held, "tested": 8.0, "handed_over": success * held}
+
+  monkeypatch.setattr(train_module, "same_start_eval", scripted)
+  args = RunConfig(task="primitive_c", num_envs=16, device="cpu", max_iterations=4, log_dir=str(tmp_path / "c"),
+                   bank=str(bank_file), eval_interval=1, eval_from=0.0, eval_envs=8)
+  figures[:] = [(0.5, 1.0), (1.0, 0.25), (0.75, 0.875), (1.0, 0.5)]  # handed over 0.5, 0.25, 0.66, 0.5
+  lines = []
+  final = train(args, log=lines.append)
+  best = load_checkpoint(final)["best_eval"]
+  assert best["iteration"] == 2 and best["success"] == 0.75 and asked == ["primitive_c"] * 4
+  assert load_checkpoint(tmp_path / "c" / "model_best.pt")["iteration"] == 2
+  assert any("model_best.pt: iteration 2, the best same-start handed-over so far (75.0 %, handed over 65.6 %" in s
+             for s in lines), lines
+  figures[:] = [(1.0, 0.5), (0.75, 1.0)]
+  stopped = train(dataclasses.replace(args, log_dir=str(tmp_path / "s"), stop_at=0.7), log=lambda s: None)
+  assert load_checkpoint(stopped)["iteration"] == 1 and not figures  # 100 % success alone did not stop it
+  asked.clear()
+  figures[:] = [(0.5, 0.0), (0.75, 0.0)]
+  d = train(dataclasses.replace(args, task="primitive_d", log_dir=str(tmp_path / "d"), max_iterations=2),
+            log=lambda s: None)
+  assert asked == [None, None] and load_checkpoint(d)["best_eval"]["iteration"] == 1

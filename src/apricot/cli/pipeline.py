@@ -43,7 +43,8 @@ def register(sub) -> None:
                       "minutes alone)")
   p.add_argument("--stop-at", type=share, default=None, metavar="F",
                  help="also end a teacher or student stage's budget after the same-start evaluation that reaches F "
-                      "in (0, 1] (as for apricot train: a teacher's success, a student's share of its teacher's; "
+                      "in (0, 1] (as for apricot train: a teacher's handed-over success, primitive_d's its success, "
+                      "a student's share of its teacher's; "
                       "default: the budget alone)")
   p.add_argument("--eval-envs", type=positive_int, default=None,
                  help="worlds of each evaluation: a policy from its own bank, the chains, the grid's batches "

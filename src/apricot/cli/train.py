@@ -138,11 +138,15 @@ def register(sub) -> None:
                       f"{RunConfig.crossing_seeds}; 0: the archive starts empty)")
   p.add_argument("--eval-interval", type=non_negative_int, default=RunConfig.eval_interval, metavar="N",
                  help="a teacher: every N iterations, from its first success in training on, evaluate its deterministic policy "
-                      "from the same starts of the task's own bank and keep the best as model_best.pt (default "
+                      "from the same starts of the task's own bank and keep the best as model_best.pt (primitives A-C: "
+                      "ranked by success times the share of 64 successful ends that hold with the next primitive's "
+                      "finger lifted; default "
                       f"{RunConfig.eval_interval}; 0: never)")
   p.add_argument("--stop-at", type=share, default=None, metavar="F",
                  help="stop (and save) after the same-start evaluation that reaches F in (0, 1]: a teacher's success "
-                      "from its own starts, a student's success as a share of its teacher's from the same starts "
+                      "from its own starts (of primitives A-C: times the share of its successful ends that hold with "
+                      "the next primitive's finger lifted, what model_best.pt is ranked by), a student's success as "
+                      "a share of its teacher's from the same starts "
                       "(default: the budget alone)")
   add_matmul(p)
   add_device(p)

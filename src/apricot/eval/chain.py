@@ -11,9 +11,9 @@ the chain there and is NOT simulated further; the surviving worlds go on. One po
 same half-turn test, without any per-primitive success.
 
 The hand-over: after each primitive that another starts from, up to LIFT_WORLDS of its successful
-ends are held for one episode of the next primitive with zero actions and the next crossing finger
-colliding with nothing (`SceneConfig.lifted_finger`): the ones that end early are ends the three
-other fingers cannot hold while that finger crosses.
+ends are given the hand-over test (apricot.rl.handover): held for one episode of the next primitive
+with zero actions and its crossing finger colliding with nothing, the ones that end early are ends
+the three other fingers cannot hold while that finger crosses.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ import dataclasses
 import functools
 
 import numpy as np
-import torch
 
 from apricot.env.stats import CAUSES
 from apricot.env.vec_env import ApricotEnv
@@ -31,12 +30,12 @@ from apricot.eval import rollout
 from apricot.eval.halfturn import (HALF_TURN_CHECKS, HalfTurnConfig, finger_touch, half_turn_checks, passes_all,
                                    tilt_between, tips_in_object_frame, yaw_between)
 from apricot.kernels.contact_state import FINGER_NAMES
+from apricot.rl.handover import lifted_hold, next_task
 from apricot.rl.policy import Actor, PolicyFile
 from apricot.sim.bank import Bank
-from apricot.sim.scene import OBJECT_BODY, TIP_SITES, SceneConfig, compile_scene
+from apricot.sim.scene import OBJECT_BODY, TIP_SITES, compile_scene
 from apricot.sim.shapes import ALL_SHAPES
-from apricot.sim.worlds import SimConfig
-from apricot.tasks import get_task, tasks
+from apricot.tasks import get_task
 
 
 FAILURES = (*CAUSES, "broken", "not_reached")
@@ -142,18 +141,6 @@ def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step
                   last_qpos=last_qpos, last_contacts=last_contacts, require_success=k > 1, **stage)
 
 
-def lifted_hold(task: str, ends: Bank, device, seed: int) -> np.ndarray:
-  """(n,) 1.0 where a world of `ends` (task's final states) ends early in one episode of the next
-  primitive under zero actions with that primitive's crossing finger lifted (colliding with nothing),
-  else 0.0: the hand-over test of the module docstring."""
-  nxt = next(t for t in tasks().values() if t.initial_states == task)
-  sim = SimConfig(num_envs=len(ends), device=device, seed=seed, scene=SceneConfig(lifted_finger=nxt.crossing_finger))
-  env = ApricotEnv(nxt.env_config(sim), ends, start_rows=np.arange(len(ends)))
-  zeros = torch.zeros(env.num_envs, env.num_actions, device=env.device)
-  ep = rollout.first_episode(env, lambda obs: zeros)
-  return (ep.terminated | ep.broken).astype(np.float64)
-
-
 def check_chain(policies: list[PolicyFile], has_bank: bool) -> None:
   """Each primitive must start from the previous one's final states (TaskSpec.initial_states)."""
   first = get_task(policies[0].task)
@@ -192,7 +179,8 @@ def _sides(tips: np.ndarray) -> np.ndarray:
 
 def next_crossing_finger(task: str) -> int | None:
   """The crossing finger of the primitive that starts from task's final states (None: none does)."""
-  return next((t.crossing_finger for t in tasks().values() if t.initial_states == task), None)
+  nxt = next_task(task)
+  return None if nxt is None else nxt.crossing_finger
 
 
 def lone_finger_gap(tips: np.ndarray, lifted: int) -> np.ndarray:

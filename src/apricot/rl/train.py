@@ -23,6 +23,7 @@ from apricot.errors import ApricotError
 from apricot.rl import interrupts
 from apricot.rl.checkpoint import checkpoint_meta, load_checkpoint, run_state, restore_run_state, save_checkpoint
 from apricot.rl.curriculum import Curriculum, CurriculumConfig
+from apricot.rl.handover import next_task
 from apricot.rl.precision import set_matmul
 from apricot.rl.run import (FaultMonitor, PersistentOverflow, RunConfig, StopTraining, TargetReached, budget_line,
                             distributed_rank, end_run, obtain_bank, report_holding_reward, resumed_overrides,
@@ -113,22 +114,26 @@ class ApricotRunner(OnPolicyRunner):
     policy = self.alg.get_policy()
     self.alg.eval_mode()
     try:
-      result = same_start_eval(self.best.env_cfg, self.best.bank, policy)
+      result = same_start_eval(self.best.env_cfg, self.best.bank, policy, handover=self.best.handover)
     finally:
       self.alg.train_mode()
     if self.logger.writer is not None:
       for key, value in result.items():
         self.logger.writer.add_scalar(f"Eval/{key}", value, it)
-    improved = result["success"] > self.best.success
-    self.best.reached = self.best.stop_at is not None and result["success"] >= self.best.stop_at
+    improved = result[self.best.figure] > self.best.score
+    self.best.reached = self.best.stop_at is not None and result[self.best.figure] >= self.best.stop_at
     if improved:
       self.best.iteration, self.best.result = it, result
       if self.logger.log_dir is not None:
         self.save(os.path.join(self.logger.log_dir, "model_best.pt"))
+    handed = ""
+    if self.best.handover:
+      handed = (f"; handed over {100 * result['handed_over']:.1f} % (of {result['tested']:.0f} successful ends, "
+                f"{100 * result['held']:.0f} % hold with the next primitive's finger lifted)")
     print(f"evaluation from {self.best.env_cfg.sim.num_envs} of the task's own starts: success "
-          f"{100 * result['success']:.1f} %, mean final stage {result['stage']:.2f}"
+          f"{100 * result['success']:.1f} %, mean final stage {result['stage']:.2f}" + handed
           + (" (best so far: model_best.pt)" if improved else
-             f" (best {100 * self.best.success:.1f} % at iteration {self.best.iteration})"), flush=True)
+             f" (best {100 * self.best.score:.1f} % at iteration {self.best.iteration})"), flush=True)
 
   def _configure_multi_gpu(self) -> None:
     """rsl-rl's torch.distributed set-up (torchrun's RANK / LOCAL_RANK / WORLD_SIZE), with the
@@ -201,7 +206,10 @@ class BestCheckpoint:
   start_at: float
   """Evaluations run once the training success from the task's own starts has reached this."""
   stop_at: float | None = None
-  """RunConfig.stop_at."""
+  """RunConfig.stop_at, judged on `figure`."""
+  handover: str | None = None
+  """The task's name where another primitive starts from its final states: the best is then the
+  one that hands on most (same_start_eval's handed_over), not the one that succeeds most."""
   reached: bool = False
   """Whether an evaluation of this run (not a resumed checkpoint's best) reached stop_at."""
   started: bool = False
@@ -210,9 +218,24 @@ class BestCheckpoint:
   """The best evaluation's figures (success, final stage, return)."""
 
   @property
+  def figure(self) -> str:
+    """What the evaluations are ranked (and --stop-at judged) by."""
+    return "handed_over" if self.handover else "success"
+
+  @property
+  def score(self) -> float:
+    """The best figure so far; −1 before any evaluation, so that the first one is kept."""
+    return self.result.get(self.figure, -1.0)
+
+  @property
   def success(self) -> float:
-    """The best success so far; −1 before any evaluation, so that the first one is kept."""
+    """The best evaluation's success; −1 before any evaluation."""
     return self.result.get("success", -1.0)
+
+  def words(self) -> str:
+    """The best evaluation, in words."""
+    handed = f", handed over {100 * self.score:.1f} %" if self.handover else ""
+    return f"{100 * self.success:.1f} %{handed} from {self.env_cfg.sim.num_envs} of the task's own starts"
 
   def due(self, it: int) -> bool:
     return (it + 1) % self.interval == 0
@@ -234,6 +257,11 @@ class BestCheckpoint:
             f"{int(saved['iteration'])}) was judged from other starts; this run keeps its own model_best.pt",
             flush=True)
       return
+    if self.figure not in saved:
+      print(f"same-start evaluation: the checkpoint's best ({100 * float(saved['success']):.1f} % at iteration "
+            f"{int(saved['iteration'])}) was not ranked by {self.figure}; this run keeps its own model_best.pt",
+            flush=True)
+      return
     self.result = {k: float(v) for k, v in saved.items() if k not in ("iteration", "starts")}
     self.iteration = int(saved["iteration"])
     self.started = True
@@ -245,7 +273,8 @@ class BestCheckpoint:
     rules = get_task(task.name)
     cfg = dataclasses.replace(env_cfg.with_sim(num_envs=args.eval_worlds()), reward=dict(rules.reward),
                               episode_length=rules.episode_length)
-    return cls(cfg, bank, args.eval_interval, args.eval_from, args.stop_at)
+    handover = task.name if task.crossing_finger is not None and next_task(task.name) is not None else None
+    return cls(cfg, bank, args.eval_interval, args.eval_from, args.stop_at, handover=handover)
 
 
 def _posed_seeds(pose_crossings, bank: Bank, count: int, log) -> Bank | None:
@@ -376,7 +405,7 @@ def train(args: RunConfig, log=print, overwrite: bool = False,
       stopped = str(exc)
     except TargetReached:
       log(f"--stop-at {100 * args.stop_at:g} % reached after iteration {runner.current_learning_iteration}: "
-          f"{100 * best.success:.1f} % from {best.env_cfg.sim.num_envs} of the task's own starts")
+          f"{best.words()}")
     except StopTraining:
       log(f"time budget of {args.max_minutes} min spent after iteration {runner.current_learning_iteration}")
     except KeyboardInterrupt as exc:
@@ -400,7 +429,7 @@ def train(args: RunConfig, log=print, overwrite: bool = False,
     log(f"wrote {final} (iteration {runner.current_learning_iteration})")
     if best is not None and best.iteration is not None:
       kept = "model_best.pt" if (log_dir / "model_best.pt").exists() else "model_best.pt of the resumed run"
-      log(f"{kept}: iteration {best.iteration}, the best same-start success so far ({100 * best.success:.1f} % from "
-          f"{best.env_cfg.sim.num_envs} of the task's own starts)")
+      log(f"{kept}: iteration {best.iteration}, the best same-start {best.figure.replace('_', '-')} so far "
+          f"({best.words()})")
     end_run(stopped, runner.current_learning_iteration, final)
   return final
