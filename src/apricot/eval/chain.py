@@ -10,7 +10,7 @@ the chain there and is NOT simulated further; the surviving worlds go on. One po
 (`--checkpoint`, e.g. a baseline) under `--metric chain` runs one episode and is judged by the
 same half-turn test, without any per-primitive success.
 
-The hand-over: after each primitive that another starts from, up to LIFT_WORLDS of its successful
+The hand-over: after each primitive that another starts from, up to HANDOVER_WORLDS of its successful
 ends are given the hand-over test (apricot.rl.handover): held for one episode of the next primitive
 with zero actions and its crossing finger colliding with nothing, the ones that end early are ends
 the three other fingers cannot hold while that finger crosses.
@@ -30,7 +30,7 @@ from apricot.eval import rollout
 from apricot.eval.halfturn import (HALF_TURN_CHECKS, HalfTurnConfig, finger_touch, half_turn_checks, passes_all,
                                    tilt_between, tips_in_object_frame, yaw_between)
 from apricot.kernels.contact_state import FINGER_NAMES
-from apricot.rl.handover import lifted_hold, next_task
+from apricot.rl.handover import HANDOVER_WORLDS, lifted_hold, next_task
 from apricot.rl.policy import Actor, PolicyFile
 from apricot.sim.bank import Bank
 from apricot.sim.scene import OBJECT_BODY, TIP_SITES, compile_scene
@@ -39,8 +39,6 @@ from apricot.tasks import get_task
 
 
 FAILURES = (*CAUSES, "broken", "not_reached")
-LIFT_WORLDS = 64
-"""Successful ends of each primitive held with the next crossing finger lifted (the hand-over test)."""
 
 
 # -- one episode per world, then the chain ---------------------------------------------------
@@ -90,7 +88,7 @@ _STAGE_FIELDS = ("started", "success", "terminated", "cause", "broken", "highest
 
 
 def run_chain(policies: list[PolicyFile], bank: Bank, device, seed: int, on_step=None, log=None,
-              lift_worlds: int = LIFT_WORLDS) -> ChainRun:
+              lift_worlds: int = HANDOVER_WORLDS) -> ChainRun:
   """Run the policies in sequence over the worlds of `bank` (world w = row w); see the module
   docstring. on_step(env, world_ids, ended_now) after every step; True stops the run.
   lift_worlds: successful ends of each primitive given the hand-over test (0: none)."""

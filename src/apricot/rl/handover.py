@@ -16,6 +16,10 @@ from apricot.sim.scene import SceneConfig
 from apricot.sim.worlds import SimConfig
 from apricot.tasks import tasks
 
+HANDOVER_WORLDS = 64
+"""Successful ends of a primitive given the hand-over test (apricot eval's report, a teacher's
+same-start evaluation)."""
+
 
 def next_task(task: str) -> TaskSpec | None:
   """The primitive that starts from task's final states (None: none does)."""

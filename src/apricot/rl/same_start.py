@@ -15,11 +15,8 @@ import torch
 
 from apricot.env.config import EnvConfig
 from apricot.env.vec_env import ApricotEnv
-from apricot.rl.handover import lifted_hold
+from apricot.rl.handover import HANDOVER_WORLDS, lifted_hold
 from apricot.sim.bank import Bank
-
-HANDOVER_WORLDS = 64
-"""Successful ends given the hand-over test in a same-start evaluation."""
 
 
 def same_start_eval(env_cfg: EnvConfig, bank, act, handover: str | None = None) -> dict[str, float]:
@@ -29,7 +26,9 @@ def same_start_eval(env_cfg: EnvConfig, bank, act, handover: str | None = None) 
   a primitive another starts from: also `held` (the share of the tested successful ends that
   hold in the hand-over test, 0 without a success), `tested` and `handed_over`."""
   env = ApricotEnv(env_cfg, bank)
-  ends = {k: torch.zeros_like(getattr(env, f"final_{k}")) for k in ("qpos", "qvel", "ctrl", "contacts", "friction")}
+  # the state each world's first episode ended in, kept only for the hand-over test
+  ends = ({k: torch.zeros_like(getattr(env, f"final_{k}")) for k in ("qpos", "qvel", "ctrl", "contacts", "friction")}
+          if handover is not None else {})
   obs = env.get_observations()
   finished = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
   success = torch.zeros_like(finished)
@@ -43,7 +42,7 @@ def same_start_eval(env_cfg: EnvConfig, bank, act, handover: str | None = None) 
       success |= new & env.success.bool() & ~env.broken.bool()
       final_stage = torch.where(new, env.stage.float(), final_stage)  # the step's stage is the ended episode's
       returns = torch.where(new, total, returns)
-      for k, v in ends.items():  # the state each world's first episode ended in
+      for k, v in ends.items():
         src = getattr(env, f"final_{k}")
         v.copy_(torch.where(new.view(-1, *([1] * (src.dim() - 1))), src, v))
       finished |= new
